@@ -1,0 +1,55 @@
+//! The configuration schema: one typed struct per `[section]`, each field documenting its
+//! default. `config/default.toml` spells the defaults out in full (a test keeps the two equal).
+//! Loading, `--set` overrides and the error messages live in [`load`].
+
+mod load;
+mod sections;
+
+pub use load::{ConfigError, load, load_str};
+pub use sections::{CheckpointConfig, MetricsConfig};
+
+pub use pickfleet_sim::config::InvalidValue;
+use serde::{Deserialize, Serialize};
+
+/// The whole configuration of a pickfleet process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Master seed; every process derives its own streams from it. Default 0.
+    pub seed: u64,
+    /// `[sim]`: the simulated bin, camera and objects.
+    pub sim: pickfleet_sim::SimConfig,
+    /// `[metrics]`: the Prometheus `/metrics` endpoint of every process.
+    pub metrics: MetricsConfig,
+    /// `[checkpoint]`: where and how often training state is saved.
+    pub checkpoint: CheckpointConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            sim: pickfleet_sim::SimConfig::default(),
+            metrics: MetricsConfig::default(),
+            checkpoint: CheckpointConfig::default(),
+        }
+    }
+}
+
+impl Config {
+    /// Checks what serde cannot (ranges, consistency between fields). The error names the full
+    /// dotted key.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        let prefixed =
+            |section: &str, e: InvalidValue| InvalidValue::new(format!("{section}.{}", e.key), e.reason);
+        self.sim.validate().map_err(|e| prefixed("sim", e))?;
+        self.metrics.validate().map_err(|e| prefixed("metrics", e))?;
+        self.checkpoint.validate().map_err(|e| prefixed("checkpoint", e))?;
+        Ok(())
+    }
+
+    /// The config as TOML text (what `pickfleet config` prints).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serializes to TOML")
+    }
+}

@@ -1,0 +1,8 @@
+//! pickfleet-common: what the actor and the learner share — the config schema and loader, the
+//! metrics registry and its `/metrics` server, and (in later modules) the wire format, the
+//! `Transport` trait and its backends, checkpoints and the networks.
+
+pub mod config;
+pub mod metrics;
+
+pub use config::{Config, ConfigError};
