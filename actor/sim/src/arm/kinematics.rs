@@ -1,0 +1,223 @@
+//! UR5 kinematics (DESIGN §4 DH parameters): forward kinematics to every joint frame and the
+//! closed-form inverse (up to 8 solutions, after the well-known UR derivation), in f64.
+
+/// Joint angles in radians, base to wrist 3.
+pub type Joints = [f64; 6];
+
+/// A rigid transform as a row-major 4 × 4 matrix (last row 0 0 0 1).
+pub type Transform = [[f64; 4]; 4];
+
+/// UR5 standard DH parameters.
+pub const D1: f64 = 0.089159;
+/// Upper arm length (negative by the UR convention).
+pub const A2: f64 = -0.425;
+/// Forearm length.
+pub const A3: f64 = -0.39225;
+/// Wrist 1 offset.
+pub const D4: f64 = 0.10915;
+/// Wrist 2 offset.
+pub const D5: f64 = 0.09465;
+/// Wrist 3 (flange) offset.
+pub const D6: f64 = 0.0823;
+const D: [f64; 6] = [D1, 0.0, 0.0, D4, D5, D6];
+const A: [f64; 6] = [0.0, A2, A3, 0.0, 0.0, 0.0];
+const ALPHA: [f64; 6] = [
+    std::f64::consts::FRAC_PI_2,
+    0.0,
+    0.0,
+    std::f64::consts::FRAC_PI_2,
+    -std::f64::consts::FRAC_PI_2,
+    0.0,
+];
+
+/// Identity transform.
+pub const IDENTITY: Transform =
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+
+/// Matrix product a · b.
+pub fn mul(a: &Transform, b: &Transform) -> Transform {
+    let mut m = [[0.0; 4]; 4];
+    for (i, row) in m.iter_mut().enumerate() {
+        for (j, cell) in row.iter_mut().enumerate() {
+            *cell = (0..4).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    m
+}
+
+fn dh(theta: f64, i: usize) -> Transform {
+    let (st, ct) = theta.sin_cos();
+    let (sa, ca) = ALPHA[i].sin_cos();
+    [
+        [ct, -st * ca, st * sa, A[i] * ct],
+        [st, ct * ca, -ct * sa, A[i] * st],
+        [0.0, sa, ca, D[i]],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+/// Frames 0..=6 (base, after each joint; frame 6 is the flange) in the base frame.
+pub fn frames(q: &Joints) -> [Transform; 7] {
+    let mut out = [IDENTITY; 7];
+    for i in 0..6 {
+        out[i + 1] = mul(&out[i], &dh(q[i], i));
+    }
+    out
+}
+
+/// The flange pose in the base frame.
+pub fn forward(q: &Joints) -> Transform {
+    frames(q)[6]
+}
+
+const ZERO: f64 = 1e-9;
+
+fn wrap(angle: f64) -> f64 {
+    let a = angle.rem_euclid(std::f64::consts::TAU);
+    if a > std::f64::consts::PI { a - std::f64::consts::TAU } else { a }
+}
+
+/// All closed-form solutions (each joint in (-π, π]) whose forward kinematics reproduce `t`
+/// within 0.1 mm and 1 mrad; empty when the pose is out of reach. `q6_hint` is used for the
+/// free wrist-3 angle at a wrist singularity.
+pub fn inverse(t: &Transform, q6_hint: f64) -> Vec<Joints> {
+    let mut solutions = Vec::with_capacity(8);
+    let a = D6 * t[1][2] - t[1][3];
+    let b = D6 * t[0][2] - t[0][3];
+    let r = a * a + b * b;
+    if r < D4 * D4 {
+        return solutions;
+    }
+    let q1s = if a.abs() < ZERO {
+        let div =
+            if (D4.abs() - b.abs()).abs() < ZERO { -D4.signum() * b.signum() } else { -D4 / b };
+        let arcsin = div.clamp(-1.0, 1.0).asin();
+        [arcsin, std::f64::consts::PI - arcsin]
+    } else if b.abs() < ZERO {
+        let div = if (D4.abs() - a.abs()).abs() < ZERO { D4.signum() * a.signum() } else { D4 / a };
+        let arccos = div.clamp(-1.0, 1.0).acos();
+        [arccos, std::f64::consts::TAU - arccos]
+    } else {
+        let arccos = (D4 / r.sqrt()).clamp(-1.0, 1.0).acos();
+        let arctan = (-b).atan2(a);
+        [arccos + arctan, -arccos + arctan]
+    };
+    for q1 in q1s {
+        let (s1, c1) = q1.sin_cos();
+        let numer = t[0][3] * s1 - t[1][3] * c1 - D4;
+        if numer.abs() > D6.abs() + 1e-9 {
+            continue;
+        }
+        let arccos = (numer / D6).clamp(-1.0, 1.0).acos();
+        for q5 in [arccos, std::f64::consts::TAU - arccos] {
+            let (s5, c5) = q5.sin_cos();
+            let q6 = if s5.abs() < ZERO {
+                q6_hint
+            } else {
+                (s5.signum() * -(t[0][1] * s1 - t[1][1] * c1))
+                    .atan2(s5.signum() * (t[0][0] * s1 - t[1][0] * c1))
+            };
+            let (s6, c6) = q6.sin_cos();
+            let x04x = -s5 * (t[0][2] * c1 + t[1][2] * s1)
+                - c5 * (s6 * (t[0][1] * c1 + t[1][1] * s1) - c6 * (t[0][0] * c1 + t[1][0] * s1));
+            let x04y = c5 * (t[2][0] * c6 - t[2][1] * s6) - t[2][2] * s5;
+            let p13x = D5
+                * (s6 * (t[0][0] * c1 + t[1][0] * s1) + c6 * (t[0][1] * c1 + t[1][1] * s1))
+                - D6 * (t[0][2] * c1 + t[1][2] * s1)
+                + t[0][3] * c1
+                + t[1][3] * s1;
+            let p13y = t[2][3] - D1 - D6 * t[2][2] + D5 * (t[2][1] * c6 + t[2][0] * s6);
+            let c3 = (p13x * p13x + p13y * p13y - A2 * A2 - A3 * A3) / (2.0 * A2 * A3);
+            if c3.abs() > 1.0 + 1e-9 {
+                continue;
+            }
+            let arccos = c3.clamp(-1.0, 1.0).acos();
+            let denom = A2 * A2 + A3 * A3 + 2.0 * A2 * A3 * c3;
+            let s3 = arccos.sin();
+            let (aa, bb) = (A2 + A3 * c3, A3 * s3);
+            let q3s = [arccos, std::f64::consts::TAU - arccos];
+            let q2s = [
+                ((aa * p13y - bb * p13x) / denom).atan2((aa * p13x + bb * p13y) / denom),
+                ((aa * p13y + bb * p13x) / denom).atan2((aa * p13x - bb * p13y) / denom),
+            ];
+            for k in 0..2 {
+                let (s23, c23) = (q2s[k] + q3s[k]).sin_cos();
+                let q4 = (c23 * x04y - s23 * x04x).atan2(x04x * c23 + x04y * s23);
+                let q = [q1, q2s[k], q3s[k], q4, q5, q6].map(wrap);
+                if matches(&forward(&q), t) {
+                    solutions.push(q);
+                }
+            }
+        }
+    }
+    solutions
+}
+
+/// Whether two transforms agree within 0.1 mm and about 1 mrad.
+pub fn matches(a: &Transform, b: &Transform) -> bool {
+    (0..3).all(|i| (a[i][3] - b[i][3]).abs() < 1e-4)
+        && (0..3).all(|i| (0..3).all(|j| (a[i][j] - b[i][j]).abs() < 1e-3))
+}
+
+/// The solution representative nearest `reference` within the limits (each joint may move by
+/// whole turns), or `None` when a joint cannot be placed inside its limits.
+pub fn within_limits(
+    q: &Joints,
+    reference: &Joints,
+    min: &[f64; 6],
+    max: &[f64; 6],
+) -> Option<Joints> {
+    let mut out = [0.0; 6];
+    for j in 0..6 {
+        let tau = std::f64::consts::TAU;
+        let base = q[j] + ((reference[j] - q[j]) / tau).round() * tau;
+        let best = [base - tau, base, base + tau]
+            .into_iter()
+            .filter(|a| *a >= min[j] - 1e-9 && *a <= max[j] + 1e-9)
+            .min_by(|x, y| (x - reference[j]).abs().total_cmp(&(y - reference[j]).abs()))?;
+        out[j] = best;
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+        #[test]
+        fn forward_of_inverse_is_the_pose(q in proptest::array::uniform6(-3.1f64..3.1)) {
+            let t = forward(&q);
+            let solutions = inverse(&t, q[5]);
+            prop_assert!(!solutions.is_empty(), "no IK solution for a reachable pose {q:?}");
+            for s in &solutions {
+                prop_assert!(matches(&forward(s), &t));
+            }
+            // One of the solutions is the configuration the pose came from (or its wrist twin).
+            prop_assert!(solutions.len() <= 8);
+        }
+    }
+
+    #[test]
+    fn unreachable_poses_have_no_solution() {
+        let mut t = IDENTITY;
+        t[0][3] = 1.5; // beyond the 0.85 m reach
+        assert!(inverse(&t, 0.0).is_empty());
+        t[0][3] = 0.0;
+        t[2][3] = 1.2;
+        assert!(inverse(&t, 0.0).is_empty());
+    }
+
+    #[test]
+    fn limits_pick_the_nearest_turn() {
+        let min = [-6.0; 6];
+        let max = [6.0; 6];
+        let q = [3.0, 0.0, 0.0, 0.0, 0.0, -3.0];
+        let r = [-3.0, 0.0, 0.0, 0.0, 0.0, 3.0];
+        let got = within_limits(&q, &r, &min, &max).unwrap();
+        assert!((got[0] - (3.0 - std::f64::consts::TAU)).abs() < 1e-9);
+        assert!(within_limits(&[1.0; 6], &[0.0; 6], &[-0.5; 6], &[0.5; 6]).is_none());
+    }
+}

@@ -1,0 +1,143 @@
+//! The UR5 with the suction cup on its flange (DESIGN §4): the approach of a grasp — pre-grasp
+//! above the point, along the normal, then just past the surface — solved by analytic IK at every
+//! waypoint (nearest solution within the joint limits), with the link capsules and the cup
+//! checked against the basket and the table.
+
+pub mod collision;
+pub mod kinematics;
+
+use crate::config::ArmConfig;
+use collision::{Capsule, StaticBox};
+use kinematics::{Joints, Transform};
+use rapier3d::math::Vec3;
+
+/// Link capsule radii (shoulder–elbow, elbow–wrist 1, wrist links), metres.
+const LINK_RADII: [f32; 5] = [0.06, 0.05, 0.045, 0.045, 0.045];
+/// Length of the compliant cup bellows that is not checked for contact, metres.
+const BELLOWS_M: f32 = 0.02;
+
+/// Result of planning one approach.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Approach {
+    /// Every waypoint solved and clear; the joints at contact.
+    Clear(Joints),
+    /// No IK solution within the limits at some waypoint.
+    IkFailure,
+    /// A link or the cup touches the basket or the table.
+    Collision,
+}
+
+/// The arm: its base, tool, limits and the static world it must not touch.
+#[derive(Debug, Clone)]
+pub struct Arm {
+    config: ArmConfig,
+    cup_radius: f32,
+    obstacles: Vec<StaticBox>,
+    /// Joints of the home pose (above the basket centre, cup down).
+    pub home: Joints,
+}
+
+impl Arm {
+    /// An arm for `config`; `obstacles` are the basket and table boxes; `home_point` is where the
+    /// cup points down at rest.
+    pub fn new(
+        config: &ArmConfig,
+        cup_radius: f32,
+        obstacles: Vec<StaticBox>,
+        home_point: Vec3,
+    ) -> Self {
+        let mut arm = Self { config: config.clone(), cup_radius, obstacles, home: [0.0; 6] };
+        let reference = [0.0, -1.2, 1.6, -1.97, -1.57, 0.0];
+        arm.home = arm.solve(home_point, Vec3::Z, &reference).unwrap_or(reference);
+        arm
+    }
+
+    /// The flange pose in the base frame for a cup face at `point` whose axis points along
+    /// `-normal`.
+    pub fn flange_pose(&self, point: Vec3, normal: Vec3) -> Transform {
+        let z = (-normal).normalize().as_dvec3();
+        let reference =
+            if z.x.abs() < 0.9 { rapier3d::glamx::DVec3::X } else { rapier3d::glamx::DVec3::Y };
+        let x = (reference - z * reference.dot(z)).normalize();
+        let y = z.cross(x);
+        let base = Vec3::from(self.config.base_m).as_dvec3();
+        let flange = point.as_dvec3() - z * f64::from(self.config.tool_length_m) - base;
+        [
+            [x.x, y.x, z.x, flange.x],
+            [x.y, y.y, z.y, flange.y],
+            [x.z, y.z, z.z, flange.z],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    }
+
+    /// IK for the cup face at `point` with the cup axis along `-normal`, nearest `reference`.
+    pub fn solve(&self, point: Vec3, normal: Vec3, reference: &Joints) -> Option<Joints> {
+        let pose = self.flange_pose(point, normal);
+        let min = self.config.joint_min.map(f64::from);
+        let max = self.config.joint_max.map(f64::from);
+        kinematics::inverse(&pose, reference[5])
+            .iter()
+            .filter_map(|q| kinematics::within_limits(q, reference, &min, &max))
+            .min_by(|a, b| distance(a, reference).total_cmp(&distance(b, reference)))
+    }
+
+    /// World-frame capsules of the links and the cup for joints `q`.
+    pub fn capsules(&self, q: &Joints) -> Vec<Capsule> {
+        let base = Vec3::from(self.config.base_m);
+        let frames = kinematics::frames(q);
+        let origin =
+            |t: &Transform| Vec3::new(t[0][3] as f32, t[1][3] as f32, t[2][3] as f32) + base;
+        let mut out = Vec::with_capacity(6);
+        for (i, radius) in LINK_RADII.iter().enumerate() {
+            out.push(Capsule {
+                a: origin(&frames[i + 1]),
+                b: origin(&frames[i + 2]),
+                radius: *radius,
+            });
+        }
+        let flange = &frames[6];
+        let axis = Vec3::new(flange[0][2] as f32, flange[1][2] as f32, flange[2][2] as f32);
+        let start = origin(flange);
+        let length = (self.config.tool_length_m - BELLOWS_M).max(0.0);
+        out.push(Capsule { a: start, b: start + axis * length, radius: self.cup_radius });
+        out
+    }
+
+    /// Whether any link or the cup touches an obstacle at joints `q`.
+    pub fn in_collision(&self, q: &Joints) -> bool {
+        self.capsules(q).iter().any(|c| self.obstacles.iter().any(|o| o.touches(c)))
+    }
+
+    /// Plans the approach to a grasp `point` with (clipped) `normal`: pre-grasp above, then
+    /// `approach_m` out along the normal, then `overshoot_m` past the surface, with
+    /// `interpolation_steps` checked poses between waypoints.
+    pub fn approach(&self, point: Vec3, normal: Vec3) -> Approach {
+        let c = &self.config;
+        let waypoints = [
+            point + Vec3::Z * c.pregrasp_height_m,
+            point + normal * c.approach_m,
+            point - normal * c.overshoot_m,
+        ];
+        let mut joints = self.home;
+        let mut previous = waypoints[0];
+        for (w, target) in waypoints.iter().enumerate() {
+            let steps = if w == 0 { 1 } else { c.interpolation_steps + 1 };
+            for s in 1..=steps {
+                let p = previous + (*target - previous) * (s as f32 / steps as f32);
+                match self.solve(p, normal, &joints) {
+                    Some(q) => joints = q,
+                    None => return Approach::IkFailure,
+                }
+                if c.check_collisions && self.in_collision(&joints) {
+                    return Approach::Collision;
+                }
+            }
+            previous = *target;
+        }
+        Approach::Clear(joints)
+    }
+}
+
+fn distance(a: &Joints, b: &Joints) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum()
+}
