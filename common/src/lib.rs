@@ -4,5 +4,6 @@
 
 pub mod config;
 pub mod metrics;
+pub mod wire;
 
 pub use config::{Config, ConfigError};

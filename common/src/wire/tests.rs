@@ -1,0 +1,222 @@
+//! Round trips, one test per refusal, and property tests: random and mutated byte strings never
+//! panic the decoder, and a valid frame with any byte changed or cut short is refused.
+
+use super::*;
+use proptest::prelude::*;
+
+pub(crate) fn sample_chunk(steps: usize, side: u32, map: u32, seed: u8) -> TrajectoryChunk {
+    let dims = ImageDims { height: side, width: side, map_height: map, map_width: map };
+    let pixels = (side * side) as usize;
+    let records = (0..steps)
+        .map(|i| StepRecord {
+            episode_id: 7 + (i as u64) / 3,
+            action_x: (i as u32 * 5) % map,
+            action_y: (i as u32 * 3) % map,
+            behaviour_log_prob: -1.5 - i as f32,
+            value: 0.25 * i as f32,
+            reward: if i % 2 == 0 { 0.1 } else { -0.1 },
+            done: i % 3 == 2,
+        })
+        .collect();
+    let rgb =
+        (0..steps * pixels * 3).map(|i| (i as u8).wrapping_mul(31).wrapping_add(seed)).collect();
+    let depth = (0..steps * pixels).map(|i| 0.5 + i as f32 * 1e-3 + f32::from(seed)).collect();
+    let valid =
+        (0..steps * (map * map) as usize).map(|i| !(i + seed as usize).is_multiple_of(3)).collect();
+    TrajectoryChunk::new(3, 42, dims, records, rgb, depth, valid).expect("consistent chunk")
+}
+
+pub(crate) fn sample_weights(version: u64) -> WeightsBuffer {
+    let mut b = WeightsBuilder::new();
+    b.push_f32("conv.weight", &[2, 3], &[1.0, -2.0, 3.5, 0.0, 1e-7, 6.0]).unwrap();
+    b.push_f32("conv.bias", &[3], &[0.1, 0.2, 0.3]).unwrap();
+    b.push_raw("bn.count", &[1], DType::I64, &5i64.to_le_bytes()).unwrap();
+    b.finish(version)
+}
+
+#[test]
+fn trajectory_round_trip_keeps_every_field() {
+    let chunk = sample_chunk(4, 6, 3, 9);
+    let frame = Message::Trajectory(&chunk).encode().unwrap();
+    assert_eq!(frame.len(), Message::Trajectory(&chunk).encoded_len().unwrap());
+    let MessageView::Trajectory(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+    assert_eq!(view.rgb, &chunk.rgb[..]);
+    assert_eq!(view.to_owned(), chunk);
+}
+
+#[test]
+fn weights_round_trip_and_tensor_access() {
+    let weights = sample_weights(11);
+    let frame = Message::Weights(&weights).encode().unwrap();
+    let MessageView::Weights(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+    assert_eq!(view.version, 11);
+    assert_eq!(view.hash, crc32c::crc32c(weights.data()));
+    let mut bias = [0.0f32; 3];
+    view.f32_into("conv.bias", &mut bias).unwrap();
+    assert_eq!(bias, [0.1, 0.2, 0.3]);
+    assert!(view.f32_into("conv.bias", &mut [0.0; 2]).is_err());
+    assert!(view.f32_into("bn.count", &mut [0.0; 1]).is_err());
+    assert!(view.f32_into("missing", &mut [0.0; 1]).is_err());
+    assert_eq!(view.to_owned(), weights);
+    // Offsets are 8-aligned in the buffer and in the frame.
+    let bias_entry = view.entry("conv.bias").unwrap();
+    assert_eq!(bias_entry.offset % 8, 0);
+    assert_eq!((frame.len() - view.data.len()) % 8, 0);
+}
+
+#[test]
+fn small_messages_round_trip() {
+    let hello = Hello { role: Role::Actor, id: 5, pid: 1234, host: "box".into() };
+    let beat = Heartbeat { role: Role::Learner, id: 0, seq: 99 };
+    for (msg, check) in [
+        (Message::Hello(&hello), Kind::Hello),
+        (Message::Heartbeat(&beat), Kind::Heartbeat),
+        (Message::Control(&Control::Stop), Kind::Control),
+    ] {
+        let frame = msg.encode().unwrap();
+        let view = decode(&frame).unwrap();
+        assert_eq!(view.kind(), check);
+        match view {
+            MessageView::Hello(h) => assert_eq!(h, hello),
+            MessageView::Heartbeat(b) => assert_eq!(b, beat),
+            MessageView::Control(c) => assert_eq!(c, Control::Stop),
+            _ => panic!("wrong kind"),
+        }
+    }
+}
+
+#[test]
+fn inconsistent_chunks_and_weights_are_refused_at_build_time() {
+    let dims = ImageDims { height: 2, width: 2, map_height: 1, map_width: 1 };
+    let step = StepRecord {
+        episode_id: 0,
+        action_x: 0,
+        action_y: 0,
+        behaviour_log_prob: 0.0,
+        value: 0.0,
+        reward: 0.0,
+        done: false,
+    };
+    let err = TrajectoryChunk::new(0, 0, dims, vec![step], vec![0; 11], vec![0.0; 4], vec![true])
+        .unwrap_err();
+    assert!(err.to_string().contains("rgb has 11"), "{err}");
+    let outside = StepRecord { action_x: 1, ..step };
+    assert!(
+        TrajectoryChunk::new(0, 0, dims, vec![outside], vec![0; 12], vec![0.0; 4], vec![true])
+            .is_err()
+    );
+    let mut b = WeightsBuilder::new();
+    assert!(b.push_f32("a", &[2, 2], &[0.0; 3]).is_err());
+    b.push_f32("a", &[1], &[0.0]).unwrap();
+    assert!(b.push_f32("a", &[1], &[0.0]).is_err());
+    let chunk = sample_chunk(1, 2, 1, 0);
+    let msg = Message::Trajectory(&chunk);
+    assert!(matches!(msg.encode_into(&mut [0u8; 3]), Err(WireError::Unencodable { .. })));
+}
+
+fn frame() -> Vec<u8> {
+    Message::Trajectory(&sample_chunk(2, 4, 2, 1)).encode().unwrap()
+}
+
+/// Rewrites the checksum so that a header mutation is judged by its own check, not the CRC.
+fn reseal(frame: &mut [u8]) {
+    let crc = header::frame_crc(frame, crc32c::crc32c(&frame[HEADER_LEN..]));
+    frame[16..20].copy_from_slice(&crc.to_le_bytes());
+}
+
+#[test]
+fn every_refusal_has_its_own_error() {
+    let good = frame();
+    assert!(matches!(decode(&good[..10]), Err(WireError::Truncated { .. })));
+    assert!(matches!(decode(&good[..good.len() - 1]), Err(WireError::Truncated { .. })));
+    let mut longer = good.clone();
+    longer.push(0);
+    assert!(matches!(decode(&longer), Err(WireError::BadLength(_))));
+
+    let mut bad = good.clone();
+    bad[0] = b'X';
+    assert!(matches!(decode(&bad), Err(WireError::BadMagic { .. })));
+    let mut bad = good.clone();
+    bad[4] = 9;
+    assert!(matches!(decode(&bad), Err(WireError::UnsupportedVersion { found: 9, .. })));
+    let mut bad = good.clone();
+    bad[6] = 77;
+    assert!(matches!(decode(&bad), Err(WireError::UnknownKind(77))));
+    let mut bad = good.clone();
+    let last = bad.len() - 1;
+    bad[last] ^= 0x40;
+    assert!(matches!(decode(&bad), Err(WireError::Checksum { .. })));
+
+    // A checksum-valid frame whose kind says weights but whose payload is a trajectory.
+    let mut bad = good.clone();
+    bad[6] = Kind::Weights as u8;
+    reseal(&mut bad);
+    assert!(matches!(decode(&bad), Err(WireError::Malformed { kind: "weights", .. })));
+    let mut bad = good;
+    bad[6] = Kind::Control as u8;
+    reseal(&mut bad);
+    assert!(matches!(decode(&bad), Err(WireError::Malformed { kind: "control", .. })));
+}
+
+#[test]
+fn corrupted_weights_bytes_fail_the_checksum() {
+    let mut frame = Message::Weights(&sample_weights(1)).encode().unwrap();
+    let last = frame.len() - 3;
+    frame[last] ^= 1;
+    assert!(matches!(decode(&frame), Err(WireError::Checksum { .. })));
+}
+
+fn valid_frames() -> Vec<Vec<u8>> {
+    vec![
+        frame(),
+        Message::Weights(&sample_weights(3)).encode().unwrap(),
+        Message::Control(&Control::Pause).encode().unwrap(),
+        Message::Hello(&Hello { role: Role::Actor, id: 1, pid: 2, host: "h".into() })
+            .encode()
+            .unwrap(),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
+
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
+        let _ = decode(&bytes);
+    }
+
+    #[test]
+    fn random_payload_behind_a_valid_header_never_panics(
+        kind in 1u8..=5,
+        payload in proptest::collection::vec(any::<u8>(), 0..512),
+    ) {
+        // A sealed frame: checksum right, so the payload parsers themselves are exercised.
+        let mut frame = vec![0u8; HEADER_LEN + payload.len()];
+        frame[HEADER_LEN..].copy_from_slice(&payload);
+        header::write_header(&mut frame[..HEADER_LEN], Kind::from_code(kind).unwrap(), payload.len(), crc32c::crc32c(&payload));
+        let _ = decode(&frame);
+    }
+
+    #[test]
+    fn any_changed_byte_is_refused(which in 0usize..4, pos in any::<prop::sample::Index>(), flip in 1u8..=255) {
+        let mut frame = valid_frames().swap_remove(which);
+        let i = pos.index(frame.len());
+        frame[i] ^= flip;
+        prop_assert!(decode(&frame).is_err());
+    }
+
+    #[test]
+    fn any_cut_is_refused(which in 0usize..4, pos in any::<prop::sample::Index>()) {
+        let frame = valid_frames().swap_remove(which);
+        let cut = pos.index(frame.len());
+        prop_assert!(decode(&frame[..cut]).is_err());
+    }
+
+    #[test]
+    fn random_chunks_round_trip(steps in 0usize..4, side in 1u32..6, map in 1u32..4, seed in any::<u8>()) {
+        let chunk = sample_chunk(steps, side, map, seed);
+        let frame = Message::Trajectory(&chunk).encode().unwrap();
+        let MessageView::Trajectory(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+        prop_assert_eq!(view.to_owned(), chunk);
+    }
+}

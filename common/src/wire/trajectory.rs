@@ -1,0 +1,261 @@
+//! Trajectory chunks: consecutive environment steps of one actor, the learner's input.
+//!
+//! Payload: a postcard meta block (actor id, policy version, image sizes, per-step scalars), then
+//! the images raw — RGB u8 `[steps × H × W × 3]`, depth f32 LE `[steps × H × W]` (4-aligned), the
+//! valid mask of the action map bit-packed LSB-first `[steps × h × w]` — no per-element encoding.
+
+use super::codec::{
+    Reader, Writer, align_up, checked_product, f32s_from_le, meta_block_len, meta_bytes,
+};
+use super::{HEADER_LEN, WireError};
+use serde::{Deserialize, Serialize};
+
+const KIND: &str = "trajectory";
+
+/// Image sizes of a chunk: the camera image (RGB and depth) and the action map (valid mask,
+/// action pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ImageDims {
+    pub height: u32,
+    pub width: u32,
+    pub map_height: u32,
+    pub map_width: u32,
+}
+
+impl ImageDims {
+    fn pixels(&self) -> Result<usize, WireError> {
+        checked_product(KIND, &[u64::from(self.height), u64::from(self.width)])
+    }
+    fn map_pixels(&self) -> Result<usize, WireError> {
+        checked_product(KIND, &[u64::from(self.map_height), u64::from(self.map_width)])
+    }
+}
+
+/// The scalars of one step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// The episode this step belongs to (a chunk may cross an episode boundary).
+    pub episode_id: u64,
+    /// Chosen pixel of the action map, column.
+    pub action_x: u32,
+    /// Chosen pixel of the action map, row.
+    pub action_y: u32,
+    /// Log-probability of the action under the behaviour (actor's) policy.
+    pub behaviour_log_prob: f32,
+    /// The actor's value estimate of the observation.
+    pub value: f32,
+    pub reward: f32,
+    /// The step ended its episode.
+    pub done: bool,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Meta {
+    actor_id: u32,
+    policy_version: u64,
+    dims: ImageDims,
+    steps: Vec<StepRecord>,
+}
+
+/// Consecutive steps of one actor, with their observations. Build it with [`TrajectoryChunk::new`]
+/// (which checks the sizes); a chunk decoded from the wire has passed the same checks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrajectoryChunk {
+    pub actor_id: u32,
+    /// Version of the weights that chose these actions.
+    pub policy_version: u64,
+    pub dims: ImageDims,
+    pub steps: Vec<StepRecord>,
+    /// `[steps × H × W × 3]` RGB bytes.
+    pub rgb: Vec<u8>,
+    /// `[steps × H × W]` depth in metres.
+    pub depth: Vec<f32>,
+    /// `[steps × h × w]` valid-action mask of the action map.
+    pub valid: Vec<bool>,
+}
+
+impl TrajectoryChunk {
+    /// A chunk from plain vectors; refuses sizes that do not match `dims` × steps and action
+    /// pixels outside the action map.
+    pub fn new(
+        actor_id: u32,
+        policy_version: u64,
+        dims: ImageDims,
+        steps: Vec<StepRecord>,
+        rgb: Vec<u8>,
+        depth: Vec<f32>,
+        valid: Vec<bool>,
+    ) -> Result<Self, WireError> {
+        let chunk = Self { actor_id, policy_version, dims, steps, rgb, depth, valid };
+        chunk.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
+        Ok(chunk)
+    }
+
+    /// Number of steps.
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+
+    fn check(&self) -> Result<(), String> {
+        let sizes = Sizes::of(&self.dims, self.steps.len()).map_err(|e| e.to_string())?;
+        check_steps(&self.dims, &self.steps)?;
+        for (name, got, want) in [
+            ("rgb", self.rgb.len(), sizes.rgb),
+            ("depth", self.depth.len(), sizes.depth),
+            ("valid", self.valid.len(), sizes.valid),
+        ] {
+            if got != want {
+                return Err(format!("{name} has {got} elements, {want} expected"));
+            }
+        }
+        Ok(())
+    }
+
+    fn meta(&self) -> Result<Vec<u8>, WireError> {
+        meta_bytes(
+            KIND,
+            &Meta {
+                actor_id: self.actor_id,
+                policy_version: self.policy_version,
+                dims: self.dims,
+                steps: self.steps.clone(),
+            },
+        )
+    }
+
+    /// Payload length in bytes.
+    pub(crate) fn payload_len(&self) -> Result<usize, WireError> {
+        let sizes = Sizes::of(&self.dims, self.steps.len())?;
+        Ok(sizes.payload_len(self.meta()?.len()))
+    }
+
+    /// Writes the payload into `w` (sized by [`Self::payload_len`]).
+    pub(crate) fn write_payload(&self, w: &mut Writer<'_>) -> Result<(), WireError> {
+        self.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
+        w.put_meta(&self.meta()?);
+        w.put(&self.rgb);
+        w.pad_to(4);
+        w.put_f32s(&self.depth);
+        let bits = w.next(self.valid.len().div_ceil(8));
+        bits.fill(0);
+        for (i, _) in self.valid.iter().enumerate().filter(|(_, v)| **v) {
+            bits[i / 8] |= 1 << (i % 8);
+        }
+        Ok(())
+    }
+}
+
+fn check_steps(dims: &ImageDims, steps: &[StepRecord]) -> Result<(), String> {
+    for (i, s) in steps.iter().enumerate() {
+        if s.action_x >= dims.map_width || s.action_y >= dims.map_height {
+            return Err(format!(
+                "step {i}: action pixel ({}, {}) is outside the {}×{} action map",
+                s.action_x, s.action_y, dims.map_width, dims.map_height
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Element counts of the raw sections.
+struct Sizes {
+    rgb: usize,
+    depth: usize,
+    valid: usize,
+}
+
+impl Sizes {
+    fn of(dims: &ImageDims, steps: usize) -> Result<Self, WireError> {
+        let steps = steps as u64;
+        let pixels = dims.pixels()? as u64;
+        Ok(Self {
+            rgb: checked_product(KIND, &[steps, pixels, 3])?,
+            depth: checked_product(KIND, &[steps, pixels, 4])? / 4,
+            valid: checked_product(KIND, &[steps, dims.map_pixels()? as u64])?,
+        })
+    }
+
+    fn payload_len(&self, meta_len: usize) -> usize {
+        let after_meta = HEADER_LEN + meta_block_len(meta_len) + self.rgb;
+        align_up(after_meta, 4) - HEADER_LEN + self.depth * 4 + self.valid.div_ceil(8)
+    }
+}
+
+/// A decoded chunk that borrows its images from the frame (no copy until asked).
+#[derive(Debug, Clone)]
+pub struct TrajectoryView<'a> {
+    pub actor_id: u32,
+    pub policy_version: u64,
+    pub dims: ImageDims,
+    pub steps: Vec<StepRecord>,
+    /// `[steps × H × W × 3]` RGB bytes, in place.
+    pub rgb: &'a [u8],
+    depth_le: &'a [u8],
+    valid_bits: &'a [u8],
+}
+
+impl<'a> TrajectoryView<'a> {
+    pub(crate) fn decode(frame: &'a [u8]) -> Result<Self, WireError> {
+        let mut r = Reader::new(frame, KIND);
+        let meta: Meta = r.meta()?;
+        check_steps(&meta.dims, &meta.steps)
+            .map_err(|reason| WireError::malformed(KIND, reason))?;
+        let sizes = Sizes::of(&meta.dims, meta.steps.len())?;
+        let rgb = r.take(sizes.rgb, "rgb")?;
+        r.skip_to(4)?;
+        let depth_bytes = checked_product(KIND, &[sizes.depth as u64, 4])?;
+        let depth_le = r.take(depth_bytes, "depth")?;
+        let valid_bits = r.take(sizes.valid.div_ceil(8), "valid mask")?;
+        r.finish()?;
+        Ok(Self {
+            actor_id: meta.actor_id,
+            policy_version: meta.policy_version,
+            dims: meta.dims,
+            steps: meta.steps,
+            rgb,
+            depth_le,
+            valid_bits,
+        })
+    }
+
+    /// Number of depth values (`steps × H × W`).
+    pub fn depth_len(&self) -> usize {
+        self.depth_le.len() / 4
+    }
+
+    /// Copies the depth values into `out` (`out.len()` must be [`Self::depth_len`]).
+    pub fn depth_into(&self, out: &mut [f32]) {
+        assert_eq!(out.len(), self.depth_len(), "depth_into: output of the wrong length");
+        f32s_from_le(self.depth_le, out);
+    }
+
+    /// Number of valid-mask entries (`steps × h × w`).
+    pub fn valid_len(&self) -> usize {
+        self.steps.len() * self.dims.map_height as usize * self.dims.map_width as usize
+    }
+
+    /// Whether entry `i` of the valid mask is set.
+    pub fn valid(&self, i: usize) -> bool {
+        self.valid_bits[i / 8] & (1 << (i % 8)) != 0
+    }
+
+    /// An owned chunk (copies the images).
+    pub fn to_owned(&self) -> TrajectoryChunk {
+        let mut depth = vec![0.0; self.depth_len()];
+        self.depth_into(&mut depth);
+        let valid = (0..self.valid_len()).map(|i| self.valid(i)).collect();
+        TrajectoryChunk {
+            actor_id: self.actor_id,
+            policy_version: self.policy_version,
+            dims: self.dims,
+            steps: self.steps.clone(),
+            rgb: self.rgb.to_vec(),
+            depth,
+            valid,
+        }
+    }
+}
