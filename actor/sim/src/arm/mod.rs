@@ -105,7 +105,18 @@ impl Arm {
 
     /// Whether any link or the cup touches an obstacle at joints `q`.
     pub fn in_collision(&self, q: &Joints) -> bool {
-        self.capsules(q).iter().any(|c| self.obstacles.iter().any(|o| o.touches(c)))
+        self.first_contact(q).is_some()
+    }
+
+    /// The first (capsule, obstacle) pair in contact at joints `q`: capsules 0–4 are the links
+    /// from the upper arm to wrist 3, 5 the cup; obstacle 0 is the table, 1 the basket floor,
+    /// 2–5 its walls.
+    pub fn first_contact(&self, q: &Joints) -> Option<(usize, usize)> {
+        let capsules = self.capsules(q);
+        capsules
+            .iter()
+            .enumerate()
+            .find_map(|(i, c)| self.obstacles.iter().position(|o| o.touches(c)).map(|o| (i, o)))
     }
 
     /// Plans the approach to a grasp `point` with (clipped) `normal`: pre-grasp above, then
