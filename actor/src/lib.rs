@@ -1,2 +1,4 @@
 //! pickfleet-actor: the actor side of the fleet — it runs [`pickfleet_sim`] environments, picks
 //! actions with the local copy of the policy, and streams trajectories to the learner.
+
+pub mod dataset;

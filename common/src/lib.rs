@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod metrics;
+pub mod nets;
 pub mod wire;
 
 pub use config::{Config, ConfigError};

@@ -2,9 +2,11 @@
 //! default. `config/default.toml` spells the defaults out in full (a test keeps the two equal).
 //! Loading, `--set` overrides and the error messages live in [`load`].
 
+mod cods;
 mod load;
 mod sections;
 
+pub use cods::{CodsConfig, CodsDatasetConfig, CodsEvalConfig, CodsNetConfig, CodsTrainConfig};
 pub use load::{ConfigError, load, load_str};
 pub use sections::{CheckpointConfig, MetricsConfig};
 
@@ -23,6 +25,8 @@ pub struct Config {
     pub metrics: MetricsConfig,
     /// `[checkpoint]`: where and how often training state is saved.
     pub checkpoint: CheckpointConfig,
+    /// `[cods]`: the descriptor network, its dataset, training and evaluation.
+    pub cods: CodsConfig,
 }
 
 impl Default for Config {
@@ -32,6 +36,7 @@ impl Default for Config {
             sim: pickfleet_sim::SimConfig::default(),
             metrics: MetricsConfig::default(),
             checkpoint: CheckpointConfig::default(),
+            cods: CodsConfig::default(),
         }
     }
 }
@@ -45,6 +50,7 @@ impl Config {
         self.sim.validate().map_err(|e| prefixed("sim", e))?;
         self.metrics.validate().map_err(|e| prefixed("metrics", e))?;
         self.checkpoint.validate().map_err(|e| prefixed("checkpoint", e))?;
+        self.cods.validate().map_err(|e| prefixed("cods", e))?;
         Ok(())
     }
 

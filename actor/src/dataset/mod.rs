@@ -1,0 +1,4 @@
+//! The CODs multi-view dataset: its on-disk [`format`] and the writer that renders static
+//! scenes of the simulator from random camera poses into it.
+
+pub mod format;
