@@ -68,7 +68,8 @@ pub fn load_str(text: &str, origin: &str, overrides: &[String]) -> Result<Config
 
     let config: Config = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
         let path = e.path().to_string();
-        let message = e.inner().to_string();
+        // toml appends "in `section`" on further lines; the path already says where.
+        let message = e.inner().to_string().lines().next().unwrap_or_default().trim().to_string();
         classify(&path, &message, &origin_of)
     })?;
     config.validate().map_err(|InvalidValue { key, reason }| ConfigError::OutOfRange {

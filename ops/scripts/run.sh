@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# pickfleet's run command. On a fresh machine it sets everything up itself (venv with
+# torch==2.13.0, release build), then runs `pickfleet` with the given arguments — or, with none,
+# the main job on the built-in defaults.
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
+cd "$pickfleet_root"
+cargo build --release --locked -p pickfleet --bins >&2
+if [ "$#" -eq 0 ]; then
+  # The main job: the most complete capability that exists today.
+  set -- config
+fi
+exec "${CARGO_TARGET_DIR:-target}/release/pickfleet" "$@"

@@ -1,0 +1,62 @@
+//! The `pickfleet` binary as a user meets it: it runs without LD_LIBRARY_PATH, links the CUDA
+//! part of libtorch, and refuses bad configuration with one line naming the key.
+
+use pickfleet_tests::{pickfleet_bin, repo_root};
+use std::process::{Command, Output};
+
+fn pickfleet(args: &[&str]) -> Output {
+    Command::new(pickfleet_bin())
+        .args(args)
+        .env_remove("LD_LIBRARY_PATH")
+        .current_dir(repo_root())
+        .output()
+        .expect("run pickfleet")
+}
+
+#[test]
+fn help_runs_without_ld_library_path() {
+    let out = pickfleet(&["--help"]);
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("Usage: pickfleet"));
+}
+
+#[test]
+fn binary_links_libtorch_cuda_and_resolves_every_library() {
+    let out = Command::new("ldd").arg(pickfleet_bin()).env_remove("LD_LIBRARY_PATH").output().expect("run ldd");
+    let listing = String::from_utf8_lossy(&out.stdout);
+    assert!(listing.contains("libtorch_cuda.so"), "libtorch_cuda.so not linked (tch-rs#980):\n{listing}");
+    assert!(listing.contains("libtorch_cpu.so"), "{listing}");
+    assert!(!listing.contains("not found"), "unresolved libraries:\n{listing}");
+}
+
+#[test]
+fn bad_key_from_set_is_one_line_naming_the_key() {
+    let out = pickfleet(&["config", "--set", "sim.num_objetcs=3"]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.trim_end().lines().count(), 1, "one line: {stderr}");
+    assert!(stderr.contains("unknown config key `sim.num_objetcs`"), "{stderr}");
+}
+
+#[test]
+fn bad_value_in_a_file_is_one_line_naming_key_and_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("bad.toml");
+    std::fs::write(&file, "[sim.camera]\nresolution = \"big\"\n").expect("write");
+    let out = pickfleet(&["config", "--config", file.to_str().expect("utf-8 path")]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.trim_end().lines().count(), 1, "one line: {stderr}");
+    assert!(stderr.contains("`sim.camera.resolution`") && stderr.contains("bad.toml"), "{stderr}");
+}
+
+#[test]
+fn config_prints_the_effective_configuration() {
+    let out = pickfleet(&["config", "--config", "config/smoke.toml", "--set", "seed=11", "--json"]);
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout.lines().last().expect("a JSON line");
+    let json: serde_json::Value = serde_json::from_str(last).expect("valid JSON");
+    assert_eq!(json["seed"], 11);
+    assert_eq!(json["sim"]["num_objects"], 3);
+}
