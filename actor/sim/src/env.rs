@@ -9,9 +9,9 @@ use crate::grasp::{self, Grasp};
 use crate::metrics::EpisodeStats;
 use crate::objects::{ObjectModel, ObjectSet};
 use crate::render::camera::{self, CameraPose, Intrinsics};
-use crate::render::raster::{self, Buffers};
+use crate::render::raster::Buffers;
 use crate::render::texture::Texture;
-use crate::render::{self as rendering, StaticMeshes};
+use crate::render::{self as rendering, Background, StaticMeshes};
 use crate::rng::SimRng;
 use crate::scene::Scene;
 use crate::{SimError, Split, suction};
@@ -104,6 +104,7 @@ pub struct Env {
     intrinsics: Intrinsics,
     camera: CameraPose,
     buffers: Buffers,
+    background: Background,
     empty_depth: Vec<f32>,
     obs: Obs,
     stats: EpisodeStats,
@@ -137,6 +138,7 @@ impl Env {
             intrinsics,
             camera: camera::top_camera(&config.camera, None),
             buffers: Buffers::default(),
+            background: Background::default(),
             empty_depth: Vec::new(),
             obs: Obs::default(),
             stats: EpisodeStats::default(),
@@ -286,6 +288,12 @@ impl Env {
         &self.scene
     }
 
+    /// The scene, mutably (benchmarks and tests that move objects themselves; the observation is
+    /// only refreshed by the next `step` or `reset`).
+    pub fn scene_mut(&mut self) -> &mut Scene {
+        &mut self.scene
+    }
+
     /// The top camera of this episode (jittered at reset) and its intrinsics.
     pub fn camera(&self) -> (&CameraPose, &Intrinsics) {
         (&self.camera, &self.intrinsics)
@@ -328,6 +336,8 @@ impl Env {
         let meshes: usize = self.objects.iter().map(|o| o.mesh.heap_bytes() + 2048).sum();
         meshes
             + self.buffers.heap_bytes()
+            + self.background.buffers.heap_bytes()
+            + self.background.rgb.capacity()
             + self.obs.rgb.capacity()
             + self.obs.depth.capacity() * 4
             + self.obs.valid.capacity()
@@ -337,28 +347,29 @@ impl Env {
             + self.statics.basket.heap_bytes()
     }
 
+    /// Renders table and basket for the episode's camera: the cached background of every frame
+    /// and the empty-basket depth of the valid mask.
     fn render_empty(&mut self) {
-        rendering::rasterize_scene(
+        rendering::render_background(
             &self.scene,
             &self.statics,
             &self.camera,
             &self.intrinsics,
-            &mut self.buffers,
-            false,
+            &mut self.background,
         );
-        rendering::depth_image(&self.buffers, &mut self.empty_depth);
+        rendering::depth_image(&self.background.buffers, &mut self.empty_depth);
     }
 
     fn render_obs(&mut self) {
-        let items = rendering::rasterize_scene(
+        rendering::render_over_background(
             &self.scene,
             &self.statics,
             &self.camera,
             &self.intrinsics,
+            &self.background,
             &mut self.buffers,
-            true,
+            &mut self.obs.rgb,
         );
-        raster::shade(&self.buffers, &items, &mut self.obs.rgb);
         rendering::depth_image(&self.buffers, &mut self.obs.depth);
         self.obs.width = self.intrinsics.width;
         self.obs.height = self.intrinsics.height;

@@ -12,6 +12,9 @@ use rapier3d::parry::query::{Ray, RayCast};
 use rapier3d::prelude::*;
 use std::sync::Arc;
 
+/// Objects dropped together before the pile settles.
+const DROP_BATCH: usize = 5;
+
 /// Height of the table top (world z), metres.
 pub const TABLE_Z: f32 = 0.0;
 
@@ -120,24 +123,34 @@ impl Scene {
     /// returns the physics steps taken.
     pub fn drop_objects(&mut self, models: &[Arc<ObjectModel>], rng: &mut SimRng) -> usize {
         let b = self.config.basket.clone();
-        let mut z = b.wall_height_m + self.config.physics.drop_height_m;
-        for model in models {
-            let r = model.radius;
-            let margin_x = (b.inner_x_m / 2.0 - r).max(0.0) * 0.8;
-            let margin_y = (b.inner_y_m / 2.0 - r).max(0.0) * 0.8;
-            z += r;
-            let position =
-                Vec3::new(rng.range(-margin_x, margin_x), rng.range(-margin_y, margin_y), z);
-            z += r + 0.005;
-            let texture = if self.config.texture.randomize {
-                Texture::random(rng)
-            } else {
-                Texture::solid(Vec3::new(0.8, 0.3, 0.2))
-            };
-            let pose = Pose::from_parts(position, random_rotation(rng));
-            self.add_object(model.clone(), pose, texture);
+        let mut steps = 0;
+        // In batches, each above the pile so far and settled before the next: a whole column
+        // of 30 objects would topple over the walls.
+        let batches = models.chunks(DROP_BATCH).count().max(1);
+        let per_batch = (self.config.physics.max_drop_steps / batches).max(1);
+        for batch in models.chunks(DROP_BATCH) {
+            let pile_top = (0..self.objects.len())
+                .map(|i| self.pose(i).translation.z + self.objects[i].model.radius)
+                .fold(b.wall_height_m, f32::max);
+            let mut z = pile_top + self.config.physics.drop_height_m;
+            for model in batch {
+                let r = model.radius;
+                let margin_x = (b.inner_x_m / 2.0 - r).max(0.0) * 0.8;
+                let margin_y = (b.inner_y_m / 2.0 - r).max(0.0) * 0.8;
+                z += r;
+                let position =
+                    Vec3::new(rng.range(-margin_x, margin_x), rng.range(-margin_y, margin_y), z);
+                z += r + 0.005;
+                let texture = if self.config.texture.randomize {
+                    Texture::random(rng)
+                } else {
+                    Texture::solid(Vec3::new(0.8, 0.3, 0.2))
+                };
+                let pose = Pose::from_parts(position, random_rotation(rng));
+                self.add_object(model.clone(), pose, texture);
+            }
+            steps += self.settle(per_batch);
         }
-        let steps = self.settle(self.config.physics.max_drop_steps);
         self.remove_lost();
         steps
     }

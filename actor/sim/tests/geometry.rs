@@ -254,3 +254,52 @@ fn bad_input_is_refused_with_clear_errors() {
     missing.objects.dir = "/nonexistent/pickfleet".into();
     assert!(matches!(Env::new(&missing, Split::Train), Err(SimError::Io(..))));
 }
+
+/// A fixed render workload for instruction counting (`perf stat`): not a timing assertion.
+#[test]
+#[ignore]
+fn render_workload() {
+    let mut env = Env::new(&SimConfig::default(), Split::Train).unwrap();
+    env.reset_with(1, 30);
+    let frames: usize = std::env::var("FRAMES").ok().and_then(|f| f.parse().ok()).unwrap_or(500);
+    for _ in 0..frames {
+        env.rerender();
+    }
+}
+
+#[test]
+fn multi_view_surface_points_correspond() {
+    use pickfleet_sim::capture::StaticScene;
+    let mut config = SimConfig::default();
+    config.camera.resolution = 64;
+    let scene = StaticScene::new(&config, Split::Train, 9, 6).unwrap();
+    let k = Intrinsics::square(96, 60.0);
+    let names = scene.object_instances();
+    assert_eq!(names.len(), 6);
+    for view in 0..3 {
+        let pose = scene.random_view(view);
+        let frame = scene.render(&pose, &k);
+        let mut checked = 0;
+        for (i, &id) in frame.segmentation.iter().enumerate() {
+            if id == 0 {
+                assert_eq!(frame.surface[i], [0.0; 3]);
+                continue;
+            }
+            // The object-local surface point, moved to the world, is where the pixel's depth
+            // puts it: the correspondence CODs needs.
+            let object = scene.object_pose(id as usize - 1).unwrap();
+            let world = object.transform_point(Vec3::from(frame.surface[i]));
+            let (x, y) = (i % k.width, i / k.width);
+            let from_depth = pose.to_world(k.unproject(x, y, frame.depth[i]));
+            assert!((world - from_depth).length() < 1e-3, "view {view} pixel {i}");
+            checked += 1;
+        }
+        assert!(checked > 100, "view {view} shows objects");
+    }
+    let mut retextured = StaticScene::new(&config, Split::Train, 9, 6).unwrap();
+    let before = retextured.render(&retextured.random_view(0), &k);
+    retextured.randomize_textures(77);
+    let after = retextured.render(&retextured.random_view(0), &k);
+    assert_eq!(before.depth, after.depth);
+    assert_ne!(before.rgb, after.rgb);
+}

@@ -62,7 +62,7 @@ fn ellipsoid_points(r: Vec3, centre: Vec3, lat: usize, lon: usize) -> Piece {
 }
 
 fn sphere_points(out: &mut Piece, centre: Vec3, r: f32) {
-    out.extend(ellipsoid_points(Vec3::splat(r), centre, 5, 8));
+    out.extend(ellipsoid_points(Vec3::splat(r), centre, 4, 8));
 }
 
 fn box_family(rng: &mut SimRng) -> Vec<Piece> {
@@ -81,7 +81,7 @@ fn cylinder(rng: &mut SimRng) -> Vec<Piece> {
 
 fn ellipsoid(rng: &mut SimRng) -> Vec<Piece> {
     let r = Vec3::new(rng.range(0.02, 0.06), rng.range(0.018, 0.045), rng.range(0.015, 0.04));
-    vec![ellipsoid_points(r, Vec3::ZERO, 8, 14)]
+    vec![ellipsoid_points(r, Vec3::ZERO, 7, 12)]
 }
 
 fn capsule(rng: &mut SimRng) -> Vec<Piece> {

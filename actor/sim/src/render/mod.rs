@@ -75,6 +75,58 @@ pub fn rasterize_scene<'a>(
     items
 }
 
+/// The table and basket seen by one camera, rasterized and shaded once (they never move), so
+/// each frame only draws the objects over a copy.
+#[derive(Debug, Clone, Default)]
+pub struct Background {
+    /// Per-pixel buffers of the static items alone.
+    pub buffers: Buffers,
+    /// Their colours.
+    pub rgb: Vec<u8>,
+}
+
+/// Renders the background of `scene` for a camera.
+pub fn render_background(
+    scene: &Scene,
+    statics: &StaticMeshes,
+    camera: &CameraPose,
+    k: &Intrinsics,
+    background: &mut Background,
+) {
+    let items = rasterize_scene(scene, statics, camera, k, &mut background.buffers, false);
+    raster::shade(&background.buffers, &items, &mut background.rgb);
+}
+
+/// Renders the objects over a cached background into `buffers` and `rgb` (same camera).
+pub fn render_over_background(
+    scene: &Scene,
+    statics: &StaticMeshes,
+    camera: &CameraPose,
+    k: &Intrinsics,
+    background: &Background,
+    buffers: &mut Buffers,
+    rgb: &mut Vec<u8>,
+) {
+    let mut items = Vec::with_capacity(STATIC_ITEMS + scene.objects.len());
+    items.push(DrawItem {
+        mesh: &statics.table,
+        pose: Pose::IDENTITY,
+        texture: &scene.table_texture,
+    });
+    items.push(DrawItem {
+        mesh: &statics.basket,
+        pose: Pose::IDENTITY,
+        texture: &scene.basket_texture,
+    });
+    for (i, o) in scene.objects.iter().enumerate() {
+        items.push(DrawItem { mesh: &o.model.mesh, pose: scene.pose(i), texture: &o.texture });
+    }
+    buffers.copy_depth_and_item_from(&background.buffers);
+    raster::rasterize_from(buffers, &items, STATIC_ITEMS, camera, k);
+    rgb.clone_from(&background.rgb);
+    raster::shade_from(buffers, &items, STATIC_ITEMS, rgb);
+}
+
 /// Depth in metres with 0.0 where nothing was hit.
 pub fn depth_image(buffers: &Buffers, out: &mut Vec<f32>) {
     out.clear();

@@ -42,6 +42,26 @@ pub struct Buffers {
 }
 
 impl Buffers {
+    /// Makes these buffers a copy of `other`, reusing the allocations.
+    pub fn copy_from(&mut self, other: &Buffers) {
+        self.copy_depth_and_item_from(other);
+        self.triangle.clone_from(&other.triangle);
+        self.local.clone_from(&other.local);
+    }
+
+    /// Copies only depth and item from `other` (sizing the other buffers): enough to draw over a
+    /// background, as long as triangle and surface point are read from `other` for the pixels
+    /// whose item is one of `other`'s.
+    pub fn copy_depth_and_item_from(&mut self, other: &Buffers) {
+        self.width = other.width;
+        self.height = other.height;
+        self.depth.clone_from(&other.depth);
+        self.item.clone_from(&other.item);
+        let n = other.depth.len();
+        self.triangle.resize(n, 0);
+        self.local.resize(n, Vec3::ZERO);
+    }
+
     /// Clears (and sizes) the buffers for an image.
     pub fn clear(&mut self, width: usize, height: usize) {
         let n = width * height;
@@ -74,10 +94,28 @@ pub fn rasterize(
     camera: &CameraPose,
     k: &Intrinsics,
 ) {
+    rasterize_from(buffers, items, 0, camera, k);
+}
+
+/// Rasterizes `items[first..]` (keeping their indices in `items`) over what `buffers` holds.
+pub fn rasterize_from(
+    buffers: &mut Buffers,
+    items: &[DrawItem<'_>],
+    first: usize,
+    camera: &CameraPose,
+    k: &Intrinsics,
+) {
     let world_to_camera = camera.matrix().transpose();
     let centre = camera.centre();
     let mut scratch = std::mem::take(&mut buffers.scratch);
-    for (index, item) in items.iter().enumerate() {
+    // Front to back (by the distance of each item's origin), so the depth test rejects most
+    // hidden fragments before they are written.
+    let mut order: Vec<(f32, usize)> = (first..items.len())
+        .map(|i| ((world_to_camera * (items[i].pose.translation - centre)).z, i))
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for index in order.into_iter().map(|(_, i)| i) {
+        let item = &items[index];
         let rotation = world_to_camera * Mat3::from_quat(item.pose.rotation);
         let translation = world_to_camera * (item.pose.translation - centre);
         scratch.clear();
@@ -128,6 +166,20 @@ fn clip_and_fill(
     }
 }
 
+/// `x.floor()` for |x| < 2³¹ (no library call on the baseline x86-64 target).
+#[inline]
+fn floor_index(x: f32) -> isize {
+    let t = x as isize;
+    t - isize::from(x < t as f32)
+}
+
+/// `x.ceil()` for |x| < 2³¹.
+#[inline]
+fn ceil_index(x: f32) -> isize {
+    let t = x as isize;
+    t + isize::from(x > t as f32)
+}
+
 #[inline]
 fn edge(a: (f32, f32), b: (f32, f32), p: (f32, f32)) -> f32 {
     (b.0 - a.0) * (p.1 - a.1) - (b.1 - a.1) * (p.0 - a.0)
@@ -154,10 +206,12 @@ fn fill(
     if max_x < 0.0 || max_y < 0.0 || min_x > w || min_y > h {
         return;
     }
-    let x0 = (min_x - 0.5).ceil().max(0.0) as usize;
-    let y0 = (min_y - 0.5).ceil().max(0.0) as usize;
-    let x1 = ((max_x - 0.5).floor().min(w - 1.0)) as isize;
-    let y1 = ((max_y - 0.5).floor().min(h - 1.0)) as isize;
+    // Pixel centres inside the box (bounds already clipped to the image, so the integer casts
+    // below stay in range; `as` truncates toward zero, hence the +1 shift before it).
+    let x0 = ceil_index(min_x - 0.5).max(0) as usize;
+    let y0 = ceil_index(min_y - 0.5).max(0) as usize;
+    let x1 = floor_index((max_x - 0.5).min(w - 1.0));
+    let y1 = floor_index((max_y - 0.5).min(h - 1.0));
     if x1 < x0 as isize || y1 < y0 as isize {
         return;
     }
@@ -170,19 +224,20 @@ fn fill(
     let dx = [s[1].1 - s[2].1, s[2].1 - s[0].1, s[0].1 - s[1].1];
     let dy = [s[2].0 - s[1].0, s[0].0 - s[2].0, s[1].0 - s[0].0];
     let width = buffers.width;
+    let db = dx.map(|d| d * inv_area);
     for (row, y) in (y0..=y1 as usize).enumerate() {
         let mut b = [0.0f32; 3];
         for i in 0..3 {
             b[i] = (e[i] + dy[i] * row as f32) * inv_area;
         }
-        let db = dx.map(|d| d * inv_area);
         let base = y * width;
         for x in x0..=x1 as usize {
             if b[0] >= 0.0 && b[1] >= 0.0 && b[2] >= 0.0 {
                 let iz = b[0] * inv_z[0] + b[1] * inv_z[1] + b[2] * inv_z[2];
-                let z = 1.0 / iz;
                 let idx = base + x;
-                if z < buffers.depth[idx] {
+                // 1 / iz < depth, without the division (depth starts at infinity).
+                if iz * buffers.depth[idx] > 1.0 {
+                    let z = 1.0 / iz;
                     buffers.depth[idx] = z;
                     buffers.item[idx] = item;
                     buffers.triangle[idx] = tri;
@@ -205,18 +260,30 @@ const LIGHT: Vec3 = Vec3::new(0.32, 0.24, 0.92);
 pub fn shade(buffers: &Buffers, items: &[DrawItem<'_>], rgb: &mut Vec<u8>) {
     rgb.clear();
     rgb.resize(buffers.depth.len() * 3, 0);
+    shade_from(buffers, items, 0, rgb);
+}
+
+/// Colours only the pixels won by `items[first..]`, leaving the others of `rgb` as they are.
+pub fn shade_from(buffers: &Buffers, items: &[DrawItem<'_>], first: usize, rgb: &mut [u8]) {
     let light = LIGHT.normalize();
+    let mut last = (NONE, u32::MAX, 0.0f32);
     for (idx, &item) in buffers.item.iter().enumerate() {
-        if item == NONE {
+        if item == NONE || (item as usize) < first {
             continue;
         }
         let it = &items[item as usize];
-        let normal = it.pose.rotation * it.mesh.normals[buffers.triangle[idx] as usize];
-        let lit = 0.35 + 0.65 * normal.dot(light).max(0.0);
+        let tri = buffers.triangle[idx];
+        // Neighbouring pixels mostly share a triangle: reuse its lighting.
+        if (last.0, last.1) != (item, tri) {
+            let normal = it.pose.rotation * it.mesh.normals[tri as usize];
+            last = (item, tri, 0.35 + 0.65 * normal.dot(light).max(0.0));
+        }
+        let lit = last.2;
         let colour = it.texture.colour(buffers.local[idx]) * lit;
         let out = &mut rgb[idx * 3..idx * 3 + 3];
-        out[0] = (colour.x * 255.0).clamp(0.0, 255.0) as u8;
-        out[1] = (colour.y * 255.0).clamp(0.0, 255.0) as u8;
-        out[2] = (colour.z * 255.0).clamp(0.0, 255.0) as u8;
+        // `as u8` saturates to 0..=255.
+        out[0] = (colour.x * 255.0) as u8;
+        out[1] = (colour.y * 255.0) as u8;
+        out[2] = (colour.z * 255.0) as u8;
     }
 }

@@ -4,7 +4,7 @@
 
 use crate::rng::SimRng;
 use rapier3d::math::Vec3;
-use std::f32::consts::{PI, TAU};
+use std::f32::consts::{FRAC_PI_2, PI, TAU};
 
 /// The pattern of a texture.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -94,23 +94,52 @@ impl Texture {
         let (u, v) = match self.projection {
             Projection::Planar { u, v } => (p.dot(u) * self.frequency, p.dot(v) * self.frequency),
             Projection::Cylindrical => {
-                let turns = (p.y.atan2(p.x) / TAU + 0.5) * 8.0;
+                let turns = (fast_atan2(p.y, p.x) / TAU + 0.5) * 8.0;
                 (turns, p.z * self.frequency)
             }
             Projection::Spherical => {
                 let r = p.length().max(1e-6);
-                let turns = (p.y.atan2(p.x) / TAU + 0.5) * 8.0;
-                (turns, (p.z / r).clamp(-1.0, 1.0).acos() / PI * 6.0)
+                let turns = (fast_atan2(p.y, p.x) / TAU + 0.5) * 8.0;
+                let polar = FRAC_PI_2 - fast_atan2(p.z, (r * r - p.z * p.z).max(0.0).sqrt());
+                (turns, polar / PI * 6.0)
             }
         };
         let t = match self.pattern {
             Pattern::Solid => 0.0,
-            Pattern::Stripes => (u.rem_euclid(1.0) < 0.5) as u8 as f32,
-            Pattern::Checkers => ((u.floor() + v.floor()) as i64 & 1) as f32,
+            Pattern::Stripes => (u - fast_floor(u) as f32 >= 0.5) as u8 as f32,
+            Pattern::Checkers => ((fast_floor(u) + fast_floor(v)) & 1) as f32,
             Pattern::Noise => value_noise(u, v, self.seed),
         };
         self.colour_a + (self.colour_b - self.colour_a) * t
     }
+}
+
+/// `x.floor()` as an integer for |x| < 2³¹ (inlined; the baseline x86-64 target has no
+/// rounding instruction, so `f32::floor` is a library call).
+#[inline]
+fn fast_floor(x: f32) -> i32 {
+    let t = x as i32;
+    t - i32::from(x < t as f32)
+}
+
+/// atan2 to within about 0.01 rad (plenty for texture coordinates), without libm.
+#[inline]
+pub fn fast_atan2(y: f32, x: f32) -> f32 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let (lo, hi) = (ax.min(ay), ax.max(ay));
+    if hi == 0.0 {
+        return 0.0;
+    }
+    let a = lo / hi;
+    let s = a * a;
+    let mut r = ((-0.046_496_474 * s + 0.159_314_22) * s - 0.327_622_77) * s * a + a;
+    if ay > ax {
+        r = FRAC_PI_2 - r;
+    }
+    if x < 0.0 {
+        r = PI - r;
+    }
+    if y < 0.0 { -r } else { r }
 }
 
 fn lattice(x: i32, y: i32, seed: u32) -> f32 {
@@ -122,10 +151,10 @@ fn lattice(x: i32, y: i32, seed: u32) -> f32 {
 
 /// Smooth 2D value noise in [0, 1].
 fn value_noise(u: f32, v: f32, seed: u32) -> f32 {
-    let (x0, y0) = (u.floor(), v.floor());
+    let (ix, iy) = (fast_floor(u), fast_floor(v));
+    let (x0, y0) = (ix as f32, iy as f32);
     let (fx, fy) = (u - x0, v - y0);
     let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
-    let (ix, iy) = (x0 as i32, y0 as i32);
     let a = lattice(ix, iy, seed);
     let b = lattice(ix + 1, iy, seed);
     let c = lattice(ix, iy + 1, seed);
@@ -138,6 +167,15 @@ fn value_noise(u: f32, v: f32, seed: u32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_atan2_is_close() {
+        for i in 0..1000 {
+            let a = i as f32 * 0.0125 - 6.0;
+            let (y, x) = (a.sin() * 0.3, a.cos() * 0.3);
+            assert!((fast_atan2(y, x) - y.atan2(x)).abs() < 0.01, "{a}");
+        }
+    }
 
     #[test]
     fn patterns_vary_over_the_surface_and_stay_in_range() {
