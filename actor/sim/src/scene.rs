@@ -12,6 +12,9 @@ use rapier3d::parry::query::{Ray, RayCast};
 use rapier3d::prelude::*;
 use std::sync::Arc;
 
+/// Seconds a body must be slow before rapier puts it to sleep.
+const SLEEP_AFTER_S: f32 = 0.3;
+
 /// Objects dropped together before the pile settles.
 const DROP_BATCH: usize = 5;
 
@@ -111,6 +114,9 @@ impl Scene {
         let body = self.world.insert_body(
             RigidBodyBuilder::dynamic().pose(pose).linear_damping(0.1).angular_damping(0.2),
         );
+        // Resting bodies fall asleep after 0.3 s (rapier's default is 2 s), so a re-settle only
+        // simulates the objects that a pick disturbed.
+        self.world.bodies[body].activation_mut().time_until_sleep = SLEEP_AFTER_S;
         let collider = ColliderBuilder::new(model.shape.clone())
             .density(self.config.physics.density)
             .friction(self.config.physics.friction);

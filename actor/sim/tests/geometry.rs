@@ -255,18 +255,6 @@ fn bad_input_is_refused_with_clear_errors() {
     assert!(matches!(Env::new(&missing, Split::Train), Err(SimError::Io(..))));
 }
 
-/// A fixed render workload for instruction counting (`perf stat`): not a timing assertion.
-#[test]
-#[ignore]
-fn render_workload() {
-    let mut env = Env::new(&SimConfig::default(), Split::Train).unwrap();
-    env.reset_with(1, 30);
-    let frames: usize = std::env::var("FRAMES").ok().and_then(|f| f.parse().ok()).unwrap_or(500);
-    for _ in 0..frames {
-        env.rerender();
-    }
-}
-
 #[test]
 fn multi_view_surface_points_correspond() {
     use pickfleet_sim::capture::StaticScene;

@@ -132,6 +132,7 @@ fn bench(args: BenchArgs) -> Result<()> {
     let (mut step_ms, mut render_ms, mut settle_ms, mut grasp_ms, mut arm_ms) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut picks = 0usize;
+    let (mut settle_steps, mut settle_capped) = (Vec::new(), 0usize);
     let mut total_step_s = 0.0;
     let mut peak_env_bytes = env.approx_heap_bytes();
     while step_ms.len() < args.steps {
@@ -155,6 +156,9 @@ fn bench(args: BenchArgs) -> Result<()> {
         if step.info.picked {
             picks += 1;
             settle_ms.push(timings.settle.as_secs_f64() * 1e3);
+            settle_steps.push(step.info.settle_steps as f64);
+            settle_capped +=
+                usize::from(step.info.settle_steps >= config.sim.physics.max_settle_steps);
         }
         peak_env_bytes = peak_env_bytes.max(env.approx_heap_bytes());
     }
@@ -169,6 +173,8 @@ fn bench(args: BenchArgs) -> Result<()> {
         "render_ms_median": median_ms(&mut render_ms),
         "render_only_ms_median": median_ms(&mut render_only),
         "settle_ms_median": median_ms(&mut settle_ms),
+        "settle_steps_median": median_ms(&mut settle_steps),
+        "settles_at_step_cap": settle_capped,
         "grasp_ms_median": median_ms(&mut grasp_ms),
         "arm_ms_median": median_ms(&mut arm_ms),
         "reset_ms_median": median_ms(&mut reset_ms),

@@ -34,16 +34,18 @@ impl StaticBox {
     /// Whether the capsule touches the box. The distance along a segment to a convex set is a
     /// convex function, so a ternary search finds its minimum.
     pub fn touches(&self, capsule: &Capsule) -> bool {
-        // Quick reject: the segment is farther from the box centre than its bounding sphere.
-        let centre = self.pose.translation;
-        let ab = capsule.b - capsule.a;
-        let t = ((centre - capsule.a).dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
-        if (capsule.a + ab * t - centre).length() > self.half.length() + capsule.radius {
+        // Quick reject: the segment's bounds in the box frame miss the box grown by the radius.
+        let (a, b) = (
+            self.pose.inverse_transform_point(capsule.a),
+            self.pose.inverse_transform_point(capsule.b),
+        );
+        let reach = self.half + Vec3::splat(capsule.radius);
+        if (a.min(b).cmpgt(reach)).any() || (a.max(b).cmplt(-reach)).any() {
             return false;
         }
         let f = |t: f32| self.distance_to_point(capsule.a + (capsule.b - capsule.a) * t);
         let (mut lo, mut hi) = (0.0f32, 1.0f32);
-        for _ in 0..40 {
+        for _ in 0..28 {
             let m1 = lo + (hi - lo) / 3.0;
             let m2 = hi - (hi - lo) / 3.0;
             if f(m1) <= f(m2) {
