@@ -11,8 +11,8 @@ use collision::{Capsule, StaticBox};
 use kinematics::{Joints, Transform};
 use rapier3d::math::Vec3;
 
-/// Link capsule radii (shoulder–elbow, elbow–wrist 1, wrist links), metres.
-const LINK_RADII: [f32; 5] = [0.06, 0.05, 0.045, 0.045, 0.045];
+/// Link capsule radii (upper arm, forearm, the three wrist links), metres (UR5 tube sizes).
+const LINK_RADII: [f32; 5] = [0.06, 0.045, 0.04, 0.04, 0.04];
 /// Length of the compliant cup bellows that is not checked for contact, metres.
 const BELLOWS_M: f32 = 0.02;
 
@@ -89,11 +89,16 @@ impl Arm {
             |t: &Transform| Vec3::new(t[0][3] as f32, t[1][3] as f32, t[2][3] as f32) + base;
         let mut out = Vec::with_capacity(6);
         for (i, radius) in LINK_RADII.iter().enumerate() {
-            out.push(Capsule {
-                a: origin(&frames[i + 1]),
-                b: origin(&frames[i + 2]),
-                radius: *radius,
-            });
+            let (a, mut b) = (origin(&frames[i + 1]), origin(&frames[i + 2]));
+            if i == LINK_RADII.len() - 1 {
+                // Wrist 3 ends flat at the flange: pull the segment end back by the radius so
+                // the capsule's cap does not reach past the flange face.
+                let length = (b - a).length();
+                if length > *radius {
+                    b = a + (b - a) * ((length - radius) / length);
+                }
+            }
+            out.push(Capsule { a, b, radius: *radius });
         }
         let flange = &frames[6];
         let axis = Vec3::new(flange[0][2] as f32, flange[1][2] as f32, flange[2][2] as f32);
