@@ -225,16 +225,43 @@ fn fill(
     let dy = [s[2].0 - s[1].0, s[0].0 - s[2].0, s[1].0 - s[0].0];
     let width = buffers.width;
     let db = dx.map(|d| d * inv_area);
+    // On wide boxes, walk only the covered span of each row: each barycentric is linear along
+    // the row, so b_i >= 0 is a half-line whose end is -b_i / db_i.
+    let span_rows = x1 as usize - x0 >= 8;
+    let inv_db = db.map(|d| if d != 0.0 { 1.0 / d } else { 0.0 });
+    let last = (x1 as usize - x0) as f32;
     for (row, y) in (y0..=y1 as usize).enumerate() {
         let mut b = [0.0f32; 3];
         for i in 0..3 {
             b[i] = (e[i] + dy[i] * row as f32) * inv_area;
         }
-        let base = y * width;
-        for x in x0..=x1 as usize {
-            if b[0] >= 0.0 && b[1] >= 0.0 && b[2] >= 0.0 {
+        let (mut start, mut end) = (0usize, x1 as usize - x0);
+        if span_rows {
+            let (mut lo, mut hi) = (0.0f32, last);
+            for i in 0..3 {
+                if db[i] > 0.0 {
+                    lo = lo.max(-b[i] * inv_db[i]);
+                } else if db[i] < 0.0 {
+                    hi = hi.min(-b[i] * inv_db[i]);
+                } else if b[i] < 0.0 {
+                    hi = -1.0;
+                }
+            }
+            if hi < lo {
+                continue;
+            }
+            // One pixel of slack each side; the exact test below decides.
+            start = (lo as usize).saturating_sub(1);
+            end = ((hi as usize) + 1).min(end);
+            for i in 0..3 {
+                b[i] += db[i] * start as f32;
+            }
+        }
+        let base = y * width + x0;
+        for idx in base + start..=base + end {
+            // Inside when no barycentric has its sign bit set (one branch instead of three).
+            if (b[0].to_bits() | b[1].to_bits() | b[2].to_bits()) >> 31 == 0 {
                 let iz = b[0] * inv_z[0] + b[1] * inv_z[1] + b[2] * inv_z[2];
-                let idx = base + x;
                 // 1 / iz < depth, without the division (depth starts at infinity).
                 if iz * buffers.depth[idx] > 1.0 {
                     let z = 1.0 / iz;
