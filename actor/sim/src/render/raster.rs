@@ -39,6 +39,7 @@ pub struct Buffers {
     /// Item-local surface point.
     pub local: Vec<Vec3>,
     scratch: Vec<Vec3>,
+    projected: Vec<(f32, f32, f32)>,
 }
 
 impl Buffers {
@@ -108,6 +109,7 @@ pub fn rasterize_from(
     let world_to_camera = camera.matrix().transpose();
     let centre = camera.centre();
     let mut scratch = std::mem::take(&mut buffers.scratch);
+    let mut projected = std::mem::take(&mut buffers.projected);
     // Front to back (by the distance of each item's origin), so the depth test rejects most
     // hidden fragments before they are written.
     let mut order: Vec<(f32, usize)> = (first..items.len())
@@ -123,6 +125,11 @@ pub fn rasterize_from(
         if scratch.iter().all(|p| p.z < NEAR_M) {
             continue;
         }
+        // Each vertex is shared by several triangles: project it once.
+        projected.clear();
+        projected.extend(
+            scratch.iter().map(|p| if p.z >= NEAR_M { project(k, *p) } else { (0.0, 0.0, 0.0) }),
+        );
         for (t, tri) in item.mesh.triangles.iter().enumerate() {
             let corners = tri.map(|i| scratch[i as usize]);
             let normal = rotation * item.mesh.normals[t];
@@ -132,13 +139,14 @@ pub fn rasterize_from(
             let locals = tri.map(|i| item.mesh.positions[i as usize]);
             let triangle = (t as u32, index as u16);
             if corners.iter().all(|c| c.z >= NEAR_M) {
-                fill(buffers, k, corners, locals, triangle);
+                fill_projected(buffers, tri.map(|i| projected[i as usize]), locals, triangle);
             } else {
                 clip_and_fill(buffers, k, corners, locals, triangle);
             }
         }
     }
     buffers.scratch = scratch;
+    buffers.projected = projected;
 }
 
 /// Clips a triangle against the near plane and fills the pieces.
@@ -186,14 +194,26 @@ fn edge(a: (f32, f32), b: (f32, f32), p: (f32, f32)) -> f32 {
 }
 
 /// Fills one triangle (all corners in front of the near plane).
-fn fill(
+fn fill(buffers: &mut Buffers, k: &Intrinsics, c: [Vec3; 3], l: [Vec3; 3], id: (u32, u16)) {
+    let projected = c.map(|p| project(k, p));
+    fill_projected(buffers, projected, l, id);
+}
+
+/// Screen position and inverse depth of a camera-frame point in front of the near plane.
+#[inline]
+fn project(k: &Intrinsics, p: Vec3) -> (f32, f32, f32) {
+    let inv_z = 1.0 / p.z;
+    (k.fx * p.x * inv_z + k.cx, k.fy * p.y * inv_z + k.cy, inv_z)
+}
+
+/// Fills one triangle from its projected corners (screen x, screen y, 1 / z).
+fn fill_projected(
     buffers: &mut Buffers,
-    k: &Intrinsics,
-    c: [Vec3; 3],
+    projected: [(f32, f32, f32); 3],
     l: [Vec3; 3],
     (tri, item): (u32, u16),
 ) {
-    let s = c.map(|p| (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy));
+    let s = projected.map(|p| (p.0, p.1));
     let area = edge(s[0], s[1], s[2]);
     if area.abs() < 1e-12 {
         return;
@@ -216,7 +236,7 @@ fn fill(
         return;
     }
     let inv_area = 1.0 / area;
-    let inv_z = c.map(|p| 1.0 / p.z);
+    let inv_z = projected.map(|p| p.2);
     let l_over_z = [l[0] * inv_z[0], l[1] * inv_z[1], l[2] * inv_z[2]];
     // Edge functions are affine in the pixel position: step them incrementally.
     let p0 = (x0 as f32 + 0.5, y0 as f32 + 0.5);
