@@ -5,6 +5,7 @@
 pub mod config;
 pub mod metrics;
 pub mod nets;
+pub mod transport;
 pub mod wire;
 
 pub use config::{Config, ConfigError};

@@ -5,10 +5,12 @@
 mod cods;
 mod load;
 mod sections;
+mod transport;
 
 pub use cods::{CodsConfig, CodsDatasetConfig, CodsEvalConfig, CodsNetConfig, CodsTrainConfig};
 pub use load::{ConfigError, load, load_str};
 pub use sections::{CheckpointConfig, MetricsConfig};
+pub use transport::{ShmConfig, TransportBackend, TransportConfig, ZenohConfig, ZenohMode};
 
 pub use pickfleet_sim::config::InvalidValue;
 use serde::{Deserialize, Serialize};
@@ -27,6 +29,8 @@ pub struct Config {
     pub checkpoint: CheckpointConfig,
     /// `[cods]`: the descriptor network, its dataset, training and evaluation.
     pub cods: CodsConfig,
+    /// `[transport]`: how trajectories and weights travel between learner and actors.
+    pub transport: TransportConfig,
 }
 
 impl Default for Config {
@@ -37,6 +41,7 @@ impl Default for Config {
             metrics: MetricsConfig::default(),
             checkpoint: CheckpointConfig::default(),
             cods: CodsConfig::default(),
+            transport: TransportConfig::default(),
         }
     }
 }
@@ -51,6 +56,7 @@ impl Config {
         self.metrics.validate().map_err(|e| prefixed("metrics", e))?;
         self.checkpoint.validate().map_err(|e| prefixed("checkpoint", e))?;
         self.cods.validate().map_err(|e| prefixed("cods", e))?;
+        self.transport.validate().map_err(|e| prefixed("transport", e))?;
         Ok(())
     }
 

@@ -10,6 +10,7 @@ mod codec;
 mod control;
 mod error;
 mod header;
+pub mod synthetic;
 mod trajectory;
 mod weights;
 

@@ -1,0 +1,86 @@
+//! The transport's Prometheus metrics: bytes and messages each way, and refused frames by
+//! reason. Every endpoint of a process shares one [`TransportMetrics`] (cheap to clone).
+
+use crate::wire::{Kind, WireError};
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::registry::Registry;
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct FlowLabels {
+    direction: &'static str,
+    kind: &'static str,
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct ReasonLabels {
+    reason: &'static str,
+}
+
+/// Counters `pickfleet_transport_{bytes,messages,decode_errors}_total`.
+#[derive(Debug, Clone, Default)]
+pub struct TransportMetrics {
+    bytes: Family<FlowLabels, Counter>,
+    messages: Family<FlowLabels, Counter>,
+    decode_errors: Family<ReasonLabels, Counter>,
+}
+
+impl TransportMetrics {
+    /// Registers the counters in `registry`.
+    pub fn register(registry: &mut Registry) -> Self {
+        let metrics = Self::default();
+        registry.register(
+            "pickfleet_transport_bytes",
+            "Frame bytes sent or received, by direction and message kind",
+            metrics.bytes.clone(),
+        );
+        registry.register(
+            "pickfleet_transport_messages",
+            "Frames sent or received, by direction and message kind",
+            metrics.messages.clone(),
+        );
+        registry.register(
+            "pickfleet_transport_decode_errors",
+            "Received frames refused by the decoder, by reason",
+            metrics.decode_errors.clone(),
+        );
+        metrics
+    }
+
+    /// Counters not registered anywhere (tests, tools).
+    pub fn unregistered() -> Self {
+        Self::default()
+    }
+
+    pub(crate) fn sent(&self, kind: Kind, bytes: usize) {
+        self.flow("sent", kind, bytes);
+    }
+
+    pub(crate) fn received(&self, kind: Kind, bytes: usize) {
+        self.flow("received", kind, bytes);
+    }
+
+    fn flow(&self, direction: &'static str, kind: Kind, bytes: usize) {
+        let labels = FlowLabels { direction, kind: kind.name() };
+        self.bytes.get_or_create(&labels).inc_by(bytes as u64);
+        self.messages.get_or_create(&labels).inc();
+    }
+
+    pub(crate) fn refused(&self, error: &WireError) {
+        self.decode_errors.get_or_create(&ReasonLabels { reason: error.reason() }).inc();
+    }
+
+    /// Frames refused so far, all reasons.
+    pub fn decode_errors_total(&self) -> u64 {
+        ["truncated", "magic", "version", "kind", "length", "checksum", "malformed", "unencodable"]
+            .iter()
+            .map(|reason| self.decode_errors.get_or_create(&ReasonLabels { reason }).get())
+            .sum()
+    }
+
+    /// Frames of `kind` received so far.
+    pub fn received_messages(&self, kind: Kind) -> u64 {
+        self.messages.get_or_create(&FlowLabels { direction: "received", kind: kind.name() }).get()
+    }
+}

@@ -1,0 +1,116 @@
+//! `transport-peer`: the second process of the transport tests.
+//!
+//! - `transport-peer actor ID CHUNKS [--set k=v]…` — an actor that sends CHUNKS synthetic chunks,
+//!   prints `sent CHUNKS`, then idles until it is killed (the killed-publisher test).
+//! - `transport-peer netns-actor ID CHUNKS [--set k=v]…` — waits for weights, checks them, sends
+//!   CHUNKS chunks and exits 0.
+//! - `transport-peer netns-learner CHUNKS WEIGHTS_BYTES [--set k=v]…` — publishes weights,
+//!   receives CHUNKS chunks from actor 1 and checks each, waits for the actor to leave, exits 0.
+
+use anyhow::{Context, Result, bail, ensure};
+use pickfleet_common::transport::{PeerEvent, TransportFactory, TransportMetrics};
+use pickfleet_common::wire::synthetic;
+use std::io::Write;
+use std::time::{Duration, Instant};
+
+/// Image side of the chunks the peers exchange (small: the tests check behaviour, not speed).
+const SIDE: u32 = 16;
+const STEPS: usize = 4;
+const DEADLINE: Duration = Duration::from_secs(60);
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let (positional, overrides) = split_overrides(&args)?;
+    let config = pickfleet_common::config::load_str("", "transport-peer", &overrides)?;
+    let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
+    match positional.as_slice() {
+        [mode, id, chunks] if mode == "actor" => {
+            let mut actor = factory.actor(id.parse()?)?;
+            let chunks: u64 = chunks.parse()?;
+            for seq in 0..chunks {
+                actor.send_trajectory(&synthetic::trajectory(
+                    actor.actor_id(),
+                    seq,
+                    SIDE,
+                    STEPS,
+                ))?;
+            }
+            println!("sent {chunks}");
+            std::io::stdout().flush()?;
+            loop {
+                std::thread::sleep(Duration::from_secs(3600));
+            }
+        }
+        [mode, id, chunks] if mode == "netns-actor" => {
+            let mut actor = factory.actor(id.parse()?)?;
+            let weights = actor
+                .recv_weights(None, DEADLINE)?
+                .context("no weights from the learner within 60 s")?;
+            let expected = synthetic::weights(weights.version(), weights.data().len());
+            ensure!(
+                weights == expected,
+                "weights v{} differ from what was sent",
+                weights.version()
+            );
+            for seq in 0..chunks.parse()? {
+                actor.send_trajectory(&synthetic::trajectory(
+                    actor.actor_id(),
+                    seq,
+                    SIDE,
+                    STEPS,
+                ))?;
+            }
+            // Let the last chunk leave before the session closes.
+            std::thread::sleep(Duration::from_millis(500));
+            println!("actor: weights v{} checked, {chunks} chunks sent", weights.version());
+            Ok(())
+        }
+        [mode, chunks, weights_bytes] if mode == "netns-learner" => {
+            let chunks: u64 = chunks.parse()?;
+            let mut learner = factory.learner()?;
+            learner.publish_weights(&synthetic::weights(3, weights_bytes.parse()?))?;
+            let deadline = Instant::now() + DEADLINE;
+            let (mut joined, mut left, mut received) = (false, false, 0u64);
+            while !(left && received == chunks) {
+                ensure!(
+                    Instant::now() < deadline,
+                    "learner: timed out (joined {joined}, {received} chunks, left {left})"
+                );
+                if let Some(chunk) = learner.recv_trajectory(Duration::from_millis(100))? {
+                    ensure!(
+                        chunk == synthetic::trajectory(1, received, SIDE, STEPS),
+                        "chunk {received} differs or is out of order"
+                    );
+                    received += 1;
+                }
+                for event in learner.poll_peers()? {
+                    match event {
+                        PeerEvent::Joined(1) => joined = true,
+                        PeerEvent::Left(1) => left = true,
+                        other => bail!("unexpected peer event {other:?}"),
+                    }
+                }
+            }
+            ensure!(joined, "the actor never showed up as joined");
+            println!("learner: {received} chunks checked, actor joined and left");
+            Ok(())
+        }
+        _ => bail!(
+            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES, then --set k=v…"
+        ),
+    }
+}
+
+fn split_overrides(args: &[String]) -> Result<(Vec<String>, Vec<String>)> {
+    let mut positional = Vec::new();
+    let mut overrides = Vec::new();
+    let mut it = args.iter();
+    while let Some(arg) = it.next() {
+        if arg == "--set" {
+            overrides.push(it.next().context("--set needs key=value")?.clone());
+        } else {
+            positional.push(arg.clone());
+        }
+    }
+    Ok((positional, overrides))
+}
