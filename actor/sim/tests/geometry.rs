@@ -291,3 +291,46 @@ fn multi_view_surface_points_correspond() {
     assert_eq!(before.depth, after.depth);
     assert_ne!(before.rgb, after.rgb);
 }
+
+#[test]
+fn imported_obj_and_urdf_objects_drive_an_episode() {
+    let dir = std::env::temp_dir().join(format!("pickfleet-sim-env-import-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("meshes")).unwrap();
+    // A 6 x 4 x 3 cm box as OBJ (in millimetres, scaled by the URDF) and a plain OBJ wedge.
+    let cube = "v -30 -20 -15\nv 30 -20 -15\nv 30 20 -15\nv -30 20 -15\nv -30 -20 15\nv 30 -20 15\n\
+        v 30 20 15\nv -30 20 15\nf 1 3 2\nf 1 4 3\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 2 3 7\n\
+        f 2 7 6\nf 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n";
+    std::fs::write(dir.join("meshes/box_mm.obj"), cube).unwrap();
+    std::fs::write(
+        dir.join("a_box.urdf"),
+        r#"<robot name="b"><link name="l"><visual><geometry>
+           <mesh filename="package://meshes/box_mm.obj" scale="0.001 0.001 0.001"/>
+           </geometry></visual></link></robot>"#,
+    )
+    .unwrap();
+    let wedge = "v 0 0 0\nv 0.06 0 0\nv 0 0.05 0\nv 0 0 0.04\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n";
+    std::fs::write(dir.join("b_wedge.obj"), wedge).unwrap();
+    std::fs::write(
+        dir.join("c_box_copy.obj"),
+        cube.replace("30", "0.03").replace("20", "0.02").replace("15", "0.015"),
+    )
+    .unwrap();
+    let mut config = SimConfig::default();
+    config.camera.resolution = 64;
+    config.objects.dir = dir.clone();
+    config.objects.split_ratio = [1.0, 1.0, 1.0];
+    let mut env = Env::new(&config, Split::Train).unwrap();
+    assert_eq!(env.object_models().len(), 1);
+    assert_eq!(env.object_models()[0].name, "a_box");
+    assert_eq!(env.object_models()[0].family, "imported");
+    env.reset_with(2, 4);
+    assert!(env.observation().valid.iter().any(|v| *v), "the imported boxes are visible");
+    let mut rng = SimRng::new(3);
+    let step = env.step(heuristics::flattest_patch(env.observation(), &mut rng)).unwrap();
+    assert_eq!(step.info.actions, 1);
+    assert_eq!(Env::new(&config, Split::Novel).unwrap().object_models()[0].name, "c_box_copy");
+    std::fs::write(dir.join("d_broken.obj"), "v 0 0 0\nf 1 2 3\n").unwrap();
+    let err = Env::new(&config, Split::Novel).unwrap_err();
+    assert!(err.to_string().contains("d_broken.obj"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
