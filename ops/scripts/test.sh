@@ -6,6 +6,21 @@
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 cd "$pickfleet_root"
+
+# System tools the end-to-end tests use for real: a Prometheus server (scrapes a running fleet)
+# and iproute2 (`ip netns`: learner and actors on two network namespaces).
+need=()
+command -v prometheus >/dev/null 2>&1 || need+=(prometheus)
+command -v ip >/dev/null 2>&1 || need+=(iproute2)
+if [ "${#need[@]}" -gt 0 ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "test.sh: installing ${need[*]} (Debian packages)" >&2
+    apt-get update -qq >&2 || true
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" >&2
+  else
+    echo "test.sh: warning: ${need[*]} missing and cannot be installed here (needs root and apt-get); the tests that use them will fail" >&2
+  fi
+fi
 cargo build --release --locked -p pickfleet --bins
 if [ "$#" -eq 0 ]; then set -- --workspace; fi
 cargo test --release --locked "$@"

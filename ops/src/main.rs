@@ -4,6 +4,7 @@
 
 mod cmd;
 mod common_args;
+mod launch;
 
 use clap::Parser;
 
@@ -20,9 +21,19 @@ fn main() -> std::process::ExitCode {
     match cmd::run(cli.command) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            // One line: the chain of causes, outermost first.
-            let chain: Vec<String> = error.chain().map(|cause| cause.to_string()).collect();
-            eprintln!("pickfleet: error: {}", chain.join(": "));
+            // One line: the chain of causes, outermost first, each said once (library errors
+            // often already include their source in their own message).
+            let mut line = String::new();
+            for cause in error.chain() {
+                let text = cause.to_string();
+                if !line.contains(&text) {
+                    if !line.is_empty() {
+                        line.push_str(": ");
+                    }
+                    line.push_str(&text);
+                }
+            }
+            eprintln!("pickfleet: error: {}", line.replace('\n', " "));
             let refused_config = error.chain().any(|c| c.is::<pickfleet_common::ConfigError>());
             std::process::ExitCode::from(if refused_config { 2 } else { 1 })
         }

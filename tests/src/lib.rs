@@ -84,3 +84,134 @@ pub fn http_get(url: &str) -> std::io::Result<(u16, String)> {
         .ok_or_else(|| std::io::Error::other(format!("bad HTTP response: {head}")))?;
     Ok((status, body.to_string()))
 }
+
+/// A `pickfleet launch` (or any pickfleet process) under test: its stderr lines are collected
+/// as they come, so a test can wait for log lines (metrics URLs, child pids, restarts).
+pub struct Fleet {
+    child: ChildGuard,
+    lines: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+impl Fleet {
+    /// Starts `pickfleet ARGS…` in the repository root with stderr captured.
+    pub fn start(args: &[String]) -> Fleet {
+        use std::io::BufRead;
+        let mut command = Command::new(pickfleet_bin());
+        command
+            .args(args)
+            .current_dir(repo_root())
+            .env("RUST_LOG", "info")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        let mut child = ChildGuard::spawn(&mut command).expect("start pickfleet");
+        let lines = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let stderr = child.0.stderr.take().expect("piped stderr");
+        let sink = std::sync::Arc::clone(&lines);
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+                eprintln!("[fleet] {line}");
+                sink.lock().expect("log lock").push(line);
+            }
+        });
+        Fleet { child, lines }
+    }
+
+    /// Every stderr line so far.
+    pub fn log(&self) -> Vec<String> {
+        self.lines.lock().expect("log lock").clone()
+    }
+
+    /// Waits for a stderr line containing `needle` after the first `skip` lines; returns it
+    /// and its index. Panics with the log after `timeout`.
+    pub fn wait_for_line_after(&self, skip: usize, needle: &str, timeout: Duration) -> (usize, String) {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(found) = self
+                .log()
+                .into_iter()
+                .enumerate()
+                .skip(skip)
+                .find(|(_, line)| line.contains(needle))
+            {
+                return found;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "no line containing {needle:?} within {timeout:?}; log:\n{}",
+                self.log().join("\n")
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Waits for a stderr line containing `needle`.
+    pub fn wait_for_line(&self, needle: &str, timeout: Duration) -> String {
+        self.wait_for_line_after(0, needle, timeout).1
+    }
+
+    /// The URL in a `… metrics at http://…/metrics` line of `who` (`learner`, `actor 0`).
+    pub fn metrics_url(&self, who: &str, timeout: Duration) -> String {
+        let line = self.wait_for_line(&format!("{who} metrics at http://"), timeout);
+        let start = line.find("http://").expect("a URL");
+        line[start..].split_whitespace().next().expect("URL").to_string()
+    }
+
+    /// The pid in the newest `NAME started, pid N` / `NAME restarted (…), pid N` line.
+    pub fn pid_of(&self, name: &str) -> Option<u32> {
+        self.log()
+            .iter()
+            .rev()
+            .filter(|l| l.contains(&format!("{name} started, pid ")) || l.contains(&format!("{name} restarted (")))
+            .find_map(|l| l.rsplit("pid ").next().and_then(|p| p.trim().parse().ok()))
+    }
+
+    /// Sends SIGINT (Ctrl-C) to the process.
+    pub fn interrupt(&self) {
+        // SAFETY: kill(2) on our own child, not yet reaped.
+        unsafe {
+            libc::kill(self.child.0.id() as libc::pid_t, libc::SIGINT);
+        }
+    }
+
+    /// Waits for the process to exit; returns (exit status, stdout).
+    pub fn wait(mut self, timeout: Duration) -> (std::process::ExitStatus, String) {
+        use std::io::Read;
+        let status = self.child.wait_timeout(timeout).unwrap_or_else(|| {
+            panic!("pickfleet did not exit within {timeout:?}; log:\n{}", self.log().join("\n"))
+        });
+        let mut stdout = String::new();
+        if let Some(mut out) = self.child.0.stdout.take() {
+            let _ = out.read_to_string(&mut stdout);
+        }
+        (status, stdout)
+    }
+}
+
+/// Sends `signal` to `pid`.
+pub fn send_signal(pid: u32, signal: i32) {
+    // SAFETY: kill(2) with a plain pid and signal number.
+    unsafe {
+        libc::kill(pid as libc::pid_t, signal);
+    }
+}
+
+/// True when `pid` is a live process (not a zombie).
+pub fn process_alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => stat.rsplit(") ").next().is_some_and(|rest| !rest.starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+/// The value of an un-labelled sample `name` in Prometheus text, if present.
+pub fn metric_value(text: &str, name: &str) -> Option<f64> {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find_map(|l| l.strip_prefix(name).and_then(|rest| rest.strip_prefix(' ')))
+        .and_then(|v| v.trim().parse().ok())
+}
+
+/// Scrapes `url` and reads `name` (0 when the endpoint is not up yet or lacks it).
+pub fn scrape(url: &str, name: &str) -> f64 {
+    http_get(url).ok().and_then(|(_, body)| metric_value(&body, name)).unwrap_or(0.0)
+}

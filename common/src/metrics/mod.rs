@@ -2,6 +2,8 @@
 //! OpenMetrics text on `/metrics`. Metric families themselves are registered by the subsystem that
 //! owns them (actor, learner, transport) into the registry this module serves.
 
+mod families;
 mod server;
 
+pub use families::{ActorMetrics, FloatGauge, LearnerMetrics};
 pub use server::{MetricsServer, ServeError, render, serve};

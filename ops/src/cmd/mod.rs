@@ -1,7 +1,10 @@
 //! The subcommands. Only those that really work are listed; each lives in its own file.
 
+mod cods;
 mod config;
+mod dataset;
 mod eval;
+mod progress;
 mod sim;
 
 use anyhow::Result;
@@ -15,6 +18,10 @@ pub enum Command {
     Sim(sim::SimCmd),
     /// Evaluate a policy (random, heuristic) on a split: completion, avg_picked, success_rate.
     Eval(eval::EvalCmd),
+    /// Write the CODs multi-view dataset (exact correspondences) for `cods train`/`cods eval`.
+    Dataset(dataset::DatasetCmd),
+    /// CODs descriptors: `cods train`, `cods eval` (matching error, accuracy), `cods bench`.
+    Cods(cods::CodsCmd),
 }
 
 pub fn run(command: Command) -> Result<()> {
@@ -22,5 +29,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Config(cmd) => cmd.run(),
         Command::Sim(cmd) => cmd.run(),
         Command::Eval(cmd) => cmd.run(),
+        Command::Dataset(cmd) => cmd.run(),
+        Command::Cods(cmd) => cmd.run(),
     }
 }

@@ -1,3 +1,4 @@
 //! pickfleet's integration tests: one binary, one file per topic.
 
+mod cods_cli;
 mod transport_conformance;

@@ -1,0 +1,93 @@
+//! The actor process (`pickfleet actor --id N`, started by `pickfleet launch` or by hand on
+//! another machine): one environment and the local policy copy, streaming trajectories to the
+//! learner over the configured transport (shm or zenoh), with its own Prometheus endpoint and a
+//! clean stop on SIGINT/SIGTERM. It keeps acting with the weights it has while the learner is
+//! away, and takes the restarted learner's weights when they come.
+
+use crate::rollout::{ActorLoop, RolloutCounters, RolloutError};
+use pickfleet_common::Config;
+use pickfleet_common::metrics::{self, ActorMetrics, MetricsServer};
+use pickfleet_common::nets::{PolicyNet, PolicySpec};
+use pickfleet_common::transport::{TransportFactory, TransportMetrics};
+use pickfleet_sim::{Env, Split};
+use prometheus_client::registry::Registry;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+/// Why the actor process could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ProcessError {
+    #[error(
+        "policy.cods_weights is empty: an actor needs the fleet's CODs weights file (launch and the learner pass it on)"
+    )]
+    NoCodsWeights,
+    #[error("{0}")]
+    Rollout(#[from] RolloutError),
+    #[error("metrics endpoint: {0}")]
+    Metrics(#[from] metrics::ServeError),
+    #[error("transport: {0}")]
+    Transport(#[from] pickfleet_common::transport::TransportError),
+    #[error("policy: {0}")]
+    Policy(#[from] pickfleet_common::nets::PolicyError),
+    #[error("simulator: {0}")]
+    Sim(#[from] pickfleet_sim::SimError),
+}
+
+/// The metrics port of actor `actor_id`: `metrics.port + 1 + id`, or any free port when
+/// `metrics.port` is 0.
+pub fn metrics_port(config: &Config, actor_id: u32) -> u16 {
+    match config.metrics.port {
+        0 => 0,
+        base => base.saturating_add(1).saturating_add(actor_id as u16),
+    }
+}
+
+/// The actor's Prometheus families and endpoint.
+pub struct ActorTelemetry {
+    pub metrics: ActorMetrics,
+    pub transport: TransportMetrics,
+    pub server: Option<MetricsServer>,
+}
+
+impl ActorTelemetry {
+    /// Registers the actor and transport families and serves them.
+    pub fn start(config: &Config, actor_id: u32) -> Result<Self, ProcessError> {
+        let mut registry = Registry::default();
+        let metrics = ActorMetrics::register(&mut registry);
+        let transport = TransportMetrics::register(&mut registry);
+        let server = if config.metrics.enabled {
+            let port = metrics_port(config, actor_id);
+            let server = metrics::serve(Arc::new(registry), &config.metrics.bind, port)?;
+            tracing::info!("actor {actor_id} metrics at {}", server.url());
+            Some(server)
+        } else {
+            None
+        };
+        Ok(Self { metrics, transport, server })
+    }
+}
+
+/// Runs actor `actor_id` until `stop` is set.
+pub fn run(config: &Config, actor_id: u32, stop: &AtomicBool) -> Result<RolloutCounters, ProcessError> {
+    if config.policy.cods_weights.as_os_str().is_empty() {
+        return Err(ProcessError::NoCodsWeights);
+    }
+    tch::set_num_threads(config.actor.threads as i32);
+    let telemetry = ActorTelemetry::start(config, actor_id)?;
+    let env = Env::new(&config.sim, Split::Train)?;
+    let (map_w, map_h) = env.action_size();
+    let spec = PolicySpec::from_config(config, (map_h as i64, map_w as i64));
+    let policy = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu)?;
+    let factory = TransportFactory::new(&config.transport, telemetry.transport.clone());
+    let mut transport = factory.actor(actor_id)?;
+    let mut actor = ActorLoop::new(actor_id, env, policy, &config.actor, config.seed)
+        .with_metrics(telemetry.metrics.clone());
+    tracing::info!("actor {actor_id} waiting for the learner's weights");
+    let counters = actor.run(transport.as_mut(), stop, None)?;
+    tracing::info!(
+        "actor {actor_id} stopped after {} env steps, {} episodes",
+        counters.env_steps,
+        counters.episodes
+    );
+    Ok(counters)
+}

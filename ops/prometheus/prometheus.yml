@@ -1,0 +1,24 @@
+# Scrapes a local pickfleet fleet started with `pickfleet launch` on the default metrics ports:
+# the learner on metrics.port (9450), actor i on 9451 + i. Run:
+#   prometheus --config.file=ops/prometheus/prometheus.yml
+global:
+  scrape_interval: 5s
+  evaluation_interval: 5s
+
+scrape_configs:
+  - job_name: pickfleet-learner
+    static_configs:
+      - targets: ["127.0.0.1:9450"]
+        labels: { role: learner }
+  - job_name: pickfleet-actors
+    static_configs:
+      - targets:
+          - "127.0.0.1:9451"
+          - "127.0.0.1:9452"
+          - "127.0.0.1:9453"
+          - "127.0.0.1:9454"
+          - "127.0.0.1:9455"
+          - "127.0.0.1:9456"
+          - "127.0.0.1:9457"
+          - "127.0.0.1:9458"
+        labels: { role: actor }

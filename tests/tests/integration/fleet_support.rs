@@ -1,0 +1,60 @@
+//! Shared set-up of the fleet tests: a smoke-sized `pickfleet launch` with names and ports of
+//! its own, so fleet tests run in parallel without meeting each other.
+
+use pickfleet_tests::unique_name;
+use std::path::Path;
+
+/// A free TCP port on loopback (for zenoh endpoints and metrics).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port()
+}
+
+/// `launch` arguments for a smoke fleet of `actors` on `transport`, checkpointing into `dir`.
+pub fn launch_args(dir: &Path, transport: &str, actors: usize, extra: &[String]) -> Vec<String> {
+    let name = unique_name("fleet");
+    let endpoint = format!("[\"tcp/127.0.0.1:{}\"]", free_port());
+    let mut args: Vec<String> = [
+        "launch",
+        "--config",
+        "config/smoke.toml",
+        "--transport",
+        transport,
+        "--actors",
+        &actors.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let sets = [
+        format!("checkpoint.dir={}", toml_str(&dir.display().to_string())),
+        format!("transport.shm.service_prefix={}", toml_str(&name)),
+        format!("transport.zenoh.key_prefix={}", toml_str(&name)),
+        format!("transport.zenoh.listen={endpoint}"),
+        format!("transport.zenoh.connect={endpoint}"),
+        "fleet.restart_initial_ms=200".to_string(),
+        "fleet.shutdown_grace_secs=30".to_string(),
+    ];
+    for set in sets.iter().chain(extra) {
+        args.push("--set".into());
+        args.push(set.clone());
+    }
+    args
+}
+
+/// `text` as a TOML string literal.
+pub fn toml_str(text: &str) -> String {
+    format!("'{text}'")
+}
+
+/// The newest checkpoint's `state.json` in `dir`, if any.
+pub fn latest_state(dir: &Path) -> Option<serde_json::Value> {
+    let mut ckpts: Vec<_> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("ckpt-")))
+        .collect();
+    ckpts.sort();
+    let text = std::fs::read_to_string(ckpts.last()?.join("state.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
