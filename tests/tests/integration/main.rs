@@ -2,3 +2,4 @@
 
 mod cods_cli;
 mod transport_conformance;
+mod transport_netns;
