@@ -2,3 +2,6 @@
 //! scenes of the simulator from random camera poses into it.
 
 pub mod format;
+pub mod writer;
+
+pub use writer::{DatasetError, DatasetPlan, WriteProgress, WriteSummary, write_dataset};

@@ -117,6 +117,12 @@ pub struct CodsTrainConfig {
     pub margin: f64,
     /// Save weights and optimizer state every this many iterations. Default 500.
     pub checkpoint_every: u64,
+    /// Batch norm normalizes with the statistics of each training pair (true) or always with
+    /// its running statistics, which then keep their initial 0/1 and batch norm acts as a
+    /// learned per-channel affine map (false). Two similar images are too few for batch
+    /// statistics: with true the network learns to rely on them and evaluation (running
+    /// statistics) sees another network. Default false.
+    pub batch_statistics: bool,
 }
 
 impl Default for CodsTrainConfig {
@@ -131,6 +137,7 @@ impl Default for CodsTrainConfig {
             non_matches: 1500,
             margin: 0.5,
             checkpoint_every: 500,
+            batch_statistics: false,
         }
     }
 }

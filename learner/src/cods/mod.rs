@@ -10,7 +10,7 @@ pub mod rng;
 pub mod train;
 
 pub use eval::{EvalReport, evaluate, load_network, write_figures};
-pub use train::{TrainPaths, TrainProgress, TrainSummary, new_network, train};
+pub use train::{TrainPaths, TrainProgress, TrainSummary, bench, new_network, train};
 
 use pickfleet_actor::dataset::format::FormatError;
 use pickfleet_common::nets::WeightsError;

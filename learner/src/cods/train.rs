@@ -168,6 +168,64 @@ fn load_checkpoint(
     Ok(state)
 }
 
+/// One iteration: a random pair, its samples, forward, loss, backward, Adam step. Returns the
+/// loss, the number of matches and the learning rate; `None` (and no update) when the pair has
+/// no match.
+fn train_step(
+    net: &CodsNet,
+    adam: &mut Adam,
+    split: &mut Split,
+    rng: &mut SplitMix64,
+    config: &CodsConfig,
+    iteration: u64,
+) -> Result<Option<(f64, usize, f64)>, CodsError> {
+    let counts =
+        SampleCounts { matches: config.train.matches, non_matches: config.train.non_matches };
+    let (a, b) = split.random_pair(rng)?;
+    let samples = sample_pair(&a, &b, counts, rng);
+    if samples.matches.is_empty() {
+        return Ok(None);
+    }
+    let input = pair_input(&a, &b, net.spec().input);
+    let descriptors = net.forward_t(&input, config.train.batch_statistics);
+    let parts =
+        contrastive_loss(&descriptors.get(0), &descriptors.get(1), &samples, config.train.margin);
+    let lr = learning_rate(config, iteration);
+    adam.set_lr(lr);
+    adam.zero_grad();
+    parts.total.backward();
+    adam.step();
+    Ok(Some((parts.total.double_value(&[]), samples.matches.len(), lr)))
+}
+
+/// Times `iterations` training iterations (after 2 warm-up iterations) on `data/train` with a
+/// fresh network of the config's shape; nothing is written. Returns seconds per iteration.
+pub fn bench(
+    config: &CodsConfig,
+    seed: u64,
+    data: &Path,
+    iterations: usize,
+) -> Result<Vec<f64>, CodsError> {
+    let mut split = Split::open(data, "train")?;
+    let (vs, net) = new_network(config.net.spec(), seed);
+    let mut adam = Adam::new(&vs, adam_config(config));
+    let mut rng = SplitMix64::new(seed);
+    let mut times = Vec::with_capacity(iterations);
+    let mut tries = 0;
+    while times.len() < iterations {
+        let clock = Instant::now();
+        let stepped = train_step(&net, &mut adam, &mut split, &mut rng, config, 0)?.is_some();
+        tries += 1;
+        if tries > 1000 + iterations {
+            return Err(CodsError::NoMatches(split.dir().to_path_buf()));
+        }
+        if stepped && tries > 2 {
+            times.push(clock.elapsed().as_secs_f64());
+        }
+    }
+    Ok(times)
+}
+
 /// Trains on `paths.data/train` for `config.train.iterations` iterations in all. With `resume`,
 /// continues from `paths.out/checkpoint`; without it, refuses a run folder that has one.
 pub fn train(
@@ -201,8 +259,6 @@ pub fn train(
     };
     let started_at = iteration;
     let total = config.train.iterations;
-    let counts =
-        SampleCounts { matches: config.train.matches, non_matches: config.train.non_matches };
     let clock = Instant::now();
     let mut recent = std::collections::VecDeque::with_capacity(100);
     let mut pairs_without_matches = 0;
@@ -214,35 +270,22 @@ pub fn train(
         descriptor_dim: spec.descriptor_dim,
     };
     while iteration < total {
-        let (a, b) = split.random_pair(&mut rng)?;
-        let samples = sample_pair(&a, &b, counts, &mut rng);
-        if samples.matches.is_empty() {
+        let Some(step) = train_step(&net, &mut adam, &mut split, &mut rng, config, iteration)?
+        else {
             pairs_without_matches += 1;
             if pairs_without_matches >= 1000 {
                 return Err(CodsError::NoMatches(split.dir().to_path_buf()));
             }
             continue;
-        }
+        };
         pairs_without_matches = 0;
-        let descriptors = net.forward_t(&pair_input(&a, &b, spec.input), true);
-        let parts = contrastive_loss(
-            &descriptors.get(0),
-            &descriptors.get(1),
-            &samples,
-            config.train.margin,
-        );
-        let lr = learning_rate(config, iteration);
-        adam.set_lr(lr);
-        adam.zero_grad();
-        parts.total.backward();
-        adam.step();
+        let (loss, matches, lr) = step;
         iteration += 1;
-        let loss = parts.total.double_value(&[]);
         if recent.len() == 100 {
             recent.pop_front();
         }
         recent.push_back(loss);
-        progress(&TrainProgress { iteration, total, loss, matches: samples.matches.len(), lr });
+        progress(&TrainProgress { iteration, total, loss, matches, lr });
         let every = config.train.checkpoint_every;
         if (every > 0 && iteration % every == 0) || iteration == total {
             save_checkpoint(&paths.out, &vs, &adam, &state(iteration, &rng))?;
