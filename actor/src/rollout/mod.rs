@@ -1,0 +1,279 @@
+//! The actor loop (DESIGN §1): a simulator environment, the local copy of the policy, inference
+//! under no-grad → trajectory chunks over an [`ActorTransport`]. Newer weights are swapped in
+//! between steps (never during one); a chunk records the weights version it started with (the
+//! oldest of its steps, so the learner's lag check is conservative) and every step's behaviour
+//! log-probability, so the learner's ratio is exact even across a swap.
+//!
+//! Episode seeds come from the actor's own stream (`seed`, actor id, episode number), and action
+//! sampling from a seeded RNG: one actor's run is reproducible for given weights.
+
+use pickfleet_common::config::ActorConfig;
+use pickfleet_common::metrics::ActorMetrics;
+use pickfleet_common::nets::{PickObs, PolicyError, PolicyNet};
+use pickfleet_common::transport::{ActorTransport, TransportError};
+use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk, WireError};
+use pickfleet_sim::{Env, Obs, Pixel, SimError, SimRng};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Why the actor loop stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    #[error("transport: {0}")]
+    Transport(#[from] TransportError),
+    #[error("simulator: {0}")]
+    Sim(#[from] SimError),
+    #[error("weights from the learner do not fit this policy: {0}")]
+    Policy(#[from] PolicyError),
+    #[error("trajectory chunk: {0}")]
+    Wire(#[from] WireError),
+}
+
+/// `PickObs` borrowing a simulator observation.
+pub fn pick_obs(obs: &Obs) -> PickObs<'_> {
+    PickObs {
+        width: obs.width,
+        height: obs.height,
+        rgb: &obs.rgb,
+        depth: &obs.depth,
+        valid: &obs.valid,
+    }
+}
+
+/// Totals of one actor's run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RolloutCounters {
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub chunks: u64,
+    /// Chunks the learner did not take in time (it was away) and that were dropped.
+    pub chunks_dropped: u64,
+    pub picks: u64,
+    /// Weights versions swapped in.
+    pub weight_swaps: u64,
+    /// Weights version in use.
+    pub version: u64,
+}
+
+/// Steps collected for the next chunk.
+#[derive(Debug, Default)]
+struct Pending {
+    version: u64,
+    steps: Vec<StepRecord>,
+    rgb: Vec<u8>,
+    depth: Vec<f32>,
+    valid: Vec<bool>,
+}
+
+/// One actor: environment, policy, RNGs, counters.
+#[derive(Debug)]
+pub struct ActorLoop {
+    actor_id: u32,
+    env: Env,
+    policy: PolicyNet,
+    config: ActorConfig,
+    seed: u64,
+    sampler: SimRng,
+    counters: RolloutCounters,
+    has_weights: bool,
+    resets: u64,
+    metrics: Option<ActorMetrics>,
+}
+
+impl ActorLoop {
+    /// An actor over `env` with `policy` (its trainable weights arrive from the learner).
+    pub fn new(
+        actor_id: u32,
+        env: Env,
+        policy: PolicyNet,
+        config: &ActorConfig,
+        seed: u64,
+    ) -> Self {
+        Self {
+            actor_id,
+            env,
+            policy,
+            config: config.clone(),
+            seed,
+            sampler: SimRng::derive(seed, 0xac70_0000 + u64::from(actor_id)),
+            counters: RolloutCounters::default(),
+            has_weights: false,
+            resets: 0,
+            metrics: None,
+        }
+    }
+
+    /// Counts steps, picks, episodes, step and transport time into `metrics` while running.
+    pub fn with_metrics(mut self, metrics: ActorMetrics) -> Self {
+        self.metrics = Some(metrics);
+        self
+    }
+
+    pub fn counters(&self) -> RolloutCounters {
+        self.counters
+    }
+
+    /// Starts the next episode (seeded from the actor's stream), skipping any that end at once
+    /// (every object fell out of the basket).
+    fn reset(&mut self) -> Obs {
+        loop {
+            let stream = (u64::from(self.actor_id) << 40) ^ self.resets;
+            self.resets += 1;
+            let obs = self.env.reset(SimRng::derive(self.seed, stream).next_u64());
+            if !self.env.is_done() {
+                return obs;
+            }
+        }
+    }
+
+    /// Swaps in the newest weights if there are any newer than ours (waits up to `timeout`).
+    fn refresh_weights(
+        &mut self,
+        transport: &mut dyn ActorTransport,
+        timeout: Duration,
+    ) -> Result<(), RolloutError> {
+        let newer_than = self.has_weights.then_some(self.counters.version);
+        let mut result = Ok(());
+        let policy = &mut self.policy;
+        let got = transport.recv_weights_with(newer_than, timeout, &mut |view| {
+            result = policy.import_weights(view);
+        })?;
+        result?;
+        if let Some(version) = got {
+            self.counters.version = version;
+            self.counters.weight_swaps += 1;
+            self.has_weights = true;
+            if let Some(m) = &self.metrics {
+                m.weight_version.set(version as i64);
+            }
+        }
+        Ok(())
+    }
+
+    fn send(
+        &mut self,
+        pending: &mut Pending,
+        transport: &mut dyn ActorTransport,
+    ) -> Result<(), RolloutError> {
+        if pending.steps.is_empty() {
+            return Ok(());
+        }
+        let obs = self.env.observation();
+        let (map_w, map_h) = self.env.action_size();
+        let dims = ImageDims {
+            height: obs.height as u32,
+            width: obs.width as u32,
+            map_height: map_h as u32,
+            map_width: map_w as u32,
+        };
+        let taken = std::mem::take(pending);
+        let chunk = TrajectoryChunk::new(
+            self.actor_id,
+            taken.version,
+            dims,
+            taken.steps,
+            taken.rgb,
+            taken.depth,
+            taken.valid,
+        )?;
+        match transport.send_trajectory(&chunk) {
+            Ok(()) => self.counters.chunks += 1,
+            // The learner is away (restarting, or gone for a while): keep acting with the
+            // weights we have; the chunk is lost and counted.
+            Err(TransportError::SendTimeout { .. }) => {
+                self.counters.chunks_dropped += 1;
+                if let Some(m) = &self.metrics {
+                    m.chunks_dropped.inc();
+                }
+                tracing::warn!(
+                    "actor {}: the learner is not taking trajectories; chunk of {} steps dropped",
+                    self.actor_id,
+                    chunk.len()
+                );
+            }
+            Err(e) => return Err(e.into()),
+        }
+        Ok(())
+    }
+
+    /// Runs `f`, adding its wall time to the transport-time metric.
+    fn timed_transport<T>(&mut self, f: impl FnOnce(&mut Self) -> T) -> T {
+        let started = Instant::now();
+        let out = f(self);
+        if let Some(m) = &self.metrics {
+            m.transport_seconds.inc_by(started.elapsed().as_secs_f64());
+        }
+        out
+    }
+
+    /// Steps episodes until `stop` is set (or `max_steps` steps, if given), sending a chunk at
+    /// every episode end and every `actor.chunk_steps` steps. Waits for the first weights.
+    pub fn run(
+        &mut self,
+        transport: &mut dyn ActorTransport,
+        stop: &AtomicBool,
+        max_steps: Option<u64>,
+    ) -> Result<RolloutCounters, RolloutError> {
+        while !self.has_weights {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(self.counters);
+            }
+            self.refresh_weights(transport, Duration::from_millis(200))?;
+        }
+        let mut pending = Pending { version: self.counters.version, ..Default::default() };
+        let mut obs = self.reset();
+        let mut episode_id = self.counters.episodes;
+        let mut episode_return = 0.0f64;
+        while !stop.load(Ordering::Relaxed) && max_steps.is_none_or(|m| self.counters.env_steps < m)
+        {
+            let step_started = Instant::now();
+            self.timed_transport(|actor| actor.refresh_weights(transport, Duration::ZERO))?;
+            if pending.steps.is_empty() {
+                pending.version = self.counters.version;
+            }
+            let u = f64::from(self.sampler.unit());
+            let (decisions, _) = self.policy.act(&[pick_obs(&obs)], self.config.greedy, &[u]);
+            let d = decisions[0];
+            let step = self.env.step(Pixel { x: d.x as usize, y: d.y as usize })?;
+            pending.rgb.extend_from_slice(&obs.rgb);
+            pending.depth.extend_from_slice(&obs.depth);
+            pending.valid.extend_from_slice(&obs.valid);
+            pending.steps.push(StepRecord {
+                episode_id,
+                action_x: d.x,
+                action_y: d.y,
+                behaviour_log_prob: d.log_prob,
+                value: d.value,
+                reward: step.reward,
+                done: step.done,
+            });
+            self.counters.env_steps += 1;
+            self.counters.picks += u64::from(step.info.picked);
+            episode_return += f64::from(step.reward);
+            if let Some(m) = &self.metrics {
+                m.env_steps.inc();
+                m.picks.inc();
+                m.pick_successes.inc_by(u64::from(step.info.picked));
+                if step.done {
+                    m.episodes.inc();
+                    m.episode_return.observe(episode_return);
+                }
+            }
+            obs = step.obs;
+            if step.done {
+                self.counters.episodes += 1;
+                episode_return = 0.0;
+                self.timed_transport(|actor| actor.send(&mut pending, transport))?;
+                obs = self.reset();
+                episode_id = self.counters.episodes;
+            } else if pending.steps.len() >= self.config.chunk_steps {
+                self.timed_transport(|actor| actor.send(&mut pending, transport))?;
+            }
+            if let Some(m) = &self.metrics {
+                m.step_seconds.observe(step_started.elapsed().as_secs_f64());
+            }
+        }
+        self.send(&mut pending, transport)?;
+        Ok(self.counters)
+    }
+}

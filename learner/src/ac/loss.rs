@@ -1,0 +1,165 @@
+//! The clipped actor-critic loss (DESIGN §6, PPO-style): the probability ratio against the
+//! behaviour (actor's) log-probability, clipped to [1 − ε, 1 + ε]; a smooth-L1 value loss against
+//! the GAE returns; an entropy bonus. Also the advantage normalization and the global
+//! gradient-norm clip the update applies.
+
+use tch::{Kind, Reduction, Tensor};
+
+/// Weights of the loss terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossWeights {
+    /// Clipping ε.
+    pub clip_epsilon: f64,
+    /// Weight of the value loss.
+    pub value_coef: f64,
+    /// Weight of the entropy bonus.
+    pub entropy_coef: f64,
+}
+
+/// The loss and its parts (the parts detached, for logging).
+#[derive(Debug)]
+pub struct LossParts {
+    /// What `backward()` is called on: policy + value_coef·value − entropy_coef·entropy.
+    pub total: Tensor,
+    /// The clipped surrogate, negated (to minimize).
+    pub policy: f64,
+    /// Smooth-L1 value loss.
+    pub value: f64,
+    /// Mean entropy of the masked categorical.
+    pub entropy: f64,
+    /// Share of samples whose ratio was clipped.
+    pub clip_fraction: f64,
+    /// Mean of (old − new) log-probability: an estimate of KL(behaviour ‖ current).
+    pub approx_kl: f64,
+}
+
+/// The loss for one minibatch. All inputs are `[N]`: log-probabilities of the taken actions
+/// under the current weights (`new_log_probs`, with graph) and the behaviour policy, the
+/// advantages (already normalized if wanted), the current values (with graph), the returns, and
+/// the per-sample entropy (with graph).
+pub fn clipped_loss(
+    new_log_probs: &Tensor,
+    behaviour_log_probs: &Tensor,
+    advantages: &Tensor,
+    values: &Tensor,
+    returns: &Tensor,
+    entropy: &Tensor,
+    weights: LossWeights,
+) -> LossParts {
+    let eps = weights.clip_epsilon;
+    let log_ratio = new_log_probs - behaviour_log_probs;
+    let ratio = log_ratio.exp();
+    let unclipped = &ratio * advantages;
+    let clipped = ratio.clamp(1.0 - eps, 1.0 + eps) * advantages;
+    let policy = -unclipped.minimum(&clipped).mean(Kind::Float);
+    let value = values.smooth_l1_loss(returns, Reduction::Mean, 1.0);
+    let entropy = entropy.mean(Kind::Float);
+    let total = &policy + &value * weights.value_coef - &entropy * weights.entropy_coef;
+    let clip_fraction = tch::no_grad(|| {
+        (&ratio - 1.0).abs().gt(eps).to_kind(Kind::Float).mean(Kind::Float).double_value(&[])
+    });
+    let approx_kl = tch::no_grad(|| (-&log_ratio).mean(Kind::Float).double_value(&[]));
+    LossParts {
+        policy: policy.double_value(&[]),
+        value: value.double_value(&[]),
+        entropy: entropy.double_value(&[]),
+        total,
+        clip_fraction,
+        approx_kl,
+    }
+}
+
+/// Advantages shifted to mean 0 and scaled to unit standard deviation; fewer than two samples,
+/// or no spread, are only centred... unless there is one sample, which is returned as is.
+pub fn normalize_advantages(advantages: &Tensor) -> Tensor {
+    let n = advantages.size()[0];
+    if n < 2 {
+        return advantages.shallow_clone();
+    }
+    let centred = advantages - advantages.mean(Kind::Float);
+    let std = advantages.std(true).double_value(&[]);
+    if std > 1e-8 { centred / (std + 1e-8) } else { centred }
+}
+
+/// Scales every gradient so that their global L2 norm is at most `max_norm`; returns the norm
+/// before clipping. Parameters without a gradient are skipped.
+pub fn clip_grad_norm(params: &[Tensor], max_norm: f64) -> f64 {
+    tch::no_grad(|| {
+        let grads: Vec<Tensor> = params.iter().map(Tensor::grad).filter(Tensor::defined).collect();
+        let total: f64 = grads.iter().map(|g| g.square().sum(Kind::Double).double_value(&[])).sum();
+        let norm = total.sqrt();
+        if norm > max_norm {
+            let scale = max_norm / (norm + 1e-6);
+            for mut g in grads {
+                let _ = g.g_mul_scalar_(scale);
+            }
+        }
+        norm
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(values: &[f32]) -> Tensor {
+        Tensor::from_slice(values)
+    }
+
+    const W: LossWeights = LossWeights { clip_epsilon: 0.2, value_coef: 0.5, entropy_coef: 0.001 };
+
+    #[test]
+    fn clipped_surrogate_matches_hand_computation() {
+        // Ratios 1.5, 0.5, 1.1, 0.7 (log-prob differences ln r) with advantages +1, +1, −2, −1.
+        //   r=1.5, A=+1: min(1.5, 1.2) = 1.2       r=0.5, A=+1: min(0.5, 0.8) = 0.5
+        //   r=1.1, A=−2: min(−2.2, −2.2) = −2.2    r=0.7, A=−1: min(−0.7, −0.8) = −0.8
+        // policy loss = −(1.2 + 0.5 − 2.2 − 0.8)/4 = 0.325; clipped: 1.5, 0.5, 0.7 → 3/4.
+        let old = t(&[-1.0, -2.0, -0.5, -3.0]);
+        let new = &old + t(&[1.5f32.ln(), 0.5f32.ln(), 1.1f32.ln(), 0.7f32.ln()]);
+        let adv = t(&[1.0, 1.0, -2.0, -1.0]);
+        // Values vs returns: errors 0.5 (quadratic: 0.125) and 2 (linear: 1.5), 0, 0 → 0.40625.
+        let values = t(&[0.5, 3.0, 0.0, 1.0]);
+        let returns = t(&[0.0, 1.0, 0.0, 1.0]);
+        let entropy = t(&[2.0, 2.0, 1.0, 1.0]);
+        let parts = clipped_loss(&new, &old, &adv, &values, &returns, &entropy, W);
+        assert!((parts.policy - 0.325).abs() < 1e-6, "{}", parts.policy);
+        assert!((parts.value - 0.40625).abs() < 1e-6, "{}", parts.value);
+        assert!((parts.entropy - 1.5).abs() < 1e-6);
+        assert!((parts.clip_fraction - 0.75).abs() < 1e-6);
+        let total = parts.total.double_value(&[]);
+        assert!((total - (0.325 + 0.5 * 0.40625 - 0.001 * 1.5)).abs() < 1e-6, "{total}");
+    }
+
+    #[test]
+    fn gradient_vanishes_where_the_ratio_is_clipped() {
+        // r = 1.5 with A > 0 is clipped (no gradient); r = 1.1 with A > 0 is not: d/dlogp of
+        // −r·A/2 = −r·A/2 = −0.55.
+        let old = t(&[0.0, 0.0]);
+        let new = t(&[1.5f32.ln(), 1.1f32.ln()]).set_requires_grad(true);
+        let adv = t(&[1.0, 1.0]);
+        let zeros = t(&[0.0, 0.0]);
+        let parts = clipped_loss(&new, &old, &adv, &zeros, &zeros, &zeros, W);
+        parts.total.backward();
+        let grad = Vec::<f32>::try_from(new.grad()).unwrap();
+        assert!(grad[0].abs() < 1e-7, "{grad:?}");
+        assert!((grad[1] + 0.55).abs() < 1e-6, "{grad:?}");
+    }
+
+    #[test]
+    fn advantages_normalize_and_gradients_clip() {
+        let a = Vec::<f32>::try_from(normalize_advantages(&t(&[1.0, 2.0, 3.0]))).unwrap();
+        assert!(
+            (a[0] + 1.0).abs() < 1e-5 && a[1].abs() < 1e-6 && (a[2] - 1.0).abs() < 1e-5,
+            "{a:?}"
+        );
+        assert_eq!(Vec::<f32>::try_from(normalize_advantages(&t(&[4.0]))).unwrap(), vec![4.0]);
+
+        // Gradient (3, 4) has norm 5; clipped to 0.5 it becomes (0.3, 0.4).
+        let x = t(&[0.0, 0.0]).set_requires_grad(true);
+        (&x * t(&[3.0, 4.0])).sum(Kind::Float).backward();
+        let norm = clip_grad_norm(&[x.shallow_clone()], 0.5);
+        assert!((norm - 5.0).abs() < 1e-9);
+        let g = Vec::<f32>::try_from(x.grad()).unwrap();
+        assert!((g[0] - 0.3).abs() < 1e-5 && (g[1] - 0.4).abs() < 1e-5, "{g:?}");
+    }
+}

@@ -1,0 +1,229 @@
+//! The learner loop over a [`LearnerTransport`]: trajectory chunks → batcher (lag check) →
+//! update → versioned weights broadcast to every actor, checkpoints by count and by time, and a
+//! report per update for the caller (progress bar, evaluation, learning curve).
+
+use super::batch::{Batcher, Offer};
+use super::update::{Trainer, UpdateStats};
+use pickfleet_common::checkpoint::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore};
+use pickfleet_common::transport::{LearnerTransport, PeerEvent, TransportError};
+use pickfleet_common::{Config, nets::PolicyError};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Why the learner loop stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error("transport: {0}")]
+    Transport(#[from] TransportError),
+    #[error("checkpoint: {0}")]
+    Checkpoint(#[from] CheckpointError),
+    #[error("policy: {0}")]
+    Policy(#[from] PolicyError),
+    #[error("cannot restore checkpoint: {0}")]
+    Restore(String),
+}
+
+/// Running totals of the loop.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct LearnerCounters {
+    /// Weights version (one per update).
+    pub version: u64,
+    pub updates: u64,
+    /// Environment steps received (accepted or dropped).
+    pub env_steps: u64,
+    /// Episodes that ended in the received chunks.
+    pub episodes: u64,
+    pub dropped_chunks: u64,
+    pub dropped_steps: u64,
+    /// Actors the transport reports alive.
+    pub actors_alive: u64,
+}
+
+/// What the caller learns after every update.
+#[derive(Debug, Clone)]
+pub struct UpdateReport {
+    pub counters: LearnerCounters,
+    pub stats: UpdateStats,
+    /// Mean return of the episodes that ended since the previous report (None if none did).
+    pub mean_return: Option<f64>,
+    /// Seconds the update took.
+    pub update_secs: f64,
+    /// Seconds publishing the new weights took.
+    pub broadcast_secs: f64,
+    /// Policy lag (learner version − chunk version) of every chunk received since the
+    /// previous report, kept or dropped.
+    pub chunk_lags: Vec<u64>,
+}
+
+/// The learner: a trainer, a batcher, counters and where checkpoints go.
+#[derive(Debug)]
+pub struct LearnerLoop {
+    pub trainer: Trainer,
+    batcher: Batcher,
+    config: Config,
+    store: CheckpointStore,
+    counters: LearnerCounters,
+    episode_returns: std::collections::BTreeMap<(u32, u64), f64>,
+}
+
+impl LearnerLoop {
+    /// A learner at version 0 writing checkpoints to `config.checkpoint.dir`.
+    pub fn new(trainer: Trainer, config: &Config) -> Self {
+        let l = &config.learner;
+        Self {
+            trainer,
+            batcher: Batcher::new(l.gamma, l.gae_lambda, l.max_policy_lag),
+            store: CheckpointStore::new(&config.checkpoint.dir, config.checkpoint.keep),
+            config: config.clone(),
+            counters: LearnerCounters::default(),
+            episode_returns: Default::default(),
+        }
+    }
+
+    pub fn counters(&self) -> LearnerCounters {
+        self.counters
+    }
+
+    /// Resumes from the newest whole checkpoint in the store, if any; returns its path.
+    pub fn resume(&mut self) -> Result<Option<std::path::PathBuf>, LearnerError> {
+        let Some(loaded) = self.store.load_latest()? else { return Ok(None) };
+        for skipped in &loaded.skipped {
+            tracing::warn!("skipped damaged checkpoint: {skipped}");
+        }
+        let ck = &loaded.checkpoint;
+        let counter = |k: &str| ck.state.counters.get(k).copied().unwrap_or(0);
+        let rng = ck.state.rng.first().copied().unwrap_or(0);
+        self.trainer
+            .restore(&loaded.path, &ck.weights, &ck.optimizer, counter("adam_step") as i64, rng)
+            .map_err(|e| LearnerError::Restore(e.to_string()))?;
+        self.counters = LearnerCounters {
+            version: ck.state.version,
+            updates: ck.state.updates,
+            env_steps: ck.state.env_steps,
+            episodes: counter("episodes"),
+            dropped_chunks: counter("dropped_chunks"),
+            dropped_steps: counter("dropped_steps"),
+            actors_alive: self.counters.actors_alive,
+        };
+        self.batcher.dropped_chunks = self.counters.dropped_chunks;
+        self.batcher.dropped_steps = self.counters.dropped_steps;
+        Ok(Some(loaded.path))
+    }
+
+    /// Writes a checkpoint of the current state; returns its directory.
+    pub fn checkpoint(&self) -> Result<std::path::PathBuf, LearnerError> {
+        let (optimizer, adam_step) = self.trainer.optimizer_state();
+        let c = self.counters;
+        let counters = [
+            ("adam_step", adam_step as u64),
+            ("episodes", c.episodes),
+            ("dropped_chunks", c.dropped_chunks),
+            ("dropped_steps", c.dropped_steps),
+        ];
+        let checkpoint = Checkpoint {
+            weights: self.trainer.weights(),
+            optimizer,
+            state: CheckpointState {
+                version: c.version,
+                updates: c.updates,
+                env_steps: c.env_steps,
+                counters: counters.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
+                rng: vec![self.trainer.rng_state()],
+            },
+            config_toml: crate::eval::config_with_cods_hash(
+                &self.config,
+                self.trainer.policy.cods_hash(),
+            ),
+        };
+        Ok(self.store.save(&checkpoint)?)
+    }
+
+    fn publish(&self, transport: &mut dyn LearnerTransport) -> Result<(), LearnerError> {
+        let weights = self.trainer.policy.export_weights(self.counters.version)?;
+        transport.publish_weights(&weights)?;
+        Ok(())
+    }
+
+    /// Runs until `stop` is set, `learner.total_env_steps` (if not 0) have been received or
+    /// `learner.max_secs` (if not 0) have passed,
+    /// calling `on_update` after every update; checkpoints at the end too.
+    pub fn run(
+        &mut self,
+        transport: &mut dyn LearnerTransport,
+        stop: &AtomicBool,
+        on_update: &mut dyn FnMut(&LearnerLoop, &UpdateReport),
+    ) -> Result<LearnerCounters, LearnerError> {
+        let total = self.config.learner.total_env_steps;
+        let ck = self.config.checkpoint.clone();
+        let mut last_checkpoint = Instant::now();
+        let started_at = Instant::now();
+        let max_secs = self.config.learner.max_secs;
+        let out_of_time = || max_secs > 0 && started_at.elapsed().as_secs() >= max_secs;
+        let mut since_report = (0.0f64, 0u64);
+        let mut chunk_lags = Vec::new();
+        self.publish(transport)?;
+        while !stop.load(Ordering::Relaxed)
+            && (total == 0 || self.counters.env_steps < total)
+            && !out_of_time()
+        {
+            for event in transport.poll_peers()? {
+                tracing::debug!(?event, "actor");
+                match event {
+                    PeerEvent::Joined(_) => self.counters.actors_alive += 1,
+                    PeerEvent::Left(_) => {
+                        self.counters.actors_alive = self.counters.actors_alive.saturating_sub(1)
+                    }
+                }
+            }
+            let Some(chunk) = transport.recv_trajectory(Duration::from_millis(100))? else {
+                continue;
+            };
+            self.counters.env_steps += chunk.len() as u64;
+            for step in &chunk.steps {
+                let key = (chunk.actor_id, step.episode_id);
+                *self.episode_returns.entry(key).or_default() += f64::from(step.reward);
+                if step.done {
+                    self.counters.episodes += 1;
+                    since_report.0 += self.episode_returns.remove(&key).unwrap_or(0.0);
+                    since_report.1 += 1;
+                }
+            }
+            chunk_lags.push(self.counters.version.saturating_sub(chunk.policy_version));
+            if let Offer::TooOld { lag } = self.batcher.offer(chunk, self.counters.version) {
+                tracing::debug!(lag, "dropped a lagging chunk");
+            }
+            self.counters.dropped_chunks = self.batcher.dropped_chunks;
+            self.counters.dropped_steps = self.batcher.dropped_steps;
+            let Some(batch) = self.batcher.take(self.config.learner.batch_steps) else { continue };
+            let started = Instant::now();
+            let stats = self.trainer.update(&batch);
+            self.counters.updates += 1;
+            self.counters.version += 1;
+            let update_secs = started.elapsed().as_secs_f64();
+            let broadcast_started = Instant::now();
+            self.publish(transport)?;
+            let broadcast_secs = broadcast_started.elapsed().as_secs_f64();
+            let by_count =
+                ck.every_updates > 0 && self.counters.updates.is_multiple_of(ck.every_updates);
+            let by_time = ck.every_secs > 0 && last_checkpoint.elapsed().as_secs() >= ck.every_secs;
+            if by_count || by_time {
+                let path = self.checkpoint()?;
+                tracing::debug!(path = %path.display(), "checkpoint");
+                last_checkpoint = Instant::now();
+            }
+            let mean_return = (since_report.1 > 0).then(|| since_report.0 / since_report.1 as f64);
+            since_report = (0.0, 0);
+            let report = UpdateReport {
+                counters: self.counters,
+                stats,
+                mean_return,
+                update_secs,
+                broadcast_secs,
+                chunk_lags: std::mem::take(&mut chunk_lags),
+            };
+            on_update(self, &report);
+        }
+        self.checkpoint()?;
+        Ok(self.counters)
+    }
+}

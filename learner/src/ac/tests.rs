@@ -1,0 +1,116 @@
+//! Tests of the update on a real (tiny) two-stream policy: the frozen CODs stream stays bit for
+//! bit, the depth stream moves; checkpoints restore the trainer exactly.
+
+use super::batch::Batcher;
+use super::run::LearnerLoop;
+use super::update::Trainer;
+use pickfleet_common::Config;
+use pickfleet_common::config::PolicyVariant;
+use pickfleet_common::nets::{CodsNet, CodsNetSpec, InputMode, PolicyNet, PolicySpec, weights};
+use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk};
+use std::path::Path;
+use tch::{Device, nn};
+
+const CODS: CodsNetSpec = CodsNetSpec { input: InputMode::Rgbd, width: 0.0625, descriptor_dim: 8 };
+
+fn policy(dir: &Path) -> PolicyNet {
+    let path = dir.join("cods.safetensors");
+    if !path.exists() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = CodsNet::new(&vs.root(), CODS);
+        weights::save_var_store(&vs, &path).unwrap();
+    }
+    let spec = PolicySpec {
+        variant: PolicyVariant::CodsDepth,
+        cods: CODS,
+        depth_width: 0.0625,
+        decoder_width: 0.0625,
+        value_hidden: 8,
+        action_size: (16, 16),
+    };
+    PolicyNet::new(spec, &path, Device::Cpu).unwrap()
+}
+
+/// A chunk of `steps` random 32² observations, rewards alternating ±0.1, the last one terminal.
+fn chunk(steps: usize, seed: u64) -> TrajectoryChunk {
+    let mut state = seed;
+    let mut next = || {
+        state = pickfleet_sim::rng::splitmix(state);
+        state
+    };
+    let dims = ImageDims { height: 32, width: 32, map_height: 16, map_width: 16 };
+    let records = (0..steps)
+        .map(|i| StepRecord {
+            episode_id: seed,
+            action_x: (next() % 16) as u32,
+            action_y: (next() % 16) as u32,
+            behaviour_log_prob: -(256f32.ln()),
+            value: 0.0,
+            reward: if i % 2 == 0 { 0.1 } else { -0.1 },
+            done: i + 1 == steps,
+        })
+        .collect();
+    let rgb = (0..steps * 32 * 32 * 3).map(|_| (next() % 256) as u8).collect();
+    let depth = (0..steps * 32 * 32).map(|_| 0.4 + (next() % 100) as f32 * 1e-3).collect();
+    TrajectoryChunk::new(0, 0, dims, records, rgb, depth, vec![true; steps * 256]).unwrap()
+}
+
+fn batch(seed: u64) -> super::Batch {
+    let mut b = Batcher::new(0.3, 1.0, 4);
+    b.offer(chunk(6, seed), 0);
+    b.offer(chunk(4, seed + 1), 0);
+    b.take(8).unwrap()
+}
+
+fn snapshot(vs: &nn::VarStore) -> Vec<(String, tch::Tensor)> {
+    weights::named_variables(vs).into_iter().map(|(n, t)| (n, t.copy())).collect()
+}
+
+#[test]
+fn training_changes_the_depth_stream_and_never_the_cods_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default().learner;
+    let mut trainer = Trainer::new(policy(dir.path()), &config, 1);
+    let frozen_before = snapshot(trainer.policy.frozen());
+    let trainable_before = snapshot(trainer.policy.trainable());
+    for seed in 0..2 {
+        let stats = trainer.update(&batch(seed * 10));
+        assert!(stats.policy_loss.is_finite() && stats.value_loss.is_finite());
+        assert_eq!(stats.minibatches, config.epochs * 10usize.div_ceil(config.minibatch_steps));
+    }
+    for (name, before) in &frozen_before {
+        let now = &trainer.policy.frozen().variables()[name];
+        assert!(before.equal(now), "frozen CODs tensor `{name}` changed");
+    }
+    let moved = |prefix: &str| {
+        trainable_before
+            .iter()
+            .filter(|(n, _)| n.starts_with(prefix))
+            .any(|(n, before)| !before.equal(&trainer.policy.trainable().variables()[n]))
+    };
+    assert!(moved("depth."), "the depth stream did not change");
+    assert!(moved("decoder.") && moved("value."));
+}
+
+#[test]
+fn a_checkpoint_restores_the_trainer_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = Config::default();
+    config.checkpoint.dir = dir.path().join("ckpt");
+    config.learner.epochs = 1;
+    let mut learner =
+        LearnerLoop::new(Trainer::new(policy(dir.path()), &config.learner, 3), &config);
+    learner.trainer.update(&batch(0));
+    learner.checkpoint().unwrap();
+    let a = learner.trainer.update(&batch(5));
+
+    let mut resumed =
+        LearnerLoop::new(Trainer::new(policy(dir.path()), &config.learner, 99), &config);
+    assert!(resumed.resume().unwrap().is_some());
+    assert_eq!(resumed.trainer.optimizer_steps(), 1);
+    let b = resumed.trainer.update(&batch(5));
+    assert_eq!(a, b, "the resumed trainer took a different step");
+    for (name, t) in learner.trainer.policy.trainable().variables() {
+        assert!(t.equal(&resumed.trainer.policy.trainable().variables()[&name]), "{name}");
+    }
+}

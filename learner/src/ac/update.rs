@@ -1,0 +1,209 @@
+//! The update: a batch → `epochs` passes of shuffled minibatches, each one clipped actor-critic
+//! loss, backward, global gradient-norm clip, one Adam step on the trainable part of the policy.
+//! Also the trainer's checkpoint form (weights, Adam moments, counters, RNG).
+
+use super::batch::Batch;
+use super::loss::{LossWeights, clip_grad_norm, clipped_loss, normalize_advantages};
+use pickfleet_common::checkpoint::NamedTensor;
+use pickfleet_common::config::LearnerConfig;
+use pickfleet_common::nets::adam::{Adam, AdamConfig};
+use pickfleet_common::nets::policy_io::{PickObs, PolicyInput, masked_entropy, masked_log_probs};
+use pickfleet_common::nets::{PolicyNet, weights};
+use std::collections::HashMap;
+use std::path::Path;
+use tch::{Device, Kind, Tensor};
+
+/// Means over the minibatches of one update.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct UpdateStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub clip_fraction: f64,
+    pub approx_kl: f64,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Steps in the batch.
+    pub samples: usize,
+    /// Optimizer steps taken.
+    pub minibatches: usize,
+}
+
+/// The learner's trainable state: the policy and its optimizer.
+#[derive(Debug)]
+pub struct Trainer {
+    pub policy: PolicyNet,
+    adam: Adam,
+    config: LearnerConfig,
+    rng: u64,
+}
+
+/// SplitMix64 step: advances `state`, returns the next word.
+fn next_u64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl Trainer {
+    /// Adam over the policy's trainable part with `config.lr`; `seed` drives minibatch shuffling.
+    pub fn new(policy: PolicyNet, config: &LearnerConfig, seed: u64) -> Self {
+        let adam =
+            Adam::new(policy.trainable(), AdamConfig { lr: config.lr, ..Default::default() });
+        Self { policy, adam, config: config.clone(), rng: seed }
+    }
+
+    /// Optimizer steps so far.
+    pub fn optimizer_steps(&self) -> i64 {
+        self.adam.steps()
+    }
+
+    fn shuffled(&mut self, n: usize) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..n).collect();
+        for i in (1..n).rev() {
+            let j = (next_u64(&mut self.rng) % (i as u64 + 1)) as usize;
+            order.swap(i, j);
+        }
+        order
+    }
+
+    /// Trains on `batch`: `epochs` × minibatches of `minibatch_steps` steps.
+    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let samples = batch.samples();
+        let mut stats = UpdateStats { samples: samples.len(), ..Default::default() };
+        let params: Vec<Tensor> = self.policy.trainable().trainable_variables();
+        let weights = LossWeights {
+            clip_epsilon: self.config.clip_epsilon,
+            value_coef: self.config.value_coef,
+            entropy_coef: self.config.entropy_coef,
+        };
+        for _ in 0..self.config.epochs {
+            let order = self.shuffled(samples.len());
+            for minibatch in order.chunks(self.config.minibatch_steps) {
+                let picked: Vec<(usize, usize)> = minibatch.iter().map(|&i| samples[i]).collect();
+                let parts = self.minibatch_loss(batch, &picked, weights);
+                self.adam.zero_grad();
+                parts.total.backward();
+                stats.grad_norm += clip_grad_norm(&params, self.config.max_grad_norm);
+                self.adam.step();
+                stats.policy_loss += parts.policy;
+                stats.value_loss += parts.value;
+                stats.entropy += parts.entropy;
+                stats.clip_fraction += parts.clip_fraction;
+                stats.approx_kl += parts.approx_kl;
+                stats.minibatches += 1;
+            }
+        }
+        let n = stats.minibatches.max(1) as f64;
+        for v in [
+            &mut stats.policy_loss,
+            &mut stats.value_loss,
+            &mut stats.entropy,
+            &mut stats.clip_fraction,
+            &mut stats.approx_kl,
+            &mut stats.grad_norm,
+        ] {
+            *v /= n;
+        }
+        stats
+    }
+
+    fn minibatch_loss(
+        &self,
+        batch: &Batch,
+        picked: &[(usize, usize)],
+        weights: LossWeights,
+    ) -> super::loss::LossParts {
+        let mut obs = Vec::with_capacity(picked.len());
+        let (mut actions, mut old, mut adv, mut ret) = (vec![], vec![], vec![], vec![]);
+        for &(c, s) in picked {
+            let prepared = &batch.chunks[c];
+            let chunk = &prepared.chunk;
+            let (h, w) = (chunk.dims.height as usize, chunk.dims.width as usize);
+            let map_w = chunk.dims.map_width as usize;
+            let map = chunk.dims.map_height as usize * map_w;
+            obs.push(PickObs {
+                width: w,
+                height: h,
+                rgb: &chunk.rgb[s * h * w * 3..(s + 1) * h * w * 3],
+                depth: &chunk.depth[s * h * w..(s + 1) * h * w],
+                valid: &chunk.valid[s * map..(s + 1) * map],
+            });
+            let step = &chunk.steps[s];
+            actions.push(i64::from(step.action_y) * map_w as i64 + i64::from(step.action_x));
+            old.push(step.behaviour_log_prob);
+            adv.push(prepared.advantages[s]);
+            ret.push(prepared.returns[s]);
+        }
+        let device = self.policy.trainable().device();
+        let input = PolicyInput::from_obs(&obs, device);
+        let out = self.policy.forward(&input);
+        let log_probs = masked_log_probs(&out.logits, &input.valid);
+        let actions = Tensor::from_slice(&actions).to_device(device).unsqueeze(1);
+        let new_log_probs = log_probs.gather(1, &actions, false).squeeze_dim(1);
+        let entropy = masked_entropy(&log_probs, &input.valid);
+        let to = |v: &[f32]| Tensor::from_slice(v).to_device(device);
+        let mut advantages = to(&adv);
+        if self.config.normalize_advantages {
+            advantages = normalize_advantages(&advantages);
+        }
+        clipped_loss(
+            &new_log_probs,
+            &to(&old),
+            &advantages,
+            &out.value,
+            &to(&ret),
+            &entropy,
+            weights,
+        )
+    }
+
+    /// Trainable weights as plain tensors (for the checkpoint store).
+    pub fn weights(&self) -> Vec<NamedTensor> {
+        weights::named_variables(self.policy.trainable()).into_iter().map(named).collect()
+    }
+
+    /// Adam's moments as plain tensors; its step count goes in the counters (`adam_step`).
+    pub fn optimizer_state(&self) -> (Vec<NamedTensor>, i64) {
+        let tensors = self.adam.state_tensors().into_iter().filter(|(n, _)| n != "step").map(named);
+        (tensors.collect(), self.adam.steps())
+    }
+
+    /// The shuffling RNG's state.
+    pub fn rng_state(&self) -> u64 {
+        self.rng
+    }
+
+    /// Restores weights, optimizer state and RNG saved by [`Self::weights`],
+    /// [`Self::optimizer_state`] and [`Self::rng_state`]; `origin` names the checkpoint in errors.
+    pub fn restore(
+        &mut self,
+        origin: &Path,
+        weights: &[NamedTensor],
+        optimizer: &[NamedTensor],
+        adam_step: i64,
+        rng: u64,
+    ) -> Result<(), weights::WeightsError> {
+        let source: HashMap<String, Tensor> = weights.iter().map(tensor).collect();
+        let mut targets = weights::named_variables(self.policy.trainable());
+        weights::assign_checked(origin, &mut targets, &source)?;
+        let mut state: HashMap<String, Tensor> = optimizer.iter().map(tensor).collect();
+        state.insert("step".into(), Tensor::from_slice(&[adam_step]));
+        self.adam.restore_state(origin, &state)?;
+        self.rng = rng;
+        Ok(())
+    }
+}
+
+fn named((name, t): (String, Tensor)) -> NamedTensor {
+    let shape = t.size().iter().map(|&d| d as usize).collect();
+    let flat = t.detach().to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1);
+    NamedTensor { name, shape, data: Vec::<f32>::try_from(&flat).expect("f32 tensor") }
+}
+
+fn tensor(t: &NamedTensor) -> (String, Tensor) {
+    let shape: Vec<i64> = t.shape.iter().map(|&d| d as i64).collect();
+    (t.name.clone(), Tensor::from_slice(&t.data).reshape(&shape))
+}

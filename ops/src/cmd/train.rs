@@ -1,0 +1,210 @@
+//! `pickfleet train`: one learner and `actor.count` actor threads in one process over the `mem`
+//! transport — the quickest way to train on one small machine. Shows progress, evaluates the
+//! live policy every `eval.every_updates` updates (test split, `sim.num_objects` objects), writes
+//! checkpoints to `checkpoint.dir` and the learning curve (CSV + PNG) to `--out`.
+
+use crate::cmd::progress::Progress;
+use crate::common_args::CommonArgs;
+use anyhow::{Context, Result};
+use clap::Args;
+use pickfleet_actor::rollout::ActorLoop;
+use pickfleet_common::Config;
+use pickfleet_common::config::TransportBackend;
+use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights};
+use pickfleet_common::transport::{TransportFactory, TransportMetrics};
+use pickfleet_learner::ac::{LearnerLoop, Trainer, UpdateReport};
+use pickfleet_learner::eval::curve::{self, CurvePoint};
+use pickfleet_learner::eval::{self, EvalSpec, action_map};
+use pickfleet_sim::{Env, Split};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use tch::Device;
+
+mod bench;
+
+#[derive(Debug, Args)]
+pub struct TrainCmd {
+    /// Folder for the learning curve (curve.csv, curve.png); default: the checkpoint folder's
+    /// parent.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue from the newest checkpoint in checkpoint.dir.
+    #[arg(long)]
+    resume: bool,
+    /// Do not train: time policy inference (ms per step, median of N) and learner updates
+    /// (samples/s, median of 3 updates of learner.batch_steps real observations) at the
+    /// configured sizes, and print them.
+    #[arg(long, value_name = "N")]
+    bench: Option<usize>,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+/// Writes a randomly initialised CODs stream (seeded) when no CODs weights are configured.
+fn ensure_cods_weights(config: &mut Config, run_dir: &Path) -> Result<()> {
+    if !config.policy.variant.has_cods() || !config.policy.cods_weights.as_os_str().is_empty() {
+        return Ok(());
+    }
+    let path = run_dir.join("cods-random-init.safetensors");
+    if !path.exists() {
+        tch::manual_seed(config.seed as i64);
+        let vs = tch::nn::VarStore::new(Device::Cpu);
+        let _net = CodsNet::new(&vs.root(), config.cods.net.spec());
+        std::fs::create_dir_all(run_dir)
+            .with_context(|| format!("creating {}", run_dir.display()))?;
+        weights::save_var_store(&vs, &path)?;
+        tracing::warn!(
+            "policy.cods_weights is empty: using an untrained CODs stream ({})",
+            path.display()
+        );
+    }
+    config.policy.cods_weights = std::path::absolute(&path)?;
+    Ok(())
+}
+
+impl TrainCmd {
+    pub fn run(self) -> Result<()> {
+        let mut config = self.common.load_config()?;
+        let run_dir = config.checkpoint.dir.parent().map(Path::to_path_buf).unwrap_or_default();
+        let out = self.out.clone().unwrap_or_else(|| run_dir.clone());
+        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        ensure_cods_weights(&mut config, &run_dir)?;
+        config.transport.backend = TransportBackend::Mem;
+        // The mem hub buffers trajectory_queue × max_actors chunks: sized for the actors that
+        // exist, an actor cannot run far ahead of the learner (chunks that would only be
+        // dropped for lag later).
+        config.transport.max_actors = config.actor.count;
+        tch::set_num_threads(config.learner.threads as i32);
+        tch::manual_seed(config.seed as i64);
+
+        let spec = PolicySpec::from_config(&config, action_map(&config.sim));
+        let policy = PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu)?;
+        tracing::info!("{}", policy.describe());
+        if let Some(iterations) = self.bench {
+            let report = bench::run(policy, &config, iterations.max(1))?;
+            tracing::info!("train bench: {report}");
+            self.common.emit_json(&report);
+            return Ok(());
+        }
+        let mut learner =
+            LearnerLoop::new(Trainer::new(policy, &config.learner, config.seed), &config);
+        if self.resume
+            && let Some(path) = learner.resume()?
+        {
+            tracing::info!("resumed from {}", path.display());
+        }
+
+        let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
+        let mut learner_end = factory.learner()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut actors = Vec::new();
+        for id in 0..config.actor.count as u32 {
+            let mut transport = factory.actor(id)?;
+            let env = Env::new(&config.sim, Split::Train)?;
+            let policy = PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu)?;
+            let mut actor = ActorLoop::new(id, env, policy, &config.actor, config.seed);
+            let stop = stop.clone();
+            actors.push(std::thread::spawn(move || {
+                let result = actor.run(transport.as_mut(), &stop, None);
+                (id, result)
+            }));
+        }
+
+        let total = config.learner.total_env_steps;
+        let mut progress = Progress::new("train", total.max(1));
+        let mut points: Vec<CurvePoint> = Vec::new();
+        let mut last_eval = None;
+        let mut eval_error = None;
+        let eval_every = config.eval.every_updates;
+        let eval_spec = |updates: u64| EvalSpec {
+            split: Split::Test,
+            objects: config.sim.num_objects,
+            episodes: config.eval.train_episodes,
+            seed: config.eval.seed.wrapping_add(updates),
+            greedy: false,
+        };
+        let mut on_update = |l: &LearnerLoop, r: &UpdateReport| {
+            let c = r.counters;
+            let mut point = CurvePoint {
+                env_steps: c.env_steps,
+                updates: c.updates,
+                train_return: r.mean_return,
+                policy_loss: Some(r.stats.policy_loss),
+                value_loss: Some(r.stats.value_loss),
+                entropy: Some(r.stats.entropy),
+                ..Default::default()
+            };
+            if eval_every > 0 && c.updates.is_multiple_of(eval_every) {
+                match eval::evaluate(&l.trainer.policy, &config.sim, eval_spec(c.updates)) {
+                    Ok(m) => {
+                        point.eval_success_rate = Some(m.success_rate_all);
+                        point.eval_completion = Some(m.completion);
+                        point.eval_avg_picked = Some(m.avg_picked);
+                        tracing::info!(
+                            env_steps = c.env_steps,
+                            updates = c.updates,
+                            completion = m.completion,
+                            success_rate = m.success_rate_all,
+                            avg_picked = m.avg_picked,
+                            "eval"
+                        );
+                        last_eval = Some(m);
+                    }
+                    Err(e) => eval_error = Some(e),
+                }
+                let _ = curve::write_csv(&points, &out.join("curve.csv"));
+                let _ = curve::write_png(&points, &out.join("curve.png"));
+            }
+            points.push(point);
+            progress.set(
+                c.env_steps.min(total.max(1)),
+                &format!(
+                    "v{} ret {:.3} pl {:.4} vl {:.4} H {:.2} drop {}",
+                    c.version,
+                    r.mean_return.unwrap_or(f64::NAN),
+                    r.stats.policy_loss,
+                    r.stats.value_loss,
+                    r.stats.entropy,
+                    c.dropped_chunks
+                ),
+            );
+        };
+        let result = learner.run(learner_end.as_mut(), &stop, &mut on_update);
+        stop.store(true, Ordering::Relaxed);
+        // Closing the learner's end makes a send that waits for room fail at once.
+        drop(learner_end);
+        progress.finish();
+        let mut actor_steps = 0;
+        for handle in actors {
+            let (id, outcome) =
+                handle.join().map_err(|_| anyhow::anyhow!("an actor thread panicked"))?;
+            match outcome {
+                Ok(c) => actor_steps += c.env_steps,
+                // After the learner stops, an actor's send may fail: not worth failing the run.
+                Err(e) => tracing::debug!(actor = id, "actor stopped: {e}"),
+            }
+        }
+        let counters = result?;
+        if let Some(e) = eval_error {
+            return Err(e).context("periodic evaluation");
+        }
+        curve::write_csv(&points, &out.join("curve.csv"))?;
+        curve::write_png(&points, &out.join("curve.png"))?;
+        let summary = serde_json::json!({
+            "env_steps": counters.env_steps,
+            "actor_env_steps": actor_steps,
+            "updates": counters.updates,
+            "version": counters.version,
+            "episodes": counters.episodes,
+            "dropped_chunks": counters.dropped_chunks,
+            "dropped_steps": counters.dropped_steps,
+            "checkpoint_dir": config.checkpoint.dir,
+            "curve_png": out.join("curve.png"),
+            "last_eval": last_eval.map(|m| serde_json::to_value(m).unwrap_or_default()),
+        });
+        tracing::info!("train: {summary}");
+        self.common.emit_json(&summary);
+        Ok(())
+    }
+}

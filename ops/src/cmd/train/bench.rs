@@ -1,0 +1,95 @@
+//! `pickfleet train --bench N`: times the two costs of training at the configured sizes —
+//! policy inference per environment step (one observation, no-grad, as the actors run it) and
+//! learner throughput (samples/s of full updates: `learner.epochs` passes of minibatches).
+//! The observations are real: episodes of the simulator's train split with random valid picks.
+
+use anyhow::Result;
+use pickfleet_actor::rollout::pick_obs;
+use pickfleet_common::Config;
+use pickfleet_common::nets::PolicyNet;
+use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk};
+use pickfleet_learner::ac::{Batcher, Trainer};
+use pickfleet_sim::{Env, Obs, SimRng, Split, heuristics};
+use std::time::Instant;
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+/// `steps` observations from random-valid episodes, as one chunk per observation.
+fn observations(config: &Config, steps: usize) -> Result<Vec<Obs>> {
+    let mut env = Env::new(&config.sim, Split::Train)?;
+    let mut rng = SimRng::new(config.seed);
+    let mut out = Vec::with_capacity(steps);
+    let mut obs = env.reset(config.seed);
+    while out.len() < steps {
+        out.push(obs.clone());
+        let step = env.step(heuristics::random_valid(&obs, &mut rng))?;
+        obs = if step.done { env.reset(rng.next_u64()) } else { step.obs };
+    }
+    Ok(out)
+}
+
+/// Runs the benchmark and returns its JSON report.
+pub fn run(policy: PolicyNet, config: &Config, iterations: usize) -> Result<serde_json::Value> {
+    let batch_steps = config.learner.batch_steps;
+    let frames = observations(config, batch_steps.max(iterations))?;
+    let mut infer_ms = Vec::with_capacity(iterations);
+    let _ = policy.act(&[pick_obs(&frames[0])], false, &[0.5]); // warm-up
+    for (i, obs) in frames.iter().take(iterations).enumerate() {
+        let started = Instant::now();
+        let _ = policy.act(&[pick_obs(obs)], false, &[(i as f64 * 0.37) % 1.0]);
+        infer_ms.push(started.elapsed().as_secs_f64() * 1e3);
+    }
+    let (map_w, map_h) = Env::new(&config.sim, Split::Train)?.action_size();
+    let dims = ImageDims {
+        height: frames[0].height as u32,
+        width: frames[0].width as u32,
+        map_height: map_h as u32,
+        map_width: map_w as u32,
+    };
+    let mut trainer = Trainer::new(policy, &config.learner, config.seed);
+    let mut samples_per_s = Vec::new();
+    for round in 0..3 {
+        let mut batcher = Batcher::new(config.learner.gamma, config.learner.gae_lambda, u64::MAX);
+        for (i, obs) in frames.iter().take(batch_steps).enumerate() {
+            let step = StepRecord {
+                episode_id: i as u64,
+                action_x: ((i * 7 + round) % map_w) as u32,
+                action_y: ((i * 3) % map_h) as u32,
+                behaviour_log_prob: -((map_w * map_h) as f32).ln(),
+                value: 0.0,
+                reward: if i % 3 == 0 { 0.1 } else { -0.1 },
+                done: true,
+            };
+            let chunk = TrajectoryChunk::new(
+                0,
+                0,
+                dims,
+                vec![step],
+                obs.rgb.clone(),
+                obs.depth.clone(),
+                obs.valid.clone(),
+            )?;
+            batcher.offer(chunk, 0);
+        }
+        let batch = batcher.take(batch_steps).expect("a full batch");
+        let started = Instant::now();
+        let stats = trainer.update(&batch);
+        samples_per_s.push(stats.samples as f64 / started.elapsed().as_secs_f64());
+    }
+    Ok(serde_json::json!({
+        "variant": config.policy.variant.name(),
+        "resolution": config.sim.camera.resolution,
+        "action_map": [map_h, map_w],
+        "trainable_parameters": trainer.policy.trainable_parameters(),
+        "frozen_parameters": trainer.policy.frozen_parameters(),
+        "threads": config.learner.threads,
+        "inference_ms_median": median(infer_ms),
+        "inference_iterations": iterations,
+        "learner_samples_per_s_median": median(samples_per_s),
+        "learner_epochs": config.learner.epochs,
+        "learner_batch_steps": batch_steps,
+    }))
+}

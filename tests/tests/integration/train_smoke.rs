@@ -1,0 +1,97 @@
+//! `pickfleet train` as a real process with config/smoke.toml (seconds): learner and actor
+//! threads over the mem transport, checkpoints, the learning curve; then `pickfleet eval
+//! --policy CKPT` on what it wrote (sampled, greedy, heatmap), `--resume`, and refusals.
+
+use pickfleet_tests::{pickfleet_bin, repo_root};
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn pickfleet(args: &[&str]) -> Output {
+    Command::new(pickfleet_bin())
+        .args(args)
+        .current_dir(repo_root())
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run pickfleet")
+}
+
+fn last_json(out: &Output) -> serde_json::Value {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "status {:?}\nstdout: {stdout}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line = stdout.lines().last().expect("a JSON line");
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"))
+}
+
+fn train(dir: &Path, extra: &[&str]) -> serde_json::Value {
+    let ckpt = format!("checkpoint.dir={}", dir.join("ckpt").display());
+    let out = dir.display().to_string();
+    let mut args = vec!["train", "--config", "config/smoke.toml", "--set", &ckpt, "--out", &out];
+    args.extend_from_slice(extra);
+    args.push("--json");
+    last_json(&pickfleet(&args))
+}
+
+#[test]
+fn train_writes_checkpoints_and_a_curve_that_eval_and_resume_use() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = train(dir.path(), &[]);
+    assert!(summary["env_steps"].as_u64().unwrap() >= 24, "{summary}");
+    let updates = summary["updates"].as_u64().unwrap();
+    assert!(updates >= 2, "{summary}");
+    assert_eq!(summary["version"].as_u64(), Some(updates));
+    assert!(summary["last_eval"]["completion"].is_number(), "periodic eval ran: {summary}");
+    let csv = std::fs::read_to_string(dir.path().join("curve.csv")).unwrap();
+    assert_eq!(csv.lines().count() as u64, 1 + updates, "{csv}");
+    assert_eq!(&std::fs::read(dir.path().join("curve.png")).unwrap()[1..4], b"PNG");
+
+    let ckpt = dir.path().join("ckpt").display().to_string();
+    let heatmap = dir.path().join("heatmap.png");
+    let heatmap_arg = heatmap.display().to_string();
+    for greedy in [false, true] {
+        let mut args = vec![
+            "eval",
+            "--config",
+            "config/smoke.toml",
+            "--policy",
+            &ckpt,
+            "--split",
+            "novel",
+            "--objects",
+            "3",
+            "--episodes",
+            "2",
+            "--heatmap",
+            &heatmap_arg,
+            "--json",
+        ];
+        if greedy {
+            args.push("--greedy");
+        }
+        let report = last_json(&pickfleet(&args));
+        assert_eq!(report["episodes"].as_u64(), Some(2), "{report}");
+        assert!(report["completion"].as_f64().is_some_and(|c| (0.0..=1.0).contains(&c)));
+        assert_eq!(report["greedy"].as_bool(), Some(greedy));
+        assert_eq!(report["version"].as_u64(), Some(updates));
+        assert_eq!(&std::fs::read(&heatmap).unwrap()[1..4], b"PNG");
+    }
+
+    // Resuming continues the version count from the newest checkpoint.
+    let resumed = train(dir.path(), &["--resume", "--set", "learner.total_env_steps=40"]);
+    assert!(resumed["version"].as_u64().unwrap() > updates, "{resumed}");
+}
+
+#[test]
+fn eval_refuses_a_folder_without_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().display().to_string();
+    let out =
+        pickfleet(&["eval", "--config", "config/smoke.toml", "--policy", &path, "--episodes", "1"]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("no checkpoint in") && stderr.contains(&path), "{stderr}");
+}
