@@ -1,5 +1,6 @@
 //! The subcommands. Only those that really work are listed; each lives in its own file.
 
+mod bench;
 mod cods;
 mod config;
 mod dataset;
@@ -22,6 +23,8 @@ pub enum Command {
     Dataset(dataset::DatasetCmd),
     /// CODs descriptors: `cods train`, `cods eval` (matching error, accuracy), `cods bench`.
     Cods(cods::CodsCmd),
+    /// Benchmarks: `bench transport --transport shm|zenoh` (trajectories, weights broadcast).
+    Bench(bench::BenchCmd),
 }
 
 pub fn run(command: Command) -> Result<()> {
@@ -31,5 +34,6 @@ pub fn run(command: Command) -> Result<()> {
         Command::Eval(cmd) => cmd.run(),
         Command::Dataset(cmd) => cmd.run(),
         Command::Cods(cmd) => cmd.run(),
+        Command::Bench(cmd) => cmd.run(),
     }
 }
