@@ -142,6 +142,11 @@ pub fn run(
         m.value_loss.set(report.stats.value_loss);
         m.entropy.set(report.stats.entropy);
         m.update_seconds.observe(report.update_secs);
+        m.broadcast_seconds.observe(report.broadcast_secs);
+        m.actors_alive.set(c.actors_alive as i64);
+        for &lag in &report.chunk_lags {
+            m.policy_lag.observe(lag as f64);
+        }
         last = c;
     })?;
     tracing::info!(

@@ -1,6 +1,8 @@
 //! Helpers shared by pickfleet's integration tests: locating the binaries that the tests start
 //! as real processes, unique names so tests can run in parallel, and small HTTP/process utilities.
 
+pub mod netns;
+
 use std::path::PathBuf;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};

@@ -45,6 +45,8 @@ impl TransportMetrics {
             "Received frames refused by the decoder, by reason",
             metrics.decode_errors.clone(),
         );
+        // Every reason is exported from the start (at 0), so rates and alerts see the series.
+        metrics.decode_errors_total();
         metrics
     }
 

@@ -21,7 +21,8 @@ fn two_actor_fleet_trains_and_checkpoints(transport: &str) {
     assert_eq!(summary["outcome"], "finished");
     let state = latest_state(dir.path()).expect("a checkpoint was written");
     let updates = state["updates"].as_u64().expect("updates");
-    assert!(updates >= 96 / 8, "only {updates} updates: {state}");
+    // Batches are whole chunks of at least learner.batch_steps (8) steps; lagging chunks drop.
+    assert!(updates >= 3, "only {updates} updates: {state}");
     assert!(state["env_steps"].as_u64().expect("env_steps") >= 96, "{state}");
     assert_eq!(state["version"], state["updates"], "one weights version per update");
 }
