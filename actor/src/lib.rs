@@ -2,3 +2,5 @@
 //! actions with the local copy of the policy, and streams trajectories to the learner.
 
 pub mod dataset;
+pub mod process;
+pub mod rollout;

@@ -68,7 +68,11 @@ impl ActorTelemetry {
 }
 
 /// Runs actor `actor_id` until `stop` is set.
-pub fn run(config: &Config, actor_id: u32, stop: &AtomicBool) -> Result<RolloutCounters, ProcessError> {
+pub fn run(
+    config: &Config,
+    actor_id: u32,
+    stop: &AtomicBool,
+) -> Result<RolloutCounters, ProcessError> {
     if config.policy.cods_weights.as_os_str().is_empty() {
         return Err(ProcessError::NoCodsWeights);
     }

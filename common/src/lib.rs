@@ -2,6 +2,7 @@
 //! metrics registry and its `/metrics` server, and (in later modules) the wire format, the
 //! `Transport` trait and its backends, checkpoints and the networks.
 
+pub mod checkpoint;
 pub mod config;
 pub mod metrics;
 pub mod nets;

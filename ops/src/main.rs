@@ -9,7 +9,11 @@ mod launch;
 use clap::Parser;
 
 #[derive(Debug, Parser)]
-#[command(name = "pickfleet", version, about = "Reinforcement learning of suction picking in cluttered bins, at fleet scale")]
+#[command(
+    name = "pickfleet",
+    version,
+    about = "Reinforcement learning of suction picking in cluttered bins, at fleet scale"
+)]
 struct Cli {
     #[command(subcommand)]
     command: cmd::Command,

@@ -11,7 +11,10 @@ use std::time::{Duration, Instant};
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test binary knows its path");
     // target/<profile>/deps/<test-binary>
-    exe.parent().and_then(|deps| deps.parent()).expect("test binary lives in target/<profile>/deps").to_path_buf()
+    exe.parent()
+        .and_then(|deps| deps.parent())
+        .expect("test binary lives in target/<profile>/deps")
+        .to_path_buf()
 }
 
 /// The `pickfleet` binary of this build. `ops/scripts/test.sh` builds it before the tests run.
@@ -72,7 +75,8 @@ impl Drop for ChildGuard {
 pub fn http_get(url: &str) -> std::io::Result<(u16, String)> {
     use std::io::{Read, Write};
     let rest = url.strip_prefix("http://").ok_or_else(|| std::io::Error::other("http:// only"))?;
-    let (host, path) = rest.split_once('/').map(|(h, p)| (h, format!("/{p}"))).unwrap_or((rest, "/".into()));
+    let (host, path) =
+        rest.split_once('/').map(|(h, p)| (h, format!("/{p}"))).unwrap_or((rest, "/".into()));
     let mut stream = std::net::TcpStream::connect(host)?;
     stream.set_read_timeout(Some(Duration::from_secs(10)))?;
     write!(stream, "GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n")?;
@@ -125,7 +129,12 @@ impl Fleet {
 
     /// Waits for a stderr line containing `needle` after the first `skip` lines; returns it
     /// and its index. Panics with the log after `timeout`.
-    pub fn wait_for_line_after(&self, skip: usize, needle: &str, timeout: Duration) -> (usize, String) {
+    pub fn wait_for_line_after(
+        &self,
+        skip: usize,
+        needle: &str,
+        timeout: Duration,
+    ) -> (usize, String) {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(found) = self
@@ -163,7 +172,10 @@ impl Fleet {
         self.log()
             .iter()
             .rev()
-            .filter(|l| l.contains(&format!("{name} started, pid ")) || l.contains(&format!("{name} restarted (")))
+            .filter(|l| {
+                l.contains(&format!("{name} started, pid "))
+                    || l.contains(&format!("{name} restarted ("))
+            })
             .find_map(|l| l.rsplit("pid ").next().and_then(|p| p.trim().parse().ok()))
     }
 

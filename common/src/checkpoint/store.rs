@@ -98,9 +98,9 @@ impl CheckpointStore {
             .map(|e| e.path())
             .filter(|p| {
                 p.is_dir()
-                    && p.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with(PREFIX) && n[PREFIX.len()..].parse::<u64>().is_ok())
+                    && p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                        n.starts_with(PREFIX) && n[PREFIX.len()..].parse::<u64>().is_ok()
+                    })
             })
             .collect();
         found.sort();
@@ -155,7 +155,8 @@ impl CheckpointStore {
 
     /// Reads and verifies the checkpoint in `path`.
     pub fn load(&self, path: &Path) -> Result<Checkpoint, CheckpointError> {
-        let damaged = |message: String| CheckpointError::Damaged { path: path.to_path_buf(), message };
+        let damaged =
+            |message: String| CheckpointError::Damaged { path: path.to_path_buf(), message };
         let read = |file: &str| {
             std::fs::read(path.join(file)).map_err(|e| damaged(format!("cannot read {file}: {e}")))
         };

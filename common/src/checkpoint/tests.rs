@@ -5,7 +5,11 @@ use super::*;
 fn sample(version: u64) -> Checkpoint {
     Checkpoint {
         weights: vec![
-            NamedTensor { name: "depth.conv1.weight".into(), shape: vec![2, 3], data: vec![1.0, -2.0, 3.5, 0.0, 5.0, f32::MIN_POSITIVE] },
+            NamedTensor {
+                name: "depth.conv1.weight".into(),
+                shape: vec![2, 3],
+                data: vec![1.0, -2.0, 3.5, 0.0, 5.0, f32::MIN_POSITIVE],
+            },
             NamedTensor { name: "head.bias".into(), shape: vec![1], data: vec![version as f32] },
         ],
         optimizer: vec![NamedTensor { name: "adam.step".into(), shape: vec![1], data: vec![7.0] }],
@@ -40,9 +44,18 @@ fn only_the_newest_keep_are_retained_and_no_temporaries_remain() {
     for v in [3, 1, 4, 5] {
         store.save(&sample(v)).unwrap();
     }
-    let names: Vec<String> = store.list().unwrap().iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> = store
+        .list()
+        .unwrap()
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
     assert_eq!(names, vec![format!("ckpt-{:020}", 4), format!("ckpt-{:020}", 5)]);
-    let stray = std::fs::read_dir(dir.path()).unwrap().filter_map(Result::ok).filter(|e| e.file_name().to_string_lossy().starts_with('.')).count();
+    let stray = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+        .count();
     assert_eq!(stray, 0);
 }
 

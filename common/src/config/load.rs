@@ -51,27 +51,29 @@ pub fn load_str(text: &str, origin: &str, overrides: &[String]) -> Result<Config
     let mut set_keys = Vec::with_capacity(overrides.len());
     for arg in overrides {
         let (key, value) = parse_override(arg)?;
-        insert_at(&mut table, &key, value).map_err(|reason| ConfigError::BadOverride {
-            arg: arg.clone(),
-            reason,
-        })?;
+        insert_at(&mut table, &key, value)
+            .map_err(|reason| ConfigError::BadOverride { arg: arg.clone(), reason })?;
         set_keys.push((key, arg.clone()));
     }
     let origin_of = |key: &str| -> String {
         set_keys
             .iter()
             .rev()
-            .find(|(k, _)| key == k || key.starts_with(&format!("{k}.")) || k.starts_with(&format!("{key}.")))
+            .find(|(k, _)| {
+                key == k || key.starts_with(&format!("{k}.")) || k.starts_with(&format!("{key}."))
+            })
             .map(|(_, arg)| format!("`--set {arg}`"))
             .unwrap_or_else(|| origin.to_string())
     };
 
-    let config: Config = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
-        let path = e.path().to_string();
-        // toml appends "in `section`" on further lines; the path already says where.
-        let message = e.inner().to_string().lines().next().unwrap_or_default().trim().to_string();
-        classify(&path, &message, &origin_of)
-    })?;
+    let config: Config =
+        serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+            let path = e.path().to_string();
+            // toml appends "in `section`" on further lines; the path already says where.
+            let message =
+                e.inner().to_string().lines().next().unwrap_or_default().trim().to_string();
+            classify(&path, &message, &origin_of)
+        })?;
     config.validate().map_err(|InvalidValue { key, reason }| ConfigError::OutOfRange {
         origin: origin_of(&key),
         key,
@@ -92,10 +94,8 @@ fn classify(path: &str, message: &str, origin_of: &dyn Fn(&str) -> String) -> Co
         } else {
             format!("{path}.{name}")
         };
-        let hint = rest
-            .split_once(", ")
-            .map(|(_, expected)| format!(" ({expected})"))
-            .unwrap_or_default();
+        let hint =
+            rest.split_once(", ").map(|(_, expected)| format!(" ({expected})")).unwrap_or_default();
         return ConfigError::UnknownKey { origin: origin_of(&key), key, hint };
     }
     let key = if path == "." { String::new() } else { path.to_string() };
@@ -103,7 +103,8 @@ fn classify(path: &str, message: &str, origin_of: &dyn Fn(&str) -> String) -> Co
 }
 
 fn parse_override(arg: &str) -> Result<(String, toml::Value), ConfigError> {
-    let bad = |reason: &str| ConfigError::BadOverride { arg: arg.to_string(), reason: reason.into() };
+    let bad =
+        |reason: &str| ConfigError::BadOverride { arg: arg.to_string(), reason: reason.into() };
     let (key, raw) = arg.split_once('=').ok_or_else(|| bad("expected key.path=value"))?;
     let key = key.trim();
     if key.is_empty() || key.split('.').any(|part| part.is_empty()) {
@@ -128,12 +129,10 @@ fn insert_at(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<(
             walked.push('.');
         }
         walked.push_str(part);
-        let entry = node
-            .entry(part.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        node = entry
-            .as_table_mut()
-            .ok_or_else(|| format!("`{walked}` is a value, not a section"))?;
+        let entry =
+            node.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node =
+            entry.as_table_mut().ok_or_else(|| format!("`{walked}` is a value, not a section"))?;
     }
     node.insert(last.to_string(), value);
     Ok(())

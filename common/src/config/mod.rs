@@ -3,12 +3,16 @@
 //! Loading, `--set` overrides and the error messages live in [`load`].
 
 mod cods;
+mod fleet;
 mod load;
+mod policy;
 mod sections;
 mod transport;
 
 pub use cods::{CodsConfig, CodsDatasetConfig, CodsEvalConfig, CodsNetConfig, CodsTrainConfig};
+pub use fleet::FleetConfig;
 pub use load::{ConfigError, load, load_str};
+pub use policy::{ActorConfig, EvalConfig, LearnerConfig, PolicyConfig, PolicyVariant};
 pub use sections::{CheckpointConfig, MetricsConfig};
 pub use transport::{ShmConfig, TransportBackend, TransportConfig, ZenohConfig, ZenohMode};
 
@@ -16,7 +20,8 @@ pub use pickfleet_sim::config::InvalidValue;
 use serde::{Deserialize, Serialize};
 
 /// The whole configuration of a pickfleet process.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Every section's `Default` is its documented default; the master seed defaults to 0.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     /// Master seed; every process derives its own streams from it. Default 0.
@@ -29,34 +34,37 @@ pub struct Config {
     pub checkpoint: CheckpointConfig,
     /// `[cods]`: the descriptor network, its dataset, training and evaluation.
     pub cods: CodsConfig,
+    /// `[policy]`: the two-stream picking policy network.
+    pub policy: PolicyConfig,
+    /// `[learner]`: the clipped actor-critic update.
+    pub learner: LearnerConfig,
+    /// `[actor]`: the actor loop.
+    pub actor: ActorConfig,
+    /// `[eval]`: the evaluation harness.
+    pub eval: EvalConfig,
     /// `[transport]`: how trajectories and weights travel between learner and actors.
     pub transport: TransportConfig,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            sim: pickfleet_sim::SimConfig::default(),
-            metrics: MetricsConfig::default(),
-            checkpoint: CheckpointConfig::default(),
-            cods: CodsConfig::default(),
-            transport: TransportConfig::default(),
-        }
-    }
+    /// `[fleet]`: how `pickfleet launch` supervises the processes.
+    pub fleet: FleetConfig,
 }
 
 impl Config {
     /// Checks what serde cannot (ranges, consistency between fields). The error names the full
     /// dotted key.
     pub fn validate(&self) -> Result<(), InvalidValue> {
-        let prefixed =
-            |section: &str, e: InvalidValue| InvalidValue::new(format!("{section}.{}", e.key), e.reason);
+        let prefixed = |section: &str, e: InvalidValue| {
+            InvalidValue::new(format!("{section}.{}", e.key), e.reason)
+        };
         self.sim.validate().map_err(|e| prefixed("sim", e))?;
         self.metrics.validate().map_err(|e| prefixed("metrics", e))?;
         self.checkpoint.validate().map_err(|e| prefixed("checkpoint", e))?;
         self.cods.validate().map_err(|e| prefixed("cods", e))?;
+        self.policy.validate().map_err(|e| prefixed("policy", e))?;
+        self.learner.validate().map_err(|e| prefixed("learner", e))?;
+        self.actor.validate().map_err(|e| prefixed("actor", e))?;
+        self.eval.validate().map_err(|e| prefixed("eval", e))?;
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
+        self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
         Ok(())
     }
 
@@ -65,3 +73,6 @@ impl Config {
         toml::to_string(self).expect("config serializes to TOML")
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -24,7 +24,11 @@ fn keys_of(value: &toml::Value, prefix: &str, out: &mut Vec<String>) {
 fn default_toml_spells_out_every_builtin_default() {
     let path = repo_file("config/default.toml");
     let from_file = load(Some(&path), &[]).expect("config/default.toml loads");
-    assert_eq!(from_file, Config::default(), "config/default.toml differs from the built-in defaults");
+    assert_eq!(
+        from_file,
+        Config::default(),
+        "config/default.toml differs from the built-in defaults"
+    );
 
     let text = std::fs::read_to_string(&path).expect("read default.toml");
     let mut in_file = Vec::new();
@@ -83,7 +87,10 @@ fn unknown_top_level_section_is_named() {
 fn unknown_key_from_set_names_the_argument() {
     let err = load(None, &["sim.camera.zoom=2".to_string()]).unwrap_err();
     let text = err.to_string();
-    assert!(text.contains("`sim.camera.zoom`") && text.contains("--set sim.camera.zoom=2"), "{text}");
+    assert!(
+        text.contains("`sim.camera.zoom`") && text.contains("--set sim.camera.zoom=2"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -94,7 +101,10 @@ fn ill_typed_value_is_refused_naming_the_key() {
     assert!(text.contains("`sim.num_objects`") && text.contains("--set"), "{text}");
 
     let err = load_str("[sim.camera]\nresolution = -4\n", "neg.toml", &[]).unwrap_err();
-    assert!(err.to_string().contains("`sim.camera.resolution`") && err.to_string().contains("neg.toml"), "{err}");
+    assert!(
+        err.to_string().contains("`sim.camera.resolution`") && err.to_string().contains("neg.toml"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -117,5 +127,7 @@ fn malformed_override_and_bad_toml_and_missing_file_are_refused() {
     let err = load_str("[sim\n", "broken.toml", &[]).unwrap_err();
     assert!(matches!(err, ConfigError::Syntax { .. }) && err.to_string().contains("broken.toml"));
     let err = load(Some(std::path::Path::new("/nonexistent/pf.toml")), &[]).unwrap_err();
-    assert!(matches!(err, ConfigError::Read { .. }) && err.to_string().contains("/nonexistent/pf.toml"));
+    assert!(
+        matches!(err, ConfigError::Read { .. }) && err.to_string().contains("/nonexistent/pf.toml")
+    );
 }

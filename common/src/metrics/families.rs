@@ -54,7 +54,11 @@ impl ActorMetrics {
             "Trajectory chunks dropped because the learner did not take them in time",
             metrics.chunks_dropped.clone(),
         );
-        r.register("pickfleet_actor_env_steps", "Environment steps taken", metrics.env_steps.clone());
+        r.register(
+            "pickfleet_actor_env_steps",
+            "Environment steps taken",
+            metrics.env_steps.clone(),
+        );
         r.register("pickfleet_actor_picks", "Pick attempts", metrics.picks.clone());
         r.register(
             "pickfleet_actor_pick_successes",

@@ -4,9 +4,15 @@
 
 pub mod adam;
 pub mod cods;
+pub mod policy;
+pub mod policy_io;
+#[cfg(test)]
+mod policy_tests;
 pub mod resnet;
 pub mod weights;
 
 pub use adam::Adam;
 pub use cods::{CodsFeatures, CodsNet, CodsNetSpec, InputMode};
+pub use policy::{PolicyError, PolicyNet, PolicyOutput, PolicySpec};
+pub use policy_io::{Decision, PickObs, PolicyInput};
 pub use weights::WeightsError;

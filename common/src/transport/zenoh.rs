@@ -64,6 +64,12 @@ fn open_session(
         ("transport/link/rx/buffer_size", z.rx_buffer_size.to_string()),
         ("listen/endpoints", json_list(listen)),
         ("connect/endpoints", json_list(connect)),
+        // A blocked sender waits as long as a send may block, instead of zenoh's 5 s after
+        // which it closes the session.
+        (
+            "transport/link/tx/queue/congestion_control/block/wait_before_close",
+            (config.send_timeout_ms.saturating_mul(1000)).to_string(),
+        ),
     ];
     for (key, value) in settings {
         zc.insert_json5(key, &value).map_err(|e| err(format!("setting {key} = {value}"), e))?;

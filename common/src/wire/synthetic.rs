@@ -25,7 +25,8 @@ pub fn trajectory(actor_id: u32, seq: u64, side: u32, steps: usize) -> Trajector
         (0..steps * pixels * 3).map(|i| (i as u64 ^ salt).wrapping_mul(0x9E37) as u8).collect();
     let depth =
         (0..steps * pixels).map(|i| 0.4 + ((i as u64 ^ salt) % 1000) as f32 * 1e-4).collect();
-    let valid = (0..steps * (map * map) as usize).map(|i| !(i as u64 + salt).is_multiple_of(5)).collect();
+    let valid =
+        (0..steps * (map * map) as usize).map(|i| !(i as u64 + salt).is_multiple_of(5)).collect();
     TrajectoryChunk::new(actor_id, seq, dims, records, rgb, depth, valid)
         .expect("synthetic chunks are consistent")
 }

@@ -32,6 +32,16 @@ pub struct EvalCmd {
     /// Episodes.
     #[arg(long, default_value_t = 50)]
     episodes: usize,
+    /// Checkpoint policies: take the most likely valid pixel instead of sampling.
+    #[arg(long)]
+    greedy: bool,
+    /// Checkpoint policies: write a PNG of the first observation with the action heatmap and
+    /// the chosen pixel.
+    #[arg(long, value_name = "FILE")]
+    heatmap: Option<std::path::PathBuf>,
+    /// Checkpoint policies: every split × 20 and 30 objects × sampled and greedy.
+    #[arg(long)]
+    matrix: bool,
     #[command(flatten)]
     common: CommonArgs,
 }
@@ -46,9 +56,25 @@ impl EvalCmd {
                 HeuristicKind::Flattest => heuristics::flattest_patch,
                 HeuristicKind::Highest => heuristics::highest_point,
             },
-            other => bail!(
-                "--policy `{other}`: checkpoint evaluation is not available in this build; use random or heuristic"
-            ),
+            other if std::path::Path::new(other).is_dir() => {
+                let request = super::eval_policy::CheckpointEval {
+                    checkpoint: std::path::Path::new(other),
+                    split,
+                    objects: self.objects.unwrap_or(config.sim.num_objects),
+                    episodes: self.episodes,
+                    greedy: self.greedy,
+                    heatmap: self.heatmap.clone(),
+                    matrix: self.matrix,
+                };
+                let report = super::eval_policy::run(&request, &config)?;
+                if self.common.json {
+                    self.common.emit_json(&report);
+                } else {
+                    println!("{}", serde_json::to_string_pretty(&report)?);
+                }
+                return Ok(());
+            }
+            other => bail!("--policy `{other}`: not random, heuristic or a checkpoint directory"),
         };
         let objects = self.objects.unwrap_or(config.sim.num_objects);
         let mut env = Env::new(&config.sim, split)?;

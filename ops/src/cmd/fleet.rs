@@ -14,7 +14,8 @@ use std::time::Duration;
 fn stop_on_signals() -> Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing a signal handler")?;
+        signal_hook::flag::register(signal, Arc::clone(&stop))
+            .context("installing a signal handler")?;
     }
     Ok(stop)
 }
@@ -140,7 +141,8 @@ impl LaunchCmd {
             ends_fleet: true,
         }];
         for id in 0..config.fleet.actors {
-            let mut args: Vec<OsString> = vec!["actor".into(), "--id".into(), id.to_string().into()];
+            let mut args: Vec<OsString> =
+                vec!["actor".into(), "--id".into(), id.to_string().into()];
             args.extend(shared.iter().cloned());
             specs.push(ChildSpec {
                 name: format!("actor-{id}"),
@@ -195,7 +197,10 @@ fn print_where_metrics_are(config: &pickfleet_common::Config) {
         return;
     }
     if m.port == 0 {
-        eprintln!("pickfleet launch: metrics on free ports of {} (metrics.port = 0): see each process's log line", m.bind);
+        eprintln!(
+            "pickfleet launch: metrics on free ports of {} (metrics.port = 0): see each process's log line",
+            m.bind
+        );
         return;
     }
     eprintln!("pickfleet launch: metrics — learner http://{}:{}/metrics", m.bind, m.port);
@@ -206,5 +211,7 @@ fn print_where_metrics_are(config: &pickfleet_common::Config) {
             pickfleet_actor::process::metrics_port(config, id)
         );
     }
-    eprintln!("pickfleet launch: Prometheus: prometheus --config.file=ops/prometheus/prometheus.yml");
+    eprintln!(
+        "pickfleet launch: Prometheus: prometheus --config.file=ops/prometheus/prometheus.yml"
+    );
 }

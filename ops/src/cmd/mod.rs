@@ -5,8 +5,11 @@ mod cods;
 mod config;
 mod dataset;
 mod eval;
+mod eval_policy;
+mod fleet;
 mod progress;
 mod sim;
+mod train;
 
 use anyhow::Result;
 use clap::Subcommand;
@@ -23,6 +26,14 @@ pub enum Command {
     Dataset(dataset::DatasetCmd),
     /// CODs descriptors: `cods train`, `cods eval` (matching error, accuracy), `cods bench`.
     Cods(cods::CodsCmd),
+    /// Train the picking policy: learner + actor threads in one process (mem transport).
+    Train(train::TrainCmd),
+    /// Start and supervise a fleet: the learner and N actor processes (shm or zenoh).
+    Launch(fleet::LaunchCmd),
+    /// The learner process of a fleet (`launch` starts it; run by hand across machines).
+    Learner(fleet::LearnerCmd),
+    /// One actor process of a fleet (`launch` starts them; run by hand across machines).
+    Actor(fleet::ActorCmd),
     /// Benchmarks: `bench transport --transport shm|zenoh` (trajectories, weights broadcast).
     Bench(bench::BenchCmd),
 }
@@ -34,6 +45,10 @@ pub fn run(command: Command) -> Result<()> {
         Command::Eval(cmd) => cmd.run(),
         Command::Dataset(cmd) => cmd.run(),
         Command::Cods(cmd) => cmd.run(),
+        Command::Train(cmd) => cmd.run(),
+        Command::Launch(cmd) => cmd.run(),
+        Command::Learner(cmd) => cmd.run(),
+        Command::Actor(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     }
 }

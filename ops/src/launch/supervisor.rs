@@ -137,14 +137,19 @@ impl Supervisor {
                 && supervised.restart_at.is_some_and(|at| now >= at)
             {
                 let first = !supervised.launched;
-                let args = if first { &supervised.spec.args } else { &supervised.spec.restart_args };
+                let args =
+                    if first { &supervised.spec.args } else { &supervised.spec.restart_args };
                 let child = spawn_child(&self.exe, args)?;
                 let name = &supervised.spec.name;
                 if first {
                     tracing::info!("{name} started, pid {}", child.id());
                 } else {
                     supervised.restarts += 1;
-                    tracing::info!("{name} restarted (restart {}), pid {}", supervised.restarts, child.id());
+                    tracing::info!(
+                        "{name} restarted (restart {}), pid {}",
+                        supervised.restarts,
+                        child.id()
+                    );
                 }
                 supervised.launched = true;
                 supervised.child = Some(child);
@@ -169,7 +174,11 @@ impl Supervisor {
                 if let Some(child) = supervised.child.as_mut() {
                     match child.try_wait() {
                         Ok(Some(status)) => {
-                            tracing::info!("{} stopped ({})", supervised.spec.name, describe(status));
+                            tracing::info!(
+                                "{} stopped ({})",
+                                supervised.spec.name,
+                                describe(status)
+                            );
                             supervised.child = None;
                         }
                         Ok(None) => running += 1,
@@ -190,7 +199,11 @@ impl Supervisor {
         }
         for supervised in &mut self.children {
             if let Some(mut child) = supervised.child.take() {
-                tracing::warn!("{} did not stop within {:?}; killing it", supervised.spec.name, self.grace);
+                tracing::warn!(
+                    "{} did not stop within {:?}; killing it",
+                    supervised.spec.name,
+                    self.grace
+                );
                 let _ = child.kill();
                 let _ = child.wait();
             }

@@ -22,9 +22,16 @@ fn help_runs_without_ld_library_path() {
 
 #[test]
 fn binary_links_libtorch_cuda_and_resolves_every_library() {
-    let out = Command::new("ldd").arg(pickfleet_bin()).env_remove("LD_LIBRARY_PATH").output().expect("run ldd");
+    let out = Command::new("ldd")
+        .arg(pickfleet_bin())
+        .env_remove("LD_LIBRARY_PATH")
+        .output()
+        .expect("run ldd");
     let listing = String::from_utf8_lossy(&out.stdout);
-    assert!(listing.contains("libtorch_cuda.so"), "libtorch_cuda.so not linked (tch-rs#980):\n{listing}");
+    assert!(
+        listing.contains("libtorch_cuda.so"),
+        "libtorch_cuda.so not linked (tch-rs#980):\n{listing}"
+    );
     assert!(listing.contains("libtorch_cpu.so"), "{listing}");
     assert!(!listing.contains("not found"), "unresolved libraries:\n{listing}");
 }

@@ -43,7 +43,11 @@ fn a_killed_actor_is_restarted_within_5_s_and_learning_goes_on() {
     let killed_at = Instant::now();
     send_signal(victim, libc::SIGKILL);
     fleet.wait_for_line("actor-0 restarted", Duration::from_secs(5));
-    assert!(killed_at.elapsed() <= Duration::from_secs(5), "restart took {:?}", killed_at.elapsed());
+    assert!(
+        killed_at.elapsed() <= Duration::from_secs(5),
+        "restart took {:?}",
+        killed_at.elapsed()
+    );
     let replacement = fleet.pid_of("actor-0").expect("new pid");
     assert_ne!(replacement, victim);
     assert!(process_alive(replacement));
@@ -130,7 +134,9 @@ fn garbage_on_the_transport_is_dropped_and_counted_and_nothing_crashes() {
     let args = launch_args(dir.path(), "shm", 1, &["learner.total_env_steps=0".to_string()]);
     let fleet = Fleet::start(&args);
     let learner = fleet.metrics_url("learner", MINUTE);
-    wait_until("first updates", 2 * MINUTE, || scrape(&learner, "pickfleet_learner_updates_total") >= 1.0);
+    wait_until("first updates", 2 * MINUTE, || {
+        scrape(&learner, "pickfleet_learner_updates_total") >= 1.0
+    });
 
     // An intruder on the fleet's own services: the same config as the fleet's processes.
     let overrides: Vec<String> =
@@ -162,9 +168,12 @@ fn garbage_on_the_transport_is_dropped_and_counted_and_nothing_crashes() {
     wait_until("decode errors counted", MINUTE, || {
         pickfleet_tests::http_get(&learner)
             .map(|(_, body)| {
-                body.lines().filter(|l| l.starts_with("pickfleet_transport_decode_errors_total{")).any(|l| {
-                    l.rsplit(' ').next().and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0) > 0.0
-                })
+                body.lines()
+                    .filter(|l| l.starts_with("pickfleet_transport_decode_errors_total{"))
+                    .any(|l| {
+                        l.rsplit(' ').next().and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0)
+                            > 0.0
+                    })
             })
             .unwrap_or(false)
     });

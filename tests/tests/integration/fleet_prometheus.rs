@@ -32,7 +32,8 @@ fn queried_names(expr: &str) -> Vec<String> {
     let mut rest = expr;
     while let Some(start) = rest.find("pickfleet_") {
         let tail = &rest[start..];
-        let end = tail.find(|c: char| !(c.is_ascii_alphanumeric() || c == '_')).unwrap_or(tail.len());
+        let end =
+            tail.find(|c: char| !(c.is_ascii_alphanumeric() || c == '_')).unwrap_or(tail.len());
         names.push(tail[..end].to_string());
         rest = &tail[end..];
     }
@@ -59,7 +60,8 @@ fn prometheus_scrapes_a_running_fleet_and_every_dashboard_query_is_exported() {
     );
     let dir = tempfile::tempdir().expect("tempdir");
     let ckpt = dir.path().join("ckpt");
-    let fleet = Fleet::start(&launch_args(&ckpt, "shm", 2, &["learner.total_env_steps=0".to_string()]));
+    let fleet =
+        Fleet::start(&launch_args(&ckpt, "shm", 2, &["learner.total_env_steps=0".to_string()]));
     let urls: Vec<String> = ["learner", "actor 0", "actor 1"]
         .iter()
         .map(|who| fleet.metrics_url(who, Duration::from_secs(60)))
@@ -100,7 +102,10 @@ fn prometheus_scrapes_a_running_fleet_and_every_dashboard_query_is_exported() {
         if let Some(v) = value.filter(|v| *v > 0.0) {
             break v;
         }
-        assert!(Instant::now() < deadline, "Prometheus never reported pickfleet_actor_env_steps_total > 0");
+        assert!(
+            Instant::now() < deadline,
+            "Prometheus never reported pickfleet_actor_env_steps_total > 0"
+        );
         std::thread::sleep(Duration::from_millis(500));
     };
     assert!(steps > 0.0);
@@ -115,7 +120,10 @@ fn prometheus_scrapes_a_running_fleet_and_every_dashboard_query_is_exported() {
     assert!(queries.len() >= 8, "the dashboard has {} queries", queries.len());
     for expr in &queries {
         for name in queried_names(expr) {
-            assert!(exported.contains(&name), "dashboard query `{expr}` names `{name}`, which no process exports; exported: {exported:?}");
+            assert!(
+                exported.contains(&name),
+                "dashboard query `{expr}` names `{name}`, which no process exports; exported: {exported:?}"
+            );
         }
     }
     fleet.interrupt();

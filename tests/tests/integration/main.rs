@@ -1,5 +1,17 @@
-//! pickfleet's integration tests: one binary, one file per topic.
+//! pickfleet's integration tests: one binary, one file per topic (ripgrep style).
 
+mod cli_basics;
 mod cods_cli;
+mod fleet_faults;
+mod fleet_netns;
+mod fleet_prometheus;
+mod fleet_run;
+mod fleet_support;
+mod proof_iceoryx2;
+mod proof_metrics;
+mod proof_torch;
+mod proof_zenoh;
+mod sim_cli;
+mod train_smoke;
 mod transport_conformance;
 mod transport_netns;

@@ -26,10 +26,9 @@ fn two_processes_exchange_a_message_over_shared_memory() {
     let publisher =
         pong.publisher_builder().initial_max_slice_len(message.len()).create().expect("publisher");
 
-    let mut peer = ChildGuard::spawn(
-        Command::new(env!("CARGO_BIN_EXE_proof-peer")).arg(&prefix).arg(message),
-    )
-    .expect("spawn proof-peer");
+    let mut peer =
+        ChildGuard::spawn(Command::new(env!("CARGO_BIN_EXE_proof-peer")).arg(&prefix).arg(message))
+            .expect("spawn proof-peer");
 
     let deadline = Instant::now() + Duration::from_secs(20);
     let mut received = None;

@@ -13,8 +13,16 @@ fn peer_config(listen: Option<&str>, connect: Option<&str>) -> zenoh::Config {
     set(&mut config, "mode", r#""peer""#);
     set(&mut config, "scouting/multicast/enabled", "false");
     set(&mut config, "transport/link/rx/buffer_size", "16777216");
-    set(&mut config, "listen/endpoints", &format!("[{}]", listen.map(|e| format!("\"{e}\"")).unwrap_or_default()));
-    set(&mut config, "connect/endpoints", &format!("[{}]", connect.map(|e| format!("\"{e}\"")).unwrap_or_default()));
+    set(
+        &mut config,
+        "listen/endpoints",
+        &format!("[{}]", listen.map(|e| format!("\"{e}\"")).unwrap_or_default()),
+    );
+    set(
+        &mut config,
+        "connect/endpoints",
+        &format!("[{}]", connect.map(|e| format!("\"{e}\"")).unwrap_or_default()),
+    );
     config
 }
 
@@ -28,7 +36,8 @@ fn two_peers_exchange_one_megabyte_over_tcp_loopback() {
     let key = format!("pickfleet/test/{}", pickfleet_tests::unique_name("zenoh"));
     let listener = zenoh::open(peer_config(Some(&endpoint), None)).wait().expect("listening peer");
     let subscriber = listener.declare_subscriber(&key).wait().expect("subscriber");
-    let connector = zenoh::open(peer_config(None, Some(&endpoint))).wait().expect("connecting peer");
+    let connector =
+        zenoh::open(peer_config(None, Some(&endpoint))).wait().expect("connecting peer");
     let publisher = connector
         .declare_publisher(&key)
         .congestion_control(CongestionControl::Block)
@@ -42,7 +51,8 @@ fn two_peers_exchange_one_megabyte_over_tcp_loopback() {
         std::thread::sleep(Duration::from_millis(20));
     }
 
-    let payload: Vec<u8> = (0..1_000_000u32).map(|i| (i.wrapping_mul(2654435761) >> 24) as u8).collect();
+    let payload: Vec<u8> =
+        (0..1_000_000u32).map(|i| (i.wrapping_mul(2654435761) >> 24) as u8).collect();
     publisher.put(payload.clone()).wait().expect("put");
     let sample = subscriber
         .recv_timeout(Duration::from_secs(20))
