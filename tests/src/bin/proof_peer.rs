@@ -30,11 +30,13 @@ fn main() -> anyhow::Result<()> {
         let sample = publisher.loan_slice_uninit(message.len())?;
         sample.write_from_slice(message.as_bytes()).send()?;
         node.wait(Duration::from_millis(20))?;
-        while let Some(sample) = subscriber.receive()? {
-            if sample.payload() == expected.as_slice() {
-                return Ok(());
-            }
-            anyhow::bail!("unexpected answer: {:?}", sample.payload());
+        if let Some(sample) = subscriber.receive()? {
+            anyhow::ensure!(
+                sample.payload() == expected.as_slice(),
+                "unexpected answer: {:?}",
+                sample.payload()
+            );
+            return Ok(());
         }
     }
     anyhow::bail!("no answer on {prefix}/pong within 20 s")
