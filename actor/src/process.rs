@@ -11,7 +11,6 @@ use pickfleet_common::nets::{PolicyNet, PolicySpec};
 use pickfleet_common::transport::{TransportFactory, TransportMetrics};
 use pickfleet_sim::{Env, Split};
 use prometheus_client::registry::Registry;
-use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 /// Why the actor process could not start or stopped with an error.
@@ -55,14 +54,13 @@ impl ActorTelemetry {
         let mut registry = Registry::default();
         let metrics = ActorMetrics::register(&mut registry);
         let transport = TransportMetrics::register(&mut registry);
-        let server = if config.metrics.enabled {
-            let port = metrics_port(config, actor_id);
-            let server = metrics::serve(Arc::new(registry), &config.metrics.bind, port)?;
-            tracing::info!("actor {actor_id} metrics at {}", server.url());
-            Some(server)
-        } else {
-            None
-        };
+        let port = metrics_port(config, actor_id);
+        let server = metrics::serve_configured(
+            registry,
+            &config.metrics,
+            port,
+            &format!("actor {actor_id}"),
+        )?;
         Ok(Self { metrics, transport, server })
     }
 }

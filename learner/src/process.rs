@@ -11,7 +11,6 @@ use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights};
 use pickfleet_common::transport::{TransportFactory, TransportMetrics};
 use prometheus_client::registry::Registry;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 /// Why the learner process could not start or stopped with an error.
@@ -84,14 +83,8 @@ impl LearnerTelemetry {
         let mut registry = Registry::default();
         let metrics = LearnerMetrics::register(&mut registry);
         let transport = TransportMetrics::register(&mut registry);
-        let server = if config.metrics.enabled {
-            let server =
-                metrics::serve(Arc::new(registry), &config.metrics.bind, config.metrics.port)?;
-            tracing::info!("learner metrics at {}", server.url());
-            Some(server)
-        } else {
-            None
-        };
+        let server =
+            metrics::serve_configured(registry, &config.metrics, config.metrics.port, "learner")?;
         Ok(Self { metrics, transport, server })
     }
 }

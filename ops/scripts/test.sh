@@ -21,6 +21,8 @@ if [ "${#need[@]}" -gt 0 ]; then
     echo "test.sh: warning: ${need[*]} missing and cannot be installed here (needs root and apt-get); the tests that use them will fail" >&2
   fi
 fi
-cargo build --release --locked -p pickfleet --bins
+# Every target of the workspace in one build (the `pickfleet` binary the end-to-end tests start
+# among them), so `cargo test` below finds everything built with the same features.
+cargo build --release --locked --workspace --all-targets
 if [ "$#" -eq 0 ]; then set -- --workspace; fi
 cargo test --release --locked "$@"

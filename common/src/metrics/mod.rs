@@ -6,4 +6,4 @@ mod families;
 mod server;
 
 pub use families::{ActorMetrics, FloatGauge, LearnerMetrics};
-pub use server::{MetricsServer, ServeError, render, serve};
+pub use server::{MetricsServer, ServeError, render, serve, serve_configured};

@@ -56,6 +56,22 @@ pub fn render(registry: &Registry) -> String {
     text
 }
 
+/// Serves `registry` on `config.bind:port` when `config.enabled` (port 0 = any free port),
+/// logging where `who`'s metrics are; `None` when metrics are disabled.
+pub fn serve_configured(
+    registry: Registry,
+    config: &crate::config::MetricsConfig,
+    port: u16,
+    who: &str,
+) -> Result<Option<MetricsServer>, ServeError> {
+    if !config.enabled {
+        return Ok(None);
+    }
+    let server = serve(Arc::new(registry), &config.bind, port)?;
+    tracing::info!("{who} metrics at {}", server.url());
+    Ok(Some(server))
+}
+
 /// Serves `registry` on `bind:port` (port 0 = any free port).
 pub fn serve(registry: Arc<Registry>, bind: &str, port: u16) -> Result<MetricsServer, ServeError> {
     let asked = format!("{bind}:{port}");

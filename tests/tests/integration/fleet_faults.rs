@@ -152,31 +152,30 @@ fn garbage_on_the_transport_is_dropped_and_counted_and_nothing_crashes() {
     for (i, byte) in garbage.iter_mut().enumerate() {
         *byte = (i * 31 % 251) as u8;
     }
-    for n in 0..4 {
-        garbage[0] = n;
-        // Back-pressure is real: a busy learner takes frames at its own pace.
-        let deadline = Instant::now() + 2 * MINUTE;
-        loop {
-            match intruder.send_frame(&garbage) {
-                Ok(()) => break,
-                Err(pickfleet_common::transport::TransportError::SendTimeout { .. })
-                    if Instant::now() < deadline => {}
-                Err(e) => panic!("send garbage: {e:?}"),
-            }
-        }
-    }
-    wait_until("decode errors counted", MINUTE, || {
+    let decode_errors = || {
         pickfleet_tests::http_get(&learner)
             .map(|(_, body)| {
                 body.lines()
                     .filter(|l| l.starts_with("pickfleet_transport_decode_errors_total{"))
-                    .any(|l| {
-                        l.rsplit(' ').next().and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0)
-                            > 0.0
-                    })
+                    .filter_map(|l| l.rsplit(' ').next().and_then(|v| v.parse::<f64>().ok()))
+                    .sum::<f64>()
             })
-            .unwrap_or(false)
-    });
+            .unwrap_or(0.0)
+    };
+    // Garbage until the learner has counted some: a busy learner takes frames at its own pace
+    // (back-pressure is real), so a send may time out and is then simply tried again.
+    let deadline = Instant::now() + 3 * MINUTE;
+    let mut n = 0u8;
+    while decode_errors() < 1.0 {
+        assert!(Instant::now() < deadline, "no decode errors counted within 3 minutes");
+        garbage[0] = n;
+        n = n.wrapping_add(1);
+        match intruder.send_frame(&garbage) {
+            Ok(()) | Err(pickfleet_common::transport::TransportError::SendTimeout { .. }) => {}
+            Err(e) => panic!("send garbage: {e:?}"),
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
     let before = scrape(&learner, "pickfleet_learner_updates_total");
     wait_until("updates after the garbage", 2 * MINUTE, || {
         scrape(&learner, "pickfleet_learner_updates_total") > before
