@@ -43,16 +43,9 @@ impl FormatError {
     }
 }
 
-/// Pinhole intrinsics in pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Intrinsics {
-    pub fx: f32,
-    pub fy: f32,
-    pub cx: f32,
-    pub cy: f32,
-    pub width: usize,
-    pub height: usize,
-}
+/// Pinhole intrinsics in pixels: the simulator's own type, stored as JSON with the same fields
+/// (`fx`, `fy`, `cx`, `cy`, `width`, `height`).
+pub use pickfleet_sim::capture::Intrinsics;
 
 /// Camera→world pose: `world = rotation · camera + position`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

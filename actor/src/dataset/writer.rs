@@ -4,7 +4,7 @@
 //! interrupted run started again skips the complete views and writes exactly what the
 //! uninterrupted run would have written.
 
-use super::format::{self, FormatError, Intrinsics, Pose, SceneMeta, View, ViewMeta};
+use super::format::{self, FormatError, Pose, SceneMeta, View, ViewMeta};
 use pickfleet_common::config::CodsDatasetConfig;
 use pickfleet_sim::capture::{self, StaticScene};
 use pickfleet_sim::{SimConfig, SimError, Split};
@@ -91,17 +91,9 @@ fn split_stream(split: Split) -> u64 {
 }
 
 fn to_view(frame: capture::Frame) -> View {
-    let k = frame.intrinsics;
     View {
         meta: ViewMeta {
-            intrinsics: Intrinsics {
-                fx: k.fx,
-                fy: k.fy,
-                cx: k.cx,
-                cy: k.cy,
-                width: k.width,
-                height: k.height,
-            },
+            intrinsics: frame.intrinsics,
             pose: Pose { position: frame.pose.position, rotation: frame.pose.rotation },
         },
         rgb: frame.rgb,
