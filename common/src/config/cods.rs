@@ -98,9 +98,11 @@ impl Default for CodsDatasetConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CodsTrainConfig {
-    /// Training iterations (one image pair each, batch 1). Default 3000.
+    /// Training iterations (one image pair each, batch 1). Default 2000 (the CPU budget of the
+    /// README's Table I; the paper trains far longer).
     pub iterations: u64,
-    /// Adam learning rate. Default 1e-4 (the paper prints 1e-1, which diverges with Adam).
+    /// Adam learning rate. Default 1e-3 (learns faster than 1e-4 in a CPU budget of a few
+    /// thousand iterations; the paper prints 1e-1, which diverges with Adam).
     pub lr: f64,
     /// Adam L2 weight decay. Default 1e-4 (*paper*).
     pub weight_decay: f64,
@@ -123,13 +125,18 @@ pub struct CodsTrainConfig {
     /// statistics: with true the network learns to rely on them and evaluation (running
     /// statistics) sees another network. Default false.
     pub batch_statistics: bool,
+    /// Start every residual block as the identity: the last batch-norm scale of each block
+    /// (`layer*.*.bn2.weight`) starts at 0 (Goyal et al. 2017), so the from-scratch network
+    /// without batch statistics starts as a shallow one and deepens as it trains; it learned
+    /// faster than tch's default initialization (README, CODs). Default true.
+    pub zero_init_residual: bool,
 }
 
 impl Default for CodsTrainConfig {
     fn default() -> Self {
         Self {
-            iterations: 3000,
-            lr: 1e-4,
+            iterations: 2000,
+            lr: 1e-3,
             weight_decay: 1e-4,
             lr_decay: 0.9,
             lr_decay_every: 5000,
@@ -138,6 +145,7 @@ impl Default for CodsTrainConfig {
             margin: 0.5,
             checkpoint_every: 500,
             batch_statistics: false,
+            zero_init_residual: true,
         }
     }
 }

@@ -55,6 +55,39 @@ fn nearest(queries: &Tensor, map: &Tensor) -> (Vec<i64>, Tensor) {
     (best, d2)
 }
 
+/// Summed normalized errors and on-object best matches of one pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PairScore {
+    error_sum: f64,
+    correct: usize,
+}
+
+/// Scores `matches` (A pixel, true B pixel) given `[D, H·W]` descriptor maps of A and B: the
+/// best match of an A pixel is the B pixel of nearest descriptor; its error is the pixel
+/// distance to the true match (x = index % width, y = index / width, the flattening of
+/// `[D, H, W]`) over the image diagonal. `segmentation_a` tells each A pixel's object.
+fn score_matches(
+    da: &Tensor,
+    db: &Tensor,
+    b: &View,
+    segmentation_a: &[u16],
+    matches: &[(usize, usize)],
+) -> PairScore {
+    let (width, height) = (b.width(), b.height());
+    let diagonal = ((width * width + height * height) as f64).sqrt();
+    let index: Vec<i64> = matches.iter().map(|m| m.0 as i64).collect();
+    let (best, _) = nearest(&da.index_select(1, &Tensor::from_slice(&index)), db);
+    let mut score = PairScore { error_sum: 0.0, correct: 0 };
+    for (&(ia, ib), &found) in matches.iter().zip(&best) {
+        let found = found as usize;
+        let (tx, ty) = ((ib % width) as f64, (ib / width) as f64);
+        let (fx, fy) = ((found % width) as f64, (found / width) as f64);
+        score.error_sum += ((tx - fx).powi(2) + (ty - fy).powi(2)).sqrt() / diagonal;
+        score.correct += usize::from(b.segmentation[found] == segmentation_a[ia]);
+    }
+    score
+}
+
 /// Evaluates `net` on `config.pairs` random pairs of `split` with up to `config.points` matches
 /// each; pairs without any match are drawn again (at most 20 × pairs draws).
 pub fn evaluate(
@@ -64,8 +97,6 @@ pub fn evaluate(
     seed: u64,
 ) -> Result<EvalReport, CodsError> {
     let mut rng = SplitMix64::new(seed ^ 0xE7A1);
-    let (width, height) = split.image_size();
-    let diagonal = ((width * width + height * height) as f64).sqrt();
     let (mut error_sum, mut correct, mut points, mut pairs) = (0.0, 0usize, 0usize, 0usize);
     for _ in 0..config.pairs * 20 {
         if pairs == config.pairs {
@@ -77,16 +108,10 @@ pub fn evaluate(
             continue;
         }
         let (da, db) = describe_pair(net, &a, &b);
-        let index: Vec<i64> = matches.iter().map(|m| m.0 as i64).collect();
-        let (best, _) = nearest(&da.index_select(1, &Tensor::from_slice(&index)), &db);
-        for (&(ia, ib), &found) in matches.iter().zip(&best) {
-            let found = found as usize;
-            let (tx, ty) = ((ib % width) as f64, (ib / width) as f64);
-            let (fx, fy) = ((found % width) as f64, (found / width) as f64);
-            error_sum += ((tx - fx).powi(2) + (ty - fy).powi(2)).sqrt() / diagonal;
-            correct += usize::from(b.segmentation[found] == a.segmentation[ia]);
-            points += 1;
-        }
+        let score = score_matches(&da, &db, &b, &a.segmentation, &matches);
+        error_sum += score.error_sum;
+        correct += score.correct;
+        points += matches.len();
         pairs += 1;
     }
     if points == 0 {
@@ -149,9 +174,50 @@ fn mark(image: &mut [u8], width: usize, height: usize, pixel: usize, colour: [u8
     }
 }
 
-/// Writes `descriptors.png` (RGB A | descriptors A | RGB B | descriptors B) and `heatmap.png`
+/// Colours of the match lines in `matches.png`.
+const MATCH_COLOURS: [[u8; 3]; 8] = [
+    [255, 0, 0],
+    [0, 255, 0],
+    [0, 128, 255],
+    [255, 255, 0],
+    [255, 0, 255],
+    [0, 255, 255],
+    [255, 128, 0],
+    [255, 255, 255],
+];
+
+/// Draws a straight line from `from` to `to` (x, y) into an RGB image `width` pixels wide.
+fn draw_line(image: &mut [u8], width: usize, from: (f64, f64), to: (f64, f64), colour: [u8; 3]) {
+    let height = image.len() / (3 * width);
+    let steps = (to.0 - from.0).abs().max((to.1 - from.1).abs()).ceil().max(1.0) as usize;
+    for s in 0..=steps {
+        let t = s as f64 / steps as f64;
+        let (x, y) = (from.0 + t * (to.0 - from.0), from.1 + t * (to.1 - from.1));
+        let (x, y) = (x.round() as usize, y.round() as usize);
+        if x < width && y < height {
+            let i = 3 * (y * width + x);
+            image[i..i + 3].copy_from_slice(&colour);
+        }
+    }
+}
+
+/// `matches.png`: RGB A | RGB B with lines joining up to 8 true matches (for checking the
+/// correspondences by eye).
+fn matches_figure(a: &View, b: &View, matches: &[(usize, usize)]) -> Vec<u8> {
+    let (width, height) = (a.width(), a.height());
+    let mut image = side_by_side(&[&a.rgb, &b.rgb], width, height);
+    let at =
+        |index: usize, offset: usize| ((index % width + offset) as f64, (index / width) as f64);
+    for (k, &(ia, ib)) in matches.iter().take(MATCH_COLOURS.len()).enumerate() {
+        draw_line(&mut image, 2 * width, at(ia, 0), at(ib, width), MATCH_COLOURS[k]);
+    }
+    image
+}
+
+/// Writes `descriptors.png` (RGB A | descriptors A | RGB B | descriptors B), `heatmap.png`
 /// (RGB A with the query point | descriptor-distance heatmap over B, true match green, best match
-/// blue) for one random pair of `split`. Returns the files written.
+/// blue) and `matches.png` (true matches as lines, [`matches_figure`]) for one random pair of
+/// `split`. Returns the files written.
 pub fn write_figures(
     net: &CodsNet,
     split: &mut Split,
@@ -166,12 +232,14 @@ pub fn write_figures(
     let mut chosen = None;
     for _ in 0..200 {
         let (a, b) = split.random_pair(&mut rng)?;
-        if let Some(&m) = sample_matches(&a, &b, 1, &mut rng).first() {
-            chosen = Some((a, b, m));
+        let matches = sample_matches(&a, &b, MATCH_COLOURS.len(), &mut rng);
+        if !matches.is_empty() {
+            chosen = Some((a, b, matches));
             break;
         }
     }
-    let (a, b, (ia, ib)) = chosen.ok_or_else(|| CodsError::NoMatches(split.dir().to_path_buf()))?;
+    let (a, b, matches) = chosen.ok_or_else(|| CodsError::NoMatches(split.dir().to_path_buf()))?;
+    let (ia, ib) = matches[0];
     debug_assert_eq!(find_match(&a, &b, ia), Some(ib));
     let (da, db) = describe_pair(net, &a, &b);
     let colours = principal_colours(&Tensor::cat(&[da.shallow_clone(), db.shallow_clone()], 1));
@@ -196,12 +264,15 @@ pub fn write_figures(
         height,
         &side_by_side(&[&query, &heat], width, height),
     )?;
-    Ok(vec![descriptors_path, heatmap_path])
+    let matches_path = dir.join("matches.png");
+    format::write_rgb_png(&matches_path, 2 * width, height, &matches_figure(&a, &b, &matches))?;
+    Ok(vec![descriptors_path, heatmap_path, matches_path])
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cods::correspond::tests::plane_view;
     use crate::cods::data::tests::write_plane_dataset;
     use crate::cods::train::new_network;
     use pickfleet_common::nets::InputMode;
@@ -214,19 +285,46 @@ mod tests {
         assert_eq!(best, vec![2, 1]);
     }
 
+    /// `[3, H·W]` "perfect" descriptors: the world point each pixel shows.
+    fn world_descriptors(view: &View) -> Tensor {
+        let n = view.depth.len();
+        let flat: Vec<f32> =
+            (0..n).flat_map(|i| crate::cods::correspond::world_point(view, i).unwrap()).collect();
+        Tensor::from_slice(&flat).reshape([n as i64, 3]).transpose(0, 1).contiguous()
+    }
+
+    #[test]
+    fn perfect_descriptors_score_within_a_pixel() {
+        // B is seen from elsewhere (shifted in x), so a row/column mix-up would not score 0.
+        let a = plane_view(32, 0.5, 0.0, false);
+        let b = plane_view(32, 0.6, 0.05, false);
+        let matches = sample_matches(&a, &b, 40, &mut SplitMix64::new(3));
+        assert_eq!(matches.len(), 40);
+        let (da, db) = (world_descriptors(&a), world_descriptors(&b));
+        let score = score_matches(&da, &db, &b, &a.segmentation, &matches);
+        let diagonal = (2.0f64 * 32.0 * 32.0).sqrt();
+        assert!(score.error_sum / 40.0 < 1.5 / diagonal, "{score:?}");
+        assert_eq!(score.correct, 40);
+        // Descriptors of B flattened column-major instead: far off.
+        let transposed = db.reshape([3, 32, 32]).transpose(1, 2).reshape([3, -1]);
+        let wrong = score_matches(&da, &transposed, &b, &a.segmentation, &matches);
+        assert!(wrong.error_sum / 40.0 > 3.0 / diagonal, "{wrong:?}");
+    }
+
     #[test]
     fn evaluation_and_figures_run_on_a_dataset() {
         let dir = tempfile::tempdir().unwrap();
         write_plane_dataset(dir.path(), "test", 2, 3, 16);
         let mut split = Split::open(dir.path(), "test").unwrap();
         let spec = CodsNetSpec { input: InputMode::Rgbd, width: 0.0625, descriptor_dim: 8 };
-        let (_vs, net) = new_network(spec, 0);
+        let (_vs, net) = new_network(spec, 0, true);
         let config = CodsEvalConfig { pairs: 3, points: 10 };
         let report = evaluate(&net, &mut split, &config, 1).unwrap();
         assert_eq!(report.pairs, 3);
         assert_eq!(report.points, 30);
         assert!(report.matching_error > 0.0 && report.matching_error < 1.0);
         let files = write_figures(&net, &mut split, &dir.path().join("fig"), 0, 0.5).unwrap();
+        assert_eq!(files.len(), 3);
         for file in files {
             assert!(std::fs::metadata(&file).unwrap().len() > 100);
         }

@@ -83,11 +83,25 @@ fn adam_config(config: &CodsConfig) -> AdamConfig {
 }
 
 /// A freshly initialized network (`tch::manual_seed(seed)` first, so the same seed gives the
-/// same weights).
-pub fn new_network(spec: CodsNetSpec, seed: u64) -> (nn::VarStore, CodsNet) {
+/// same weights). With `zero_init_residual` every residual block starts as the identity: its
+/// last batch-norm scale (`layer*.*.bn2.weight`) is 0.
+pub fn new_network(
+    spec: CodsNetSpec,
+    seed: u64,
+    zero_init_residual: bool,
+) -> (nn::VarStore, CodsNet) {
     tch::manual_seed(seed as i64);
     let vs = nn::VarStore::new(Device::Cpu);
     let net = CodsNet::new(&vs.root(), spec);
+    if zero_init_residual {
+        tch::no_grad(|| {
+            for (name, mut tensor) in vs.variables() {
+                if name.starts_with("layer") && name.ends_with(".bn2.weight") {
+                    let _ = tensor.zero_();
+                }
+            }
+        });
+    }
     (vs, net)
 }
 
@@ -207,7 +221,7 @@ pub fn bench(
     iterations: usize,
 ) -> Result<Vec<f64>, CodsError> {
     let mut split = Split::open(data, "train")?;
-    let (vs, net) = new_network(config.net.spec(), seed);
+    let (vs, net) = new_network(config.net.spec(), seed, config.train.zero_init_residual);
     let mut adam = Adam::new(&vs, adam_config(config));
     let mut rng = SplitMix64::new(seed);
     let mut times = Vec::with_capacity(iterations);
@@ -237,7 +251,7 @@ pub fn train(
 ) -> Result<TrainSummary, CodsError> {
     let mut split = Split::open(&paths.data, "train")?;
     let spec = config.net.spec();
-    let (mut vs, net) = new_network(spec, seed);
+    let (mut vs, net) = new_network(spec, seed, config.train.zero_init_residual);
     let mut adam = Adam::new(&vs, adam_config(config));
     std::fs::create_dir_all(&paths.out)
         .map_err(|e| CodsError::Io { path: paths.out.clone(), source: e })?;
@@ -328,6 +342,29 @@ mod tests {
     }
 
     #[test]
+    fn zero_init_residual_starts_every_block_as_the_identity() {
+        let spec = CodsNetSpec { input: InputMode::Rgbd, width: 0.125, descriptor_dim: 8 };
+        let (vs, net) = new_network(spec, 3, true);
+        let vars = vs.variables();
+        let zeroed = vars.keys().filter(|n| n.ends_with(".bn2.weight")).count();
+        assert_eq!(zeroed, 16);
+        for (name, tensor) in vars.iter().filter(|(n, _)| n.contains("bn") && n.ends_with("weight"))
+        {
+            let zero = tensor.abs().max().double_value(&[]) == 0.0;
+            assert_eq!(zero, name.starts_with("layer") && name.ends_with(".bn2.weight"), "{name}");
+        }
+        // A block without projection passes its input through unchanged (ReLU of a ReLU
+        // output): layer1 output equals the max-pooled stem output.
+        let xs = tch::Tensor::randn([1, 4, 32, 32], (tch::Kind::Float, Device::Cpu));
+        let f = net.forward_features(&xs, false);
+        let pooled = f.conv1.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
+        assert!(f.layer1.allclose(&pooled, 1e-6, 1e-6, false));
+        let (vs, _) = new_network(spec, 3, false);
+        // (tch starts batch-norm scales uniform in [0, 1].)
+        assert!(vs.variables()["layer1.0.bn2.weight"].abs().max().double_value(&[]) > 0.0);
+    }
+
+    #[test]
     fn learning_rate_decays_stepwise() {
         let mut config = CodsConfig::default();
         config.train.lr = 1.0;
@@ -362,6 +399,27 @@ mod tests {
         for (name, tensor) in &a {
             assert!(tensor.allclose(&b[name], 1e-6, 1e-7, false), "{name} differs after resume");
         }
+    }
+
+    #[test]
+    fn batch_statistics_training_saves_the_updated_running_statistics() {
+        let dir = tempfile::tempdir().unwrap();
+        write_plane_dataset(dir.path(), "train", 1, 2, 16);
+        let paths = TrainPaths { data: dir.path().to_path_buf(), out: dir.path().join("run") };
+        let mut config = tiny_config(2);
+        config.train.batch_statistics = true;
+        train(&config, 1, &paths, false, &mut |_| {}).unwrap();
+        let saved = weights::read(&paths.out.join("weights.safetensors")).unwrap();
+        let mean = saved["bn1.running_mean"].abs().max().double_value(&[]);
+        assert!(mean > 0.0, "bn1.running_mean kept 0");
+        let var = &saved["layer4.2.bn2.running_var"];
+        assert!((var - 1.0).abs().max().double_value(&[]) > 1e-4, "running_var kept 1");
+        // Without batch statistics they stay 0 and 1.
+        config.train.batch_statistics = false;
+        let paths = TrainPaths { data: dir.path().to_path_buf(), out: dir.path().join("fixed") };
+        train(&config, 1, &paths, false, &mut |_| {}).unwrap();
+        let saved = weights::read(&paths.out.join("weights.safetensors")).unwrap();
+        assert_eq!(saved["bn1.running_mean"].abs().max().double_value(&[]), 0.0);
     }
 
     #[test]

@@ -130,7 +130,7 @@ impl EvalArgs {
                     if path.is_dir() { path.join("weights.safetensors") } else { path.clone() };
                 cods::load_network(spec, &file)?
             }
-            None => cods::new_network(spec, config.seed),
+            None => cods::new_network(spec, config.seed, config.cods.train.zero_init_residual),
         };
         let mut split = Split::open(&self.data, &self.split)?;
         let report = cods::evaluate(&net, &mut split, &config.cods.eval, config.seed)?;
