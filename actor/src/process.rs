@@ -83,7 +83,8 @@ pub fn run(
     let factory = TransportFactory::new(&config.transport, telemetry.transport.clone());
     let mut transport = factory.actor(actor_id)?;
     let mut actor = ActorLoop::new(actor_id, env, policy, &config.actor, config.seed)
-        .with_metrics(telemetry.metrics.clone());
+        .with_metrics(telemetry.metrics.clone())
+        .with_lockstep(config.learner.lockstep);
     tracing::info!("actor {actor_id} waiting for the learner's weights");
     let counters = actor.run(transport.as_mut(), stop, None)?;
     tracing::info!(

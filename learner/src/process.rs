@@ -105,6 +105,8 @@ pub fn run(
     let cods = resolve_cods_weights(config)?;
     let device = tch::Device::cuda_if_available();
     let spec = PolicySpec::from_config(config, action_map(&config.sim));
+    // Seeded initialization: the same config starts from the same weights.
+    tch::manual_seed(config.seed as i64);
     let policy = PolicyNet::new(spec, &cods, device).map_err(LearnerError::from)?;
     tracing::info!("policy on {device:?}: {}", policy.describe());
     let mut config = config.clone();
@@ -135,7 +137,9 @@ pub fn run(
         m.value_loss.set(report.stats.value_loss);
         m.entropy.set(report.stats.entropy);
         m.update_seconds.observe(report.update_secs);
-        m.broadcast_seconds.observe(report.broadcast_secs);
+        if let Some(secs) = report.broadcast_secs {
+            m.broadcast_seconds.observe(secs);
+        }
         m.actors_alive.set(c.actors_alive as i64);
         for &lag in &report.chunk_lags {
             m.policy_lag.observe(lag as f64);

@@ -5,7 +5,10 @@
 //! log-probability, so the learner's ratio is exact even across a swap.
 //!
 //! Episode seeds come from the actor's own stream (`seed`, actor id, episode number), and action
-//! sampling from a seeded RNG: one actor's run is reproducible for given weights.
+//! sampling from a seeded RNG: one actor's run is reproducible for given weights. In lockstep
+//! ([`lockstep`]) both are derived from the weights version instead, so a whole run is.
+
+mod lockstep;
 
 use pickfleet_common::config::ActorConfig;
 use pickfleet_common::metrics::ActorMetrics;
@@ -77,6 +80,8 @@ pub struct ActorLoop {
     counters: RolloutCounters,
     has_weights: bool,
     resets: u64,
+    episode_return: f64,
+    lockstep: bool,
     metrics: Option<ActorMetrics>,
 }
 
@@ -99,6 +104,8 @@ impl ActorLoop {
             counters: RolloutCounters::default(),
             has_weights: false,
             resets: 0,
+            episode_return: 0.0,
+            lockstep: false,
             metrics: None,
         }
     }
@@ -106,6 +113,12 @@ impl ActorLoop {
     /// Counts steps, picks, episodes, step and transport time into `metrics` while running.
     pub fn with_metrics(mut self, metrics: ActorMetrics) -> Self {
         self.metrics = Some(metrics);
+        self
+    }
+
+    /// Runs in deterministic lockstep with the learner (`learner.lockstep`): see [`lockstep`].
+    pub fn with_lockstep(mut self, lockstep: bool) -> Self {
+        self.lockstep = lockstep;
         self
     }
 
@@ -150,13 +163,10 @@ impl ActorLoop {
         Ok(())
     }
 
-    fn send(
-        &mut self,
-        pending: &mut Pending,
-        transport: &mut dyn ActorTransport,
-    ) -> Result<(), RolloutError> {
+    /// The collected steps as a chunk (`None` when there are none); empties `pending`.
+    fn take_chunk(&self, pending: &mut Pending) -> Result<Option<TrajectoryChunk>, RolloutError> {
         if pending.steps.is_empty() {
-            return Ok(());
+            return Ok(None);
         }
         let obs = self.env.observation();
         let (map_w, map_h) = self.env.action_size();
@@ -176,7 +186,27 @@ impl ActorLoop {
             taken.depth,
             taken.valid,
         )?;
-        match transport.send_trajectory(&chunk) {
+        Ok(Some(chunk))
+    }
+
+    fn send(
+        &mut self,
+        pending: &mut Pending,
+        transport: &mut dyn ActorTransport,
+    ) -> Result<(), RolloutError> {
+        match self.take_chunk(pending)? {
+            Some(chunk) => self.send_chunk(&chunk, transport),
+            None => Ok(()),
+        }
+    }
+
+    /// Sends `chunk`; one the learner does not take in time is dropped and counted.
+    fn send_chunk(
+        &mut self,
+        chunk: &TrajectoryChunk,
+        transport: &mut dyn ActorTransport,
+    ) -> Result<(), RolloutError> {
+        match transport.send_trajectory(chunk) {
             Ok(()) => self.counters.chunks += 1,
             // The learner is away (restarting, or gone for a while): keep acting with the
             // weights we have; the chunk is lost and counted.
@@ -206,6 +236,64 @@ impl ActorLoop {
         out
     }
 
+    /// One environment step from `obs` with the local policy, recorded into `pending` (as part
+    /// of episode `episode_id`) and counted.
+    fn act(
+        &mut self,
+        obs: &Obs,
+        episode_id: u64,
+        pending: &mut Pending,
+    ) -> Result<pickfleet_sim::Step, RolloutError> {
+        let u = f64::from(self.sampler.unit());
+        let (decisions, _) = self.policy.act(&[pick_obs(obs)], self.config.greedy, &[u]);
+        let d = decisions[0];
+        let step = self.env.step(Pixel { x: d.x as usize, y: d.y as usize })?;
+        pending.rgb.extend_from_slice(&obs.rgb);
+        pending.depth.extend_from_slice(&obs.depth);
+        pending.valid.extend_from_slice(&obs.valid);
+        pending.steps.push(StepRecord {
+            episode_id,
+            action_x: d.x,
+            action_y: d.y,
+            behaviour_log_prob: d.log_prob,
+            value: d.value,
+            reward: step.reward,
+            done: step.done,
+        });
+        self.counters.env_steps += 1;
+        self.counters.picks += u64::from(step.info.picked);
+        self.episode_return += f64::from(step.reward);
+        if let Some(m) = &self.metrics {
+            m.env_steps.inc();
+            m.picks.inc();
+            m.pick_successes.inc_by(u64::from(step.info.picked));
+            if step.done {
+                m.episodes.inc();
+                m.episode_return.observe(self.episode_return);
+            }
+        }
+        if step.done {
+            self.counters.episodes += 1;
+            self.episode_return = 0.0;
+        }
+        Ok(step)
+    }
+
+    /// Waits for the first weights (until `stop`); false when stopped first.
+    fn wait_for_first_weights(
+        &mut self,
+        transport: &mut dyn ActorTransport,
+        stop: &AtomicBool,
+    ) -> Result<bool, RolloutError> {
+        while !self.has_weights {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
+            self.refresh_weights(transport, Duration::from_millis(200))?;
+        }
+        Ok(true)
+    }
+
     /// Steps episodes until `stop` is set (or `max_steps` steps, if given), sending a chunk at
     /// every episode end and every `actor.chunk_steps` steps. Waits for the first weights.
     pub fn run(
@@ -214,16 +302,15 @@ impl ActorLoop {
         stop: &AtomicBool,
         max_steps: Option<u64>,
     ) -> Result<RolloutCounters, RolloutError> {
-        while !self.has_weights {
-            if stop.load(Ordering::Relaxed) {
-                return Ok(self.counters);
-            }
-            self.refresh_weights(transport, Duration::from_millis(200))?;
+        if !self.wait_for_first_weights(transport, stop)? {
+            return Ok(self.counters);
+        }
+        if self.lockstep {
+            return self.run_lockstep(transport, stop, max_steps);
         }
         let mut pending = Pending { version: self.counters.version, ..Default::default() };
         let mut obs = self.reset();
         let mut episode_id = self.counters.episodes;
-        let mut episode_return = 0.0f64;
         while !stop.load(Ordering::Relaxed) && max_steps.is_none_or(|m| self.counters.env_steps < m)
         {
             let step_started = Instant::now();
@@ -231,38 +318,9 @@ impl ActorLoop {
             if pending.steps.is_empty() {
                 pending.version = self.counters.version;
             }
-            let u = f64::from(self.sampler.unit());
-            let (decisions, _) = self.policy.act(&[pick_obs(&obs)], self.config.greedy, &[u]);
-            let d = decisions[0];
-            let step = self.env.step(Pixel { x: d.x as usize, y: d.y as usize })?;
-            pending.rgb.extend_from_slice(&obs.rgb);
-            pending.depth.extend_from_slice(&obs.depth);
-            pending.valid.extend_from_slice(&obs.valid);
-            pending.steps.push(StepRecord {
-                episode_id,
-                action_x: d.x,
-                action_y: d.y,
-                behaviour_log_prob: d.log_prob,
-                value: d.value,
-                reward: step.reward,
-                done: step.done,
-            });
-            self.counters.env_steps += 1;
-            self.counters.picks += u64::from(step.info.picked);
-            episode_return += f64::from(step.reward);
-            if let Some(m) = &self.metrics {
-                m.env_steps.inc();
-                m.picks.inc();
-                m.pick_successes.inc_by(u64::from(step.info.picked));
-                if step.done {
-                    m.episodes.inc();
-                    m.episode_return.observe(episode_return);
-                }
-            }
+            let step = self.act(&obs, episode_id, &mut pending)?;
             obs = step.obs;
             if step.done {
-                self.counters.episodes += 1;
-                episode_return = 0.0;
                 self.timed_transport(|actor| actor.send(&mut pending, transport))?;
                 obs = self.reset();
                 episode_id = self.counters.episodes;
@@ -273,7 +331,10 @@ impl ActorLoop {
                 m.step_seconds.observe(step_started.elapsed().as_secs_f64());
             }
         }
-        self.send(&mut pending, transport)?;
+        // The learner may be gone already (the fleet is stopping): the last steps are lost then.
+        if let Err(e) = self.send(&mut pending, transport) {
+            tracing::warn!("actor {}: last chunk not sent while stopping: {e}", self.actor_id);
+        }
         Ok(self.counters)
     }
 }

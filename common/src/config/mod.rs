@@ -65,6 +65,20 @@ impl Config {
         self.eval.validate().map_err(|e| prefixed("eval", e))?;
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
         self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
+        if self.learner.lockstep {
+            if self.fleet.actors != 1 || self.actor.count != 1 {
+                return Err(InvalidValue::new(
+                    "learner.lockstep",
+                    "needs exactly one actor (fleet.actors = 1 and actor.count = 1)",
+                ));
+            }
+            if self.actor.chunk_steps < 2 {
+                return Err(InvalidValue::new(
+                    "actor.chunk_steps",
+                    "must be at least 2 when learner.lockstep = true",
+                ));
+            }
+        }
         Ok(())
     }
 

@@ -107,6 +107,14 @@ pub struct LearnerConfig {
     pub total_env_steps: u64,
     /// `pickfleet train` also stops after this many seconds (0 = no limit). Default 3600.
     pub max_secs: u64,
+    /// New weights go to the actors after every this many updates (and at the start). Default 1.
+    pub broadcast_every: u64,
+    /// Deterministic lockstep with a single actor, for reproducible runs and exact resume
+    /// (slow: the actor waits for every update): every update trains on exactly one chunk, made
+    /// by the actor with the newest weights from an episode seeded by (seed, actor, version);
+    /// a checkpoint is written after every update. Needs one actor, `broadcast_every` = 1 and
+    /// `actor.chunk_steps` >= 2. Default false.
+    pub lockstep: bool,
 }
 
 impl Default for LearnerConfig {
@@ -127,6 +135,8 @@ impl Default for LearnerConfig {
             threads: 2,
             total_env_steps: 20_000,
             max_secs: 3600,
+            broadcast_every: 1,
+            lockstep: false,
         }
     }
 }
@@ -227,6 +237,12 @@ impl LearnerConfig {
         at_least_one("batch_steps", self.batch_steps)?;
         at_least_one("minibatch_steps", self.minibatch_steps)?;
         at_least_one("threads", self.threads)?;
+        if self.broadcast_every == 0 {
+            return Err(InvalidValue::new("broadcast_every", "must be at least 1"));
+        }
+        if self.lockstep && self.broadcast_every != 1 {
+            return Err(InvalidValue::new("broadcast_every", "must be 1 when lockstep = true"));
+        }
         if self.minibatch_steps > self.batch_steps {
             return Err(InvalidValue::new(
                 "minibatch_steps",

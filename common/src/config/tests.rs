@@ -117,6 +117,26 @@ fn out_of_range_value_is_refused_naming_the_key() {
 }
 
 #[test]
+fn lockstep_needs_one_actor_and_a_broadcast_every_update() {
+    let sets = |extra: &[&str]| -> Vec<String> {
+        ["learner.lockstep=true", "fleet.actors=1"]
+            .iter()
+            .chain(extra)
+            .map(|s| s.to_string())
+            .collect()
+    };
+    assert!(load(None, &sets(&[])).is_ok());
+    let err = load(None, &sets(&["fleet.actors=2"])).unwrap_err();
+    assert!(err.to_string().contains("`learner.lockstep`"), "{err}");
+    let err = load(None, &sets(&["learner.broadcast_every=3"])).unwrap_err();
+    assert!(err.to_string().contains("`learner.broadcast_every`"), "{err}");
+    let err = load(None, &sets(&["actor.chunk_steps=1"])).unwrap_err();
+    assert!(err.to_string().contains("`actor.chunk_steps`"), "{err}");
+    let err = load(None, &["learner.broadcast_every=0".to_string()]).unwrap_err();
+    assert!(err.to_string().contains("`learner.broadcast_every`"), "{err}");
+}
+
+#[test]
 fn malformed_override_and_bad_toml_and_missing_file_are_refused() {
     assert!(matches!(load(None, &["sim".to_string()]), Err(ConfigError::BadOverride { .. })));
     assert!(matches!(load(None, &["sim..x=1".to_string()]), Err(ConfigError::BadOverride { .. })));

@@ -48,8 +48,9 @@ pub struct UpdateReport {
     pub mean_return: Option<f64>,
     /// Seconds the update took.
     pub update_secs: f64,
-    /// Seconds publishing the new weights took.
-    pub broadcast_secs: f64,
+    /// Seconds publishing the new weights took (None: not published after this update, see
+    /// `learner.broadcast_every`).
+    pub broadcast_secs: Option<f64>,
     /// Policy lag (learner version − chunk version) of every chunk received since the
     /// previous report, kept or dropped.
     pub chunk_lags: Vec<u64>,
@@ -144,9 +145,25 @@ impl LearnerLoop {
         Ok(())
     }
 
+    /// Whether `chunk` is taken: in lockstep only a chunk made with the current weights is (a
+    /// resent duplicate, or one from before a restart, is skipped without counting).
+    fn wanted(&self, chunk: &pickfleet_common::wire::TrajectoryChunk) -> bool {
+        let current = chunk.policy_version == self.counters.version;
+        if self.config.learner.lockstep && !current {
+            tracing::debug!(
+                actor = chunk.actor_id,
+                chunk_version = chunk.policy_version,
+                version = self.counters.version,
+                "lockstep: skipped a chunk not made with the current weights"
+            );
+        }
+        current || !self.config.learner.lockstep
+    }
+
     /// Runs until `stop` is set, `learner.total_env_steps` (if not 0) have been received or
-    /// `learner.max_secs` (if not 0) have passed,
-    /// calling `on_update` after every update; checkpoints at the end too.
+    /// `learner.max_secs` (if not 0) have passed, calling `on_update` after every update.
+    /// Weights go out at the start and after every `learner.broadcast_every` updates;
+    /// checkpoints by count and time, and at the end.
     pub fn run(
         &mut self,
         transport: &mut dyn LearnerTransport,
@@ -178,6 +195,9 @@ impl LearnerLoop {
             let Some(chunk) = transport.recv_trajectory(Duration::from_millis(100))? else {
                 continue;
             };
+            if !self.wanted(&chunk) {
+                continue;
+            }
             self.counters.env_steps += chunk.len() as u64;
             for step in &chunk.steps {
                 let key = (chunk.actor_id, step.episode_id);
@@ -194,19 +214,34 @@ impl LearnerLoop {
             }
             self.counters.dropped_chunks = self.batcher.dropped_chunks;
             self.counters.dropped_steps = self.batcher.dropped_steps;
-            let Some(batch) = self.batcher.take(self.config.learner.batch_steps) else { continue };
+            // Lockstep trains on each chunk as it comes (the actor waits for the result).
+            let batch_steps =
+                if self.config.learner.lockstep { 1 } else { self.config.learner.batch_steps };
+            let Some(batch) = self.batcher.take(batch_steps) else { continue };
             let started = Instant::now();
             let stats = self.trainer.update(&batch);
             self.counters.updates += 1;
             self.counters.version += 1;
             let update_secs = started.elapsed().as_secs_f64();
-            let broadcast_started = Instant::now();
-            self.publish(transport)?;
-            let broadcast_secs = broadcast_started.elapsed().as_secs_f64();
+            // Lockstep checkpoints every update, before the actor sees the new weights: a
+            // learner killed at any point resumes at the actor's version or one ahead of it.
+            let lockstep = self.config.learner.lockstep;
+            if lockstep {
+                self.checkpoint()?;
+                last_checkpoint = Instant::now();
+            }
+            let broadcast_secs =
+                if self.counters.updates.is_multiple_of(self.config.learner.broadcast_every) {
+                    let broadcast_started = Instant::now();
+                    self.publish(transport)?;
+                    Some(broadcast_started.elapsed().as_secs_f64())
+                } else {
+                    None
+                };
             let by_count =
                 ck.every_updates > 0 && self.counters.updates.is_multiple_of(ck.every_updates);
             let by_time = ck.every_secs > 0 && last_checkpoint.elapsed().as_secs() >= ck.every_secs;
-            if by_count || by_time {
+            if !lockstep && (by_count || by_time) {
                 let path = self.checkpoint()?;
                 tracing::debug!(path = %path.display(), "checkpoint");
                 last_checkpoint = Instant::now();

@@ -103,7 +103,8 @@ impl TrainCmd {
             let mut transport = factory.actor(id)?;
             let env = Env::new(&config.sim, Split::Train)?;
             let policy = PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu)?;
-            let mut actor = ActorLoop::new(id, env, policy, &config.actor, config.seed);
+            let mut actor = ActorLoop::new(id, env, policy, &config.actor, config.seed)
+                .with_lockstep(config.learner.lockstep);
             let stop = stop.clone();
             actors.push(std::thread::spawn(move || {
                 let result = actor.run(transport.as_mut(), &stop, None);

@@ -5,6 +5,7 @@ mod cods_cli;
 mod fleet_faults;
 mod fleet_netns;
 mod fleet_prometheus;
+mod fleet_resume;
 mod fleet_run;
 mod fleet_support;
 mod proof_iceoryx2;

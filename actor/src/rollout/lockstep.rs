@@ -1,0 +1,84 @@
+//! Lockstep (`learner.lockstep`): the actor and the learner take turns, so a whole run is
+//! reproducible and a run stopped and resumed from its checkpoint ends exactly where an
+//! uninterrupted one does. For weights version V the actor plays one chunk — an episode seeded by
+//! (seed, actor, V), actions sampled from an RNG seeded the same way, at most `actor.chunk_steps`
+//! steps — sends it and waits for version V + 1. Nothing but the weights version carries over
+//! from one chunk to the next, so a restarted actor or learner picks up exactly where it was.
+//!
+//! While no newer weights come, the chunk is sent again every [`RESEND_AFTER`]: a learner that
+//! was restarted lost it (the learner skips duplicates). The learner checkpoints every update in
+//! lockstep before it publishes, so a restarted one is never behind the actor's version.
+
+use super::{ActorLoop, Pending, RolloutCounters, RolloutError};
+use pickfleet_common::transport::ActorTransport;
+use pickfleet_common::wire::TrajectoryChunk;
+use pickfleet_sim::SimRng;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// How long the actor waits for the next weights before sending its chunk again.
+pub const RESEND_AFTER: Duration = Duration::from_secs(5);
+
+/// Stream of the lockstep seeds (apart from the free-running actor's streams).
+const LOCKSTEP_STREAM: u64 = 0x10c5_7e90_0000;
+
+impl ActorLoop {
+    /// The lockstep loop (weights are already there); see the module docs.
+    pub(super) fn run_lockstep(
+        &mut self,
+        transport: &mut dyn ActorTransport,
+        stop: &AtomicBool,
+        max_steps: Option<u64>,
+    ) -> Result<RolloutCounters, RolloutError> {
+        while !stop.load(Ordering::Relaxed) && max_steps.is_none_or(|m| self.counters.env_steps < m)
+        {
+            let version = self.counters.version;
+            let chunk = self.lockstep_chunk(version)?;
+            self.timed_transport(|actor| actor.send_chunk(&chunk, transport))?;
+            let mut sent_at = Instant::now();
+            while self.counters.version == version {
+                if stop.load(Ordering::Relaxed) {
+                    return Ok(self.counters);
+                }
+                let wait = Duration::from_millis(100);
+                self.timed_transport(|actor| actor.refresh_weights(transport, wait))?;
+                if self.counters.version == version && sent_at.elapsed() >= RESEND_AFTER {
+                    tracing::debug!(version, "lockstep: no newer weights; chunk sent again");
+                    self.timed_transport(|actor| actor.send_chunk(&chunk, transport))?;
+                    sent_at = Instant::now();
+                }
+            }
+        }
+        Ok(self.counters)
+    }
+
+    /// The chunk of weights version `version`: a fresh episode and sampler seeded by (seed,
+    /// actor, version), played until it ends or `actor.chunk_steps` steps.
+    fn lockstep_chunk(&mut self, version: u64) -> Result<TrajectoryChunk, RolloutError> {
+        let actor_stream = LOCKSTEP_STREAM + u64::from(self.actor_id);
+        let mut seeds = SimRng::derive(SimRng::derive(self.seed, actor_stream).next_u64(), version);
+        self.sampler = SimRng::derive(seeds.next_u64(), 0);
+        let mut obs = loop {
+            let obs = self.env.reset(seeds.next_u64());
+            if !self.env.is_done() {
+                break obs;
+            }
+        };
+        self.episode_return = 0.0;
+        let mut pending = Pending { version, ..Default::default() };
+        // At least one step: actor.chunk_steps >= 2 in lockstep (config validation).
+        for _ in 0..self.config.chunk_steps.max(1) {
+            let step_started = Instant::now();
+            let step = self.act(&obs, version, &mut pending)?;
+            if let Some(m) = &self.metrics {
+                m.step_seconds.observe(step_started.elapsed().as_secs_f64());
+            }
+            if step.done {
+                break;
+            }
+            obs = step.obs;
+        }
+        let chunk = self.take_chunk(&mut pending)?;
+        Ok(chunk.expect("a lockstep chunk has at least one step"))
+    }
+}
