@@ -191,17 +191,11 @@ pub(crate) fn deliver_trajectory(
             true
         }
         Ok(other) => {
-            let error = WireError::Malformed {
-                kind: "trajectory stream",
-                reason: format!("unexpected {} frame", other.kind().name()),
-            };
-            tracing::debug!("refused frame: {error}");
-            metrics.refused(&error);
+            refuse(unexpected("trajectory stream", &other), metrics);
             false
         }
         Err(error) => {
-            tracing::debug!("refused frame: {error}");
-            metrics.refused(&error);
+            refuse(error, metrics);
             false
         }
     }
@@ -225,20 +219,28 @@ pub(crate) fn deliver_weights(
             Some(view.version)
         }
         Ok(other) => {
-            let error = WireError::Malformed {
-                kind: "weights stream",
-                reason: format!("unexpected {} frame", other.kind().name()),
-            };
-            tracing::debug!("refused frame: {error}");
-            metrics.refused(&error);
+            refuse(unexpected("weights stream", &other), metrics);
             None
         }
         Err(error) => {
-            tracing::debug!("refused frame: {error}");
-            metrics.refused(&error);
+            refuse(error, metrics);
             None
         }
     }
+}
+
+/// A well-formed frame of a kind that does not belong on `stream`.
+fn unexpected(stream: &'static str, message: &MessageView<'_>) -> WireError {
+    WireError::Malformed {
+        kind: stream,
+        reason: format!("unexpected {} frame", message.kind().name()),
+    }
+}
+
+/// Counts a refused frame and logs it at debug level (the count is what reports it).
+fn refuse(error: WireError, metrics: &TransportMetrics) {
+    tracing::debug!("refused frame: {error}");
+    metrics.refused(&error);
 }
 
 /// Refuses frames over the configured maximum before they are sent.

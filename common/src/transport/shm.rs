@@ -8,7 +8,8 @@
 //! `weights_ready`. Slots are sized from `max_trajectory_bytes` / `max_weights_bytes`; frames
 //! are encoded straight into the loaned slot and decoded in place. Actors run nodes named
 //! `{prefix}/actor/{id}`; the learner lists nodes to see actors join, leave or die (dead nodes'
-//! resources are removed, on start and when seen).
+//! resources are removed, on start and when seen). Nodes use iceoryx2's built-in default
+//! config (no iceoryx2 config file is read).
 
 use super::{
     ActorTransport, LearnerTransport, PeerEvent, TransportError, TransportMetrics, check_size,
@@ -52,8 +53,11 @@ impl Services {
         let prefix = &config.shm.service_prefix;
         let name =
             NodeName::new(node_name).map_err(|e| err(format!("node name `{node_name}`"), e))?;
+        // An explicit config: every size that matters is set per service below, and without
+        // one iceoryx2 searches for a config file and warns on stderr when there is none.
         let node = NodeBuilder::new()
             .name(&name)
+            .config(&Config::default())
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .map_err(|e| err("creating the node", e))?;
@@ -142,8 +146,13 @@ fn send_with(
     let deadline = Instant::now() + timeout;
     loop {
         publisher.update_connections().map_err(|e| err("updating connections", e))?;
-        let mut sample =
-            publisher.loan_slice(len).map_err(|e| err(format!("loaning {len} bytes"), e))?;
+        let sample =
+            publisher.loan_slice_uninit(len).map_err(|e| err(format!("loaning {len} bytes"), e))?;
+        // SAFETY: the slot lies in a shared-memory segment mapped from the OS, whose bytes are
+        // always initialized (zero-filled by the kernel when first mapped, else an earlier
+        // frame); `fill` then overwrites all `len` of them. (`loan_slice` would first write
+        // zeros over the whole slot: one extra pass over every byte sent.)
+        let mut sample = unsafe { sample.assume_init() };
         fill(sample.payload_mut())?;
         let recipients = sample.send().map_err(|e| match e {
             iceoryx2::port::SendError::UnableToDeliver => {

@@ -4,9 +4,17 @@
 //! learner subscribes to `traj/*` through a bounded FIFO: when it is full zenoh stops reading,
 //! TCP pushes back and `CongestionControl::Block` makes the sender wait — nothing is dropped),
 //! `weights` (the learner's publisher, and a queryable on the same key answering with the newest
-//! frame: a late joiner queries it once, then follows the publications; the actor keeps only the
-//! newest in a ring of one) and `alive/actor/{id}` (a liveliness token per actor, seen by the
-//! learner as joins and — when the session ends or the process dies — leaves).
+//! frame: a late joiner queries it, then follows the publications; the actor keeps only the
+//! newest publication and the newest reply) and `alive/actor/{id}` (a liveliness token per actor,
+//! seen by the learner as joins and — when the session ends or the process dies — leaves).
+//!
+//! zenoh runs callbacks on its own receive threads, shared by every session of a process; a
+//! callback that blocks stops every link of the process from being read. So callbacks here only
+//! hand data over: the queryable passes queries to a replier thread (a reply of 64 MB blocks
+//! until the querier has read it), and an actor's weights — publications and query replies —
+//! land in an inbox the actor's thread sleeps on. An actor's query outlives one
+//! `recv_weights_with` call (its timeout is `send_timeout_ms`), so a short poll does not
+//! abandon a large reply in flight and ask again.
 //!
 //! The learner listens on `listen` and connects to those `connect` endpoints it does not listen
 //! on itself; actors only connect (router mode: both listen). zenoh runs its own multi-thread
@@ -17,15 +25,15 @@ use super::{
 };
 use crate::config::{TransportConfig, ZenohMode};
 use crate::wire::{Kind, Message, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 use zenoh::bytes::ZBytes;
-use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelHandler};
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
-use zenoh::query::Queryable;
+use zenoh::query::{Query, Queryable};
 use zenoh::sample::{Sample, SampleKind};
 
 const BACKEND: &str = "zenoh";
@@ -119,20 +127,18 @@ impl ZenohLearner {
             .wait()
             .map_err(|e| err("declaring the weights publisher", e))?;
         let latest_weights: Arc<Mutex<Option<ZBytes>>> = Arc::new(Mutex::new(None));
-        let latest = Arc::clone(&latest_weights);
-        let weights_key = key(config, "weights");
-        let reply_metrics = metrics.clone();
+        let (query_tx, query_rx) = mpsc::channel::<Query>();
+        spawn_weights_replier(
+            query_rx,
+            Arc::clone(&latest_weights),
+            key(config, "weights"),
+            metrics.clone(),
+        )?;
         let weights_queryable = session
             .declare_queryable(key(config, "weights"))
             .callback(move |query| {
-                let newest = latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
-                if let Some(bytes) = newest {
-                    let len = bytes.len();
-                    match query.reply(&weights_key, bytes).wait() {
-                        Ok(()) => reply_metrics.sent(Kind::Weights, len),
-                        Err(e) => tracing::warn!("zenoh: answering a weights query failed: {e}"),
-                    }
-                }
+                // Never blocks: the replier thread answers.
+                let _ = query_tx.send(query);
             })
             .wait()
             .map_err(|e| err("declaring the weights queryable", e))?;
@@ -154,6 +160,33 @@ impl ZenohLearner {
             metrics,
         })
     }
+}
+
+/// Answers weights queries with the newest frame, on a thread of its own (a reply blocks while
+/// the querier's link is congested). Ends when the queryable, and with it the sender, is gone.
+fn spawn_weights_replier(
+    queries: mpsc::Receiver<Query>,
+    latest: Arc<Mutex<Option<ZBytes>>>,
+    weights_key: String,
+    metrics: TransportMetrics,
+) -> Result<(), TransportError> {
+    std::thread::Builder::new()
+        .name("zenoh-weights-replier".into())
+        .spawn(move || {
+            for query in queries {
+                let newest = latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                // No weights yet: dropping the query answers it with no replies.
+                if let Some(bytes) = newest {
+                    let len = bytes.len();
+                    match query.reply(&weights_key, bytes).wait() {
+                        Ok(()) => metrics.sent(Kind::Weights, len),
+                        Err(e) => tracing::warn!("zenoh: answering a weights query failed: {e}"),
+                    }
+                }
+            }
+        })
+        .map(|_| ())
+        .map_err(|e| err("starting the weights replier thread", e))
 }
 
 impl LearnerTransport for ZenohLearner {
@@ -207,13 +240,50 @@ impl LearnerTransport for ZenohLearner {
     }
 }
 
+/// What zenoh's callbacks hand an actor: the newest publication and the newest query reply
+/// (kept apart, a reply may be older than a publication), and whether a query is in flight.
+#[derive(Default)]
+struct Inbox {
+    published: Option<ZBytes>,
+    queried: Option<ZBytes>,
+    query_in_flight: bool,
+}
+
+/// The [`Inbox`] and the condition variable the actor's thread sleeps on.
+#[derive(Default)]
+struct WeightsInbox {
+    inbox: Mutex<Inbox>,
+    arrived: Condvar,
+}
+
+impl WeightsInbox {
+    fn lock(&self) -> MutexGuard<'_, Inbox> {
+        self.inbox.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn update(&self, change: impl FnOnce(&mut Inbox)) {
+        change(&mut self.lock());
+        self.arrived.notify_all();
+    }
+}
+
+/// Marks the query done when zenoh drops the reply callback (final reply or timeout).
+struct QueryDone(Arc<WeightsInbox>);
+
+impl Drop for QueryDone {
+    fn drop(&mut self) {
+        self.0.update(|inbox| inbox.query_in_flight = false);
+    }
+}
+
 /// An actor's end.
 pub struct ZenohActor {
     config: TransportConfig,
     actor_id: u32,
     session: zenoh::Session,
     trajectories: Publisher<'static>,
-    weights: Subscriber<RingChannelHandler<Sample>>,
+    _weights: Subscriber<()>,
+    inbox: Arc<WeightsInbox>,
     /// True once any weights arrived (no more queries needed).
     have_weights: bool,
     last_query: Option<Instant>,
@@ -241,9 +311,14 @@ impl ZenohActor {
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(|e| err("declaring the trajectory publisher", e))?;
+        let inbox = Arc::new(WeightsInbox::default());
+        let to_inbox = Arc::clone(&inbox);
         let weights = session
             .declare_subscriber(key(config, "weights"))
-            .with(RingChannel::new(1))
+            .callback(move |sample| {
+                let frame = sample.payload().clone();
+                to_inbox.update(|inbox| inbox.published = Some(frame));
+            })
             .wait()
             .map_err(|e| err("declaring the weights subscriber", e))?;
         let token = session
@@ -256,7 +331,8 @@ impl ZenohActor {
             actor_id,
             session,
             trajectories,
-            weights,
+            _weights: weights,
+            inbox,
             have_weights: false,
             last_query: None,
             _token: token,
@@ -296,31 +372,48 @@ impl ZenohActor {
         Ok(())
     }
 
-    /// Asks the learner's queryable for the newest weights (late joiner).
-    fn query_weights(
-        &mut self,
-        newer_than: Option<u64>,
-        timeout: Duration,
-        f: &mut dyn FnMut(&WeightsView<'_>),
-    ) -> Result<Option<u64>, TransportError> {
+    /// Asks the learner's queryable for the newest weights (late joiner). The reply lands in
+    /// the inbox; the query stays open up to `send_timeout_ms`, across receive calls.
+    fn start_query(&mut self) -> Result<(), TransportError> {
         self.last_query = Some(Instant::now());
-        let replies = self
+        self.inbox.update(|inbox| inbox.query_in_flight = true);
+        let done = QueryDone(Arc::clone(&self.inbox));
+        let started = self
             .session
             .get(key(&self.config, "weights"))
-            .timeout(timeout.max(Duration::from_millis(1)))
-            .wait()
-            .map_err(|e| err("querying weights", e))?;
-        let mut delivered = None;
-        while let Ok(reply) = replies.recv() {
-            if let Ok(sample) = reply.result() {
-                let bytes = sample.payload().to_bytes();
-                let floor = delivered.or(newer_than);
-                if let Some(v) = super::deliver_weights(&bytes, floor, &self.metrics, f) {
-                    delivered = Some(v);
+            .timeout(Duration::from_millis(self.config.send_timeout_ms))
+            .callback(move |reply| {
+                if let Ok(sample) = reply.result() {
+                    let frame = sample.payload().clone();
+                    done.0.update(|inbox| inbox.queried = Some(frame));
                 }
+            })
+            .wait();
+        if let Err(e) = started {
+            self.inbox.update(|inbox| inbox.query_in_flight = false);
+            return Err(err("querying weights", e));
+        }
+        Ok(())
+    }
+
+    /// Decodes what the inbox held (the reply first, it may be the older); hands every frame
+    /// newer than the last one handed over to `f`. Returns the newest version handed over.
+    fn deliver(
+        &mut self,
+        frames: [Option<ZBytes>; 2],
+        newer_than: Option<u64>,
+        f: &mut dyn FnMut(&WeightsView<'_>),
+    ) -> Option<u64> {
+        let mut delivered = None;
+        for frame in frames.into_iter().flatten() {
+            let bytes = frame.to_bytes();
+            let floor = delivered.or(newer_than);
+            if let Some(v) = super::deliver_weights(&bytes, floor, &self.metrics, f) {
+                delivered = Some(v);
+                self.have_weights = true;
             }
         }
-        Ok(delivered)
+        delivered
     }
 }
 
@@ -346,36 +439,36 @@ impl ActorTransport for ZenohActor {
     ) -> Result<Option<u64>, TransportError> {
         let deadline = Instant::now() + timeout;
         loop {
-            while let Some(sample) =
-                self.weights.try_recv().map_err(|e| err("receiving weights", e))?
-            {
-                let bytes = sample.payload().to_bytes();
-                if let Some(v) = super::deliver_weights(&bytes, newer_than, &self.metrics, f) {
-                    self.have_weights = true;
-                    return Ok(Some(v));
-                }
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if !self.have_weights && self.last_query.is_none_or(|t| t.elapsed() >= WEIGHTS_REQUERY)
-            {
-                if let Some(v) = self.query_weights(newer_than, left.min(WEIGHTS_REQUERY), f)? {
-                    self.have_weights = true;
+            let (frames, querying) = {
+                let mut inbox = self.inbox.lock();
+                ([inbox.queried.take(), inbox.published.take()], inbox.query_in_flight)
+            };
+            if frames.iter().any(Option::is_some) {
+                if let Some(v) = self.deliver(frames, newer_than, f) {
                     return Ok(Some(v));
                 }
                 continue;
             }
+            let requery_in = self
+                .last_query
+                .map_or(Duration::ZERO, |t| WEIGHTS_REQUERY.saturating_sub(t.elapsed()));
+            let may_query = !self.have_weights && !querying;
+            if may_query && requery_in.is_zero() {
+                self.start_query()?;
+                continue;
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return Ok(None);
             }
-            let wait = if self.have_weights { left } else { left.min(WEIGHTS_REQUERY) };
-            if let Some(sample) =
-                self.weights.recv_timeout(wait).map_err(|e| err("receiving weights", e))?
+            let wait = if may_query { left.min(requery_in) } else { left };
+            let inbox = self.inbox.lock();
+            // Nothing changed since it was looked at (else a wake-up was missed): sleep.
+            if inbox.published.is_none()
+                && inbox.queried.is_none()
+                && inbox.query_in_flight == querying
             {
-                let bytes = sample.payload().to_bytes();
-                if let Some(v) = super::deliver_weights(&bytes, newer_than, &self.metrics, f) {
-                    self.have_weights = true;
-                    return Ok(Some(v));
-                }
+                let _ = self.inbox.arrived.wait_timeout(inbox, wait);
             }
         }
     }

@@ -62,8 +62,13 @@ impl<'a> Writer<'a> {
         self.pad_to(8);
     }
 
+    /// Little-endian f32 values (one memcpy on little-endian machines).
     pub(crate) fn put_f32s(&mut self, values: &[f32]) {
         let out = self.next(values.len() * 4);
+        if cfg!(target_endian = "little") {
+            out.copy_from_slice(f32_bytes(values));
+            return;
+        }
         for (dst, v) in out.chunks_exact_mut(4).zip(values) {
             dst.copy_from_slice(&v.to_le_bytes());
         }
@@ -126,8 +131,26 @@ impl<'a> Reader<'a> {
     }
 }
 
-/// Little-endian f32 bytes to values (`bytes.len()` must be a multiple of 4).
+/// The bytes of `values` in memory order.
+fn f32_bytes(values: &[f32]) -> &[u8] {
+    // SAFETY: f32 has no padding and u8 no alignment requirement; the slice covers exactly the
+    // values' bytes, borrowed for as long as the values.
+    unsafe {
+        std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), std::mem::size_of_val(values))
+    }
+}
+
+/// Little-endian f32 bytes to values (`bytes.len()` must be a multiple of 4); one memcpy on
+/// little-endian machines.
 pub(crate) fn f32s_from_le(bytes: &[u8], out: &mut [f32]) {
+    if cfg!(target_endian = "little") && bytes.len() == out.len() * 4 {
+        // SAFETY: every bit pattern is a valid f32; the byte view covers exactly `out`, which
+        // stays mutably borrowed (and unused otherwise) while it lives.
+        let dst =
+            unsafe { std::slice::from_raw_parts_mut(out.as_mut_ptr().cast::<u8>(), bytes.len()) };
+        dst.copy_from_slice(bytes);
+        return;
+    }
     for (dst, src) in out.iter_mut().zip(bytes.chunks_exact(4)) {
         *dst = f32::from_le_bytes(src.try_into().expect("4 bytes"));
     }

@@ -2,7 +2,8 @@
 //!
 //! Layout (little-endian): `magic [4] | version u16 | kind u8 | flags u8 | payload_len u64 |
 //! crc32c u32 | reserved u32`. The CRC-32C covers header bytes `0..16` followed by the payload,
-//! so a flipped bit in the kind or length is caught as well as one in the payload. The header is
+//! so a flipped bit in the kind or length is caught as well as one in the payload. It is computed
+//! in one pass, the header prefix first and continued over the payload. The header is
 //! a multiple of 8 bytes, so payload offsets that are multiples of 8 stay 8-aligned in the frame.
 
 use super::WireError;
@@ -65,17 +66,22 @@ pub struct Header {
     pub crc32c: u32,
 }
 
-/// Writes the header for a payload whose CRC-32C (alone) is `payload_crc`, into `out[..24]`.
-pub(crate) fn write_header(out: &mut [u8], kind: Kind, payload_len: usize, payload_crc: u32) {
+/// Writes the header of a `payload_len`-byte payload into `out[..24]` with the checksum field
+/// zero, and returns the CRC-32C of the checked prefix: the caller continues it over the payload
+/// (`crc32c_append`) and stores the result with [`set_crc`].
+pub(crate) fn write_header(out: &mut [u8], kind: Kind, payload_len: usize) -> u32 {
     out[0..4].copy_from_slice(&MAGIC);
     out[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
     out[6] = kind as u8;
     out[7] = 0;
     out[8..16].copy_from_slice(&(payload_len as u64).to_le_bytes());
-    let crc =
-        crc32c::crc32c_combine(crc32c::crc32c(&out[..CHECKED_PREFIX]), payload_crc, payload_len);
-    out[16..20].copy_from_slice(&crc.to_le_bytes());
-    out[20..24].copy_from_slice(&0u32.to_le_bytes());
+    out[16..24].fill(0);
+    crc32c::crc32c(&out[..CHECKED_PREFIX])
+}
+
+/// Stores the frame checksum in the header at the start of `frame`.
+pub(crate) fn set_crc(frame: &mut [u8], crc: u32) {
+    frame[16..20].copy_from_slice(&crc.to_le_bytes());
 }
 
 /// Parses and checks the header of `frame` (magic, version, kind, reserved fields, length)
@@ -121,18 +127,18 @@ pub fn parse_header(frame: &[u8]) -> Result<Header, WireError> {
     Ok(Header { kind, payload_len, crc32c })
 }
 
-/// The checksum a frame should carry, given the CRC-32C of its payload alone.
-pub(crate) fn frame_crc(frame: &[u8], payload_crc: u32) -> u32 {
-    crc32c::crc32c_combine(
-        crc32c::crc32c(&frame[..CHECKED_PREFIX]),
-        payload_crc,
-        frame.len() - HEADER_LEN,
-    )
+/// The CRC-32C of the header bytes the checksum covers, to be continued over the payload.
+pub(crate) fn prefix_crc(frame: &[u8]) -> u32 {
+    crc32c::crc32c(&frame[..CHECKED_PREFIX])
 }
 
-/// Checks the frame checksum against `payload_crc` (the CRC-32C of the payload alone).
-pub(crate) fn verify_crc(frame: &[u8], header: &Header, payload_crc: u32) -> Result<(), WireError> {
-    let actual = frame_crc(frame, payload_crc);
+/// The checksum `frame` (at least a header long) should carry: one pass over the payload.
+pub(crate) fn frame_crc(frame: &[u8]) -> u32 {
+    crc32c::crc32c_append(prefix_crc(frame), &frame[HEADER_LEN..])
+}
+
+/// Checks the checksum the header carries against `actual`, the one computed over the frame.
+pub(crate) fn verify_crc(header: &Header, actual: u32) -> Result<(), WireError> {
     if actual != header.crc32c {
         return Err(WireError::Checksum { expected: header.crc32c, actual });
     }

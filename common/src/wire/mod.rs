@@ -92,18 +92,19 @@ impl Message<'_> {
             ));
         }
         let (head, payload) = out.split_at_mut(HEADER_LEN);
+        let prefix_crc = header::write_header(head, self.kind(), payload.len());
         let mut w = Writer::new(payload);
-        let payload_crc = match self {
+        let crc = match self {
             Message::Trajectory(c) => {
                 c.write_payload(&mut w)?;
-                crc32c::crc32c(payload)
+                crc32c::crc32c_append(prefix_crc, payload)
             }
-            Message::Weights(wb) => wb.write_payload(&mut w)?,
-            Message::Hello(m) => put_small(&mut w, small_bytes(self.kind(), *m)?),
-            Message::Heartbeat(m) => put_small(&mut w, small_bytes(self.kind(), *m)?),
-            Message::Control(m) => put_small(&mut w, small_bytes(self.kind(), *m)?),
+            Message::Weights(wb) => wb.write_payload(&mut w, prefix_crc)?,
+            Message::Hello(m) => put_small(&mut w, prefix_crc, small_bytes(self.kind(), *m)?),
+            Message::Heartbeat(m) => put_small(&mut w, prefix_crc, small_bytes(self.kind(), *m)?),
+            Message::Control(m) => put_small(&mut w, prefix_crc, small_bytes(self.kind(), *m)?),
         };
-        header::write_header(head, self.kind(), payload.len(), payload_crc);
+        header::set_crc(head, crc);
         Ok(())
     }
 
@@ -119,9 +120,10 @@ fn small_bytes<T: Serialize>(kind: Kind, value: &T) -> Result<Vec<u8>, WireError
     postcard::to_stdvec(value).map_err(|e| WireError::unencodable(kind.name(), e.to_string()))
 }
 
-fn put_small(w: &mut Writer<'_>, bytes: Vec<u8>) -> u32 {
+/// Writes a small payload; returns the frame checksum (`prefix_crc` continued over it).
+fn put_small(w: &mut Writer<'_>, prefix_crc: u32, bytes: Vec<u8>) -> u32 {
     w.put(&bytes);
-    crc32c::crc32c(&bytes)
+    crc32c::crc32c_append(prefix_crc, &bytes)
 }
 
 fn parse_small<T: DeserializeOwned>(kind: Kind, payload: &[u8]) -> Result<T, WireError> {
@@ -133,6 +135,12 @@ fn parse_small<T: DeserializeOwned>(kind: Kind, payload: &[u8]) -> Result<T, Wir
     Ok(value)
 }
 
+/// The frame checksum, CRC-32C (Castagnoli), of `bytes` — the SSE4.2 / ARMv8 CRC instructions
+/// where the CPU has them (the `crc32c` crate picks them at run time).
+pub fn checksum(bytes: &[u8]) -> u32 {
+    crc32c::crc32c(bytes)
+}
+
 /// Decodes one frame: header checks, checksum, then the payload. Never panics.
 pub fn decode(frame: &[u8]) -> Result<MessageView<'_>, WireError> {
     let header = parse_header(frame)?;
@@ -140,7 +148,7 @@ pub fn decode(frame: &[u8]) -> Result<MessageView<'_>, WireError> {
         return WeightsView::decode(frame, &header).map(MessageView::Weights);
     }
     let payload = &frame[HEADER_LEN..];
-    header::verify_crc(frame, &header, crc32c::crc32c(payload))?;
+    header::verify_crc(&header, header::frame_crc(frame))?;
     Ok(match header.kind {
         Kind::Trajectory => MessageView::Trajectory(TrajectoryView::decode(frame)?),
         Kind::Hello => MessageView::Hello(parse_small(header.kind, payload)?),

@@ -120,8 +120,8 @@ fn frame() -> Vec<u8> {
 
 /// Rewrites the checksum so that a header mutation is judged by its own check, not the CRC.
 fn reseal(frame: &mut [u8]) {
-    let crc = header::frame_crc(frame, crc32c::crc32c(&frame[HEADER_LEN..]));
-    frame[16..20].copy_from_slice(&crc.to_le_bytes());
+    let crc = header::frame_crc(frame);
+    header::set_crc(frame, crc);
 }
 
 #[test]
@@ -193,7 +193,9 @@ proptest! {
         // A sealed frame: checksum right, so the payload parsers themselves are exercised.
         let mut frame = vec![0u8; HEADER_LEN + payload.len()];
         frame[HEADER_LEN..].copy_from_slice(&payload);
-        header::write_header(&mut frame[..HEADER_LEN], Kind::from_code(kind).unwrap(), payload.len(), crc32c::crc32c(&payload));
+        header::write_header(&mut frame[..HEADER_LEN], Kind::from_code(kind).unwrap(), payload.len());
+        let crc = header::frame_crc(&frame);
+        header::set_crc(&mut frame, crc);
         let _ = decode(&frame);
     }
 

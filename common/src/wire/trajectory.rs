@@ -141,9 +141,8 @@ impl TrajectoryChunk {
         w.pad_to(4);
         w.put_f32s(&self.depth);
         let bits = w.next(self.valid.len().div_ceil(8));
-        bits.fill(0);
-        for (i, _) in self.valid.iter().enumerate().filter(|(_, v)| **v) {
-            bits[i / 8] |= 1 << (i % 8);
+        for (byte, flags) in bits.iter_mut().zip(self.valid.chunks(8)) {
+            *byte = flags.iter().enumerate().fold(0, |acc, (i, &v)| acc | (u8::from(v) << i));
         }
         Ok(())
     }

@@ -8,7 +8,7 @@
 use super::codec::{
     Reader, Writer, align_up, checked_product, f32s_from_le, meta_block_len, meta_bytes,
 };
-use super::header::{Header, verify_crc};
+use super::header::{Header, frame_crc, prefix_crc, verify_crc};
 use super::{HEADER_LEN, WireError};
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
@@ -190,9 +190,14 @@ impl WeightsBuffer {
         Ok(meta_block_len(self.meta()?.len()) + self.data.len())
     }
 
-    /// Writes the payload and returns its CRC-32C (combined from the meta block's CRC and the
-    /// stored hash, so the flat bytes are not read again).
-    pub(crate) fn write_payload(&self, w: &mut Writer<'_>) -> Result<u32, WireError> {
+    /// Writes the payload and returns the frame checksum: `prefix_crc` (the header's) continued
+    /// over the meta block, then combined with the stored hash, so the flat bytes are not read
+    /// again.
+    pub(crate) fn write_payload(
+        &self,
+        w: &mut Writer<'_>,
+        prefix_crc: u32,
+    ) -> Result<u32, WireError> {
         let meta = self.meta()?;
         let start = w.position();
         w.put_meta(&meta);
@@ -202,7 +207,8 @@ impl WeightsBuffer {
         prefix.extend_from_slice(&meta);
         prefix.resize(prefix_len, 0);
         w.put(&self.data);
-        Ok(crc32c::crc32c_combine(crc32c::crc32c(&prefix), self.hash, self.data.len()))
+        let meta_crc = crc32c::crc32c_append(prefix_crc, &prefix);
+        Ok(crc32c::crc32c_combine(meta_crc, self.hash, self.data.len()))
     }
 }
 
@@ -228,13 +234,14 @@ impl<'a> WeightsView<'a> {
         let prefix_len = meta_block_len(meta_len);
         if prefix_len > payload.len() {
             // Still a checksum question first: a corrupted length is the likelier cause.
-            verify_crc(frame, header, crc32c::crc32c(payload))?;
+            verify_crc(header, frame_crc(frame))?;
             return Err(WireError::malformed(KIND, "meta block longer than the payload"));
         }
         let (prefix, data) = payload.split_at(prefix_len);
+        // One pass over the flat bytes gives both the content hash and the frame checksum.
         let data_crc = crc32c::crc32c(data);
-        let payload_crc = crc32c::crc32c_combine(crc32c::crc32c(prefix), data_crc, data.len());
-        verify_crc(frame, header, payload_crc)?;
+        let meta_crc = crc32c::crc32c_append(prefix_crc(frame), prefix);
+        verify_crc(header, crc32c::crc32c_combine(meta_crc, data_crc, data.len()))?;
 
         let mut r = Reader::new(frame, KIND);
         let meta: Meta = r.meta()?;

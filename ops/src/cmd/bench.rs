@@ -12,7 +12,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use pickfleet_common::config::{Config, TransportBackend};
 use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights as net_weights};
 use pickfleet_common::transport::{ActorTransport, TransportFactory, TransportMetrics};
-use pickfleet_common::wire::{Message, WeightsBuffer, synthetic};
+use pickfleet_common::wire::{self, Message, WeightsBuffer, synthetic};
 use serde_json::json;
 use std::path::PathBuf;
 use std::sync::mpsc;
@@ -51,6 +51,14 @@ struct TransportArgs {
     /// Broadcasts timed per (model, subscriber count).
     #[arg(long, default_value_t = 5)]
     rounds: usize,
+    /// Untimed broadcasts before the timed ones (at least 1): enough that every shm slot has
+    /// been written and read once, so first-touch page faults of a fresh slot are not timed (a
+    /// running fleet reuses its slots).
+    #[arg(long, default_value_t = 9)]
+    warm_up_rounds: usize,
+    /// Untimed trajectory chunks before the throughput run (connections, first touches).
+    #[arg(long, default_value_t = 64)]
+    warm_up_chunks: usize,
     /// Subscriber counts of the weights broadcast.
     #[arg(long, value_delimiter = ',', default_value = "1,4,8")]
     subscribers: Vec<usize>,
@@ -83,19 +91,77 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
     v[((v.len() as f64 - 1.0) * p).round() as usize]
 }
 
-/// Median seconds of one memcpy of `bytes` bytes (fresh source and destination).
+/// Working set of the memcpy reference: larger than the private caches, so the bytes come from
+/// and go to memory, as the transport's (distinct chunks into distinct slots) do.
+const COLD_SET_BYTES: usize = 64 << 20;
+
+/// `n` distinct buffers of `bytes` bytes, every page touched (no first-touch faults when timed).
+fn touched_buffers(n: usize, bytes: usize, seed: u8) -> Vec<Vec<u8>> {
+    (0..n).map(|k| (0..bytes).map(|i| (i as u8).wrapping_add(seed + k as u8)).collect()).collect()
+}
+
+/// How many distinct buffers of `bytes` bytes make up the cold working set (1 to 16).
+fn cold_buffers(bytes: usize) -> usize {
+    (COLD_SET_BYTES / bytes.max(1)).clamp(1, 16)
+}
+
+/// Median seconds of a single-threaded memcpy of `bytes` bytes, rotating over distinct source
+/// and destination buffers (not one pair that would stay in cache).
 fn memcpy_secs(bytes: usize, repeats: usize) -> f64 {
-    let src: Vec<u8> = (0..bytes).map(|i| i as u8).collect();
-    let mut dst = vec![0u8; bytes];
-    let mut times: Vec<f64> = (0..repeats.max(3))
-        .map(|_| {
+    let n = cold_buffers(bytes);
+    let sources = touched_buffers(n, bytes, 1);
+    let mut destinations = touched_buffers(n, bytes, 2);
+    let mut times: Vec<f64> = (0..repeats.max(3) + n)
+        .map(|i| {
+            let k = i % n;
             let t = Instant::now();
-            dst.copy_from_slice(std::hint::black_box(&src));
-            std::hint::black_box(&mut dst);
+            destinations[k].copy_from_slice(std::hint::black_box(&sources[k]));
+            std::hint::black_box(&mut destinations[k]);
             t.elapsed().as_secs_f64()
         })
         .collect();
-    median(&mut times)
+    let warm_up = n.min(times.len() - 1);
+    median(&mut times[warm_up..])
+}
+
+/// Median seconds of `op` over frames rotating through a cold working set of copies of `frame`.
+fn timed_over_frames(frame: &[u8], repeats: usize, op: &mut dyn FnMut(&mut [u8])) -> f64 {
+    let n = cold_buffers(frame.len());
+    let mut frames: Vec<Vec<u8>> = (0..n).map(|_| frame.to_vec()).collect();
+    let mut times: Vec<f64> = (0..repeats.max(3) + n)
+        .map(|i| {
+            let t = Instant::now();
+            op(&mut frames[i % n]);
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    let warm_up = n.min(times.len() - 1);
+    median(&mut times[warm_up..])
+}
+
+/// Where a frame's bytes get touched, outside any transport: encoding into a buffer (the copy
+/// into the slot, plus the CRC for trajectories), the checksum alone, and decoding in place (the
+/// receiver's CRC pass and parse). Milliseconds per frame, and the checksum's GB/s.
+fn stage_split(msg: &Message<'_>, repeats: usize) -> Result<serde_json::Value> {
+    let frame = msg.encode()?;
+    let encode = timed_over_frames(&frame, repeats, &mut |out| {
+        msg.encode_into(out).expect("encodes into a buffer of its own length");
+    });
+    let crc = timed_over_frames(&frame, repeats, &mut |buf| {
+        std::hint::black_box(wire::checksum(buf));
+    });
+    let decode = timed_over_frames(&frame, repeats, &mut |buf| {
+        std::hint::black_box(wire::decode(buf).is_ok());
+    });
+    if let Err(e) = wire::decode(&frame) {
+        bail!("the bench frame does not decode: {e}");
+    }
+    Ok(json!({
+        "encode_ms": encode * 1e3,
+        "crc_ms": crc * 1e3,
+        "crc_gb_s": frame.len() as f64 / crc / 1e9,
+        "decode_ms": decode * 1e3,
+    }))
 }
 
 /// The trainable weights of the policy `config` describes (a fresh CODs stream is written to a
@@ -112,6 +178,12 @@ fn policy_weights(config: &Config) -> Result<WeightsBuffer> {
     let net = PolicyNet::new(spec, &cods_path, tch::Device::Cpu);
     let _ = std::fs::remove_file(&cods_path);
     Ok(net?.export_weights(1)?)
+}
+
+/// The 1, 5 and 15 minute load averages (Linux), as context for the numbers.
+fn load_average() -> Option<String> {
+    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
+    Some(text.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
 }
 
 impl TransportArgs {
@@ -157,6 +229,8 @@ impl TransportArgs {
         }
         let report = json!({
             "transport": format!("{:?}", self.transport).to_lowercase(),
+            "cpus": std::thread::available_parallelism().map_or(1, |n| n.get()),
+            "load_average": load_average(),
             "trajectory": trajectory,
             "weights": weights,
         });
@@ -174,8 +248,8 @@ impl TransportArgs {
         let mut learner = factory.learner()?;
         let mut actor = factory.actor(0)?;
         // Warm-up (connections, first touches of the slots).
-        for c in &chunks {
-            actor.send_trajectory(c)?;
+        for i in 0..self.warm_up_chunks.max(chunks.len()) {
+            actor.send_trajectory(&chunks[i % chunks.len()])?;
             learner.recv_trajectory_with(WAIT, &mut |_| {})?;
         }
 
@@ -212,6 +286,7 @@ impl TransportArgs {
         }
         let memcpy = memcpy_secs(frame_bytes, 200);
         let memcpy_bw = frame_bytes as f64 / memcpy;
+        let stages = stage_split(&Message::Trajectory(&chunks[0]), 100)?;
         Ok(json!({
             "chunk_bytes": frame_bytes,
             "chunks": n,
@@ -220,6 +295,8 @@ impl TransportArgs {
             "ratio_to_memcpy": throughput / memcpy_bw,
             "latency_ms_p50": percentile(&mut latencies, 0.5),
             "latency_ms_p99": percentile(&mut latencies, 0.99),
+            "memcpy_ms": memcpy * 1e3,
+            "stages": stages,
         }))
     }
 
@@ -235,14 +312,15 @@ impl TransportArgs {
         let (done_tx, done_rx) = mpsc::channel::<Result<(u64, Instant)>>();
         let (stop_tx, stop_rx) = mpsc::channel::<()>();
         let stop_rx = std::sync::Arc::new(std::sync::Mutex::new(stop_rx));
-        let last_version = base + self.rounds as u64;
+        let first_timed = base + self.warm_up_rounds.max(1) as u64;
+        let last_version = first_timed + self.rounds.max(1) as u64 - 1;
         let threads: Vec<_> = (0..subscribers)
             .map(|i| {
                 let mut actor = factory.actor(100 + i as u32)?;
                 let done = done_tx.clone();
                 let stop = std::sync::Arc::clone(&stop_rx);
                 Ok(std::thread::spawn(move || {
-                    // Version 0 is the warm-up; then `rounds` timed versions.
+                    // Warm-up versions from `base`, then `rounds` timed versions.
                     let mut last = base.checked_sub(1);
                     while last.is_none_or(|v| v < last_version) {
                         // Read in place: the decoder checks the CRC over every byte.
@@ -300,7 +378,7 @@ impl TransportArgs {
                     Err(mpsc::RecvTimeoutError::Disconnected) => bail!("subscribers gone"),
                 }
             }
-            if version > base {
+            if version >= first_timed {
                 times.push((latest - t).as_secs_f64());
             }
         }
@@ -311,6 +389,7 @@ impl TransportArgs {
         let frame_bytes = Message::Weights(buffer).encoded_len()?;
         let broadcast = median(&mut times);
         let memcpy = memcpy_secs(buffer.data().len(), 5);
+        let stages = stage_split(&Message::Weights(buffer), 5)?;
         Ok(json!({
             "model": label,
             "bytes": frame_bytes,
@@ -318,6 +397,7 @@ impl TransportArgs {
             "broadcast_ms_median": broadcast * 1e3,
             "memcpy_ms": memcpy * 1e3,
             "ratio_to_memcpy": broadcast / memcpy,
+            "stages": stages,
         }))
     }
 }
