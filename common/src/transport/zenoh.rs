@@ -37,6 +37,8 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::{Sample, SampleKind};
 
 const BACKEND: &str = "zenoh";
+/// Batches zenoh may queue per link on the data priority (its maximum).
+const TX_DATA_BATCHES: usize = 16;
 /// How often an actor without any weights asks the learner's queryable again.
 const WEIGHTS_REQUERY: Duration = Duration::from_millis(250);
 
@@ -70,6 +72,9 @@ fn open_session(
         ("mode", format!("{mode:?}")),
         ("scouting/multicast/enabled", z.multicast_scouting.to_string()),
         ("transport/link/rx/buffer_size", z.rx_buffer_size.to_string()),
+        // Batches (64 KiB each) queued per link for data: zenoh's default of 2 stalls a sender of
+        // 1.8 MB chunks every 128 KiB; 16 is zenoh's maximum.
+        ("transport/link/tx/queue/size/data", TX_DATA_BATCHES.to_string()),
         ("listen/endpoints", json_list(listen)),
         ("connect/endpoints", json_list(connect)),
         // A blocked sender waits as long as a send may block, instead of zenoh's 5 s after
