@@ -140,11 +140,26 @@ impl TrajectoryChunk {
         w.put(&self.rgb);
         w.pad_to(4);
         w.put_f32s(&self.depth);
-        let bits = w.next(self.valid.len().div_ceil(8));
-        for (byte, flags) in bits.iter_mut().zip(self.valid.chunks(8)) {
-            *byte = flags.iter().enumerate().fold(0, |acc, (i, &v)| acc | (u8::from(v) << i));
-        }
+        pack_bits(&self.valid, w.next(self.valid.len().div_ceil(8)));
         Ok(())
+    }
+}
+
+/// Packs `flags` LSB-first into `bits` (`flags.len().div_ceil(8)` bytes, every one written).
+/// Eight flags at a time: as bytes 0/1 of a little-endian u64, one multiplication gathers them
+/// into the top byte (flag `i` lands on bit `56 + i`; no two partial products overlap).
+fn pack_bits(flags: &[bool], bits: &mut [u8]) {
+    const GATHER: u64 = 0x0102_0408_1020_4080;
+    let mut eights = flags.chunks_exact(8);
+    for (byte, eight) in bits.iter_mut().zip(&mut eights) {
+        let lanes = u64::from_le_bytes(std::array::from_fn(|i| u8::from(eight[i])));
+        *byte = (lanes.wrapping_mul(GATHER) >> 56) as u8;
+    }
+    let rest = eights.remainder();
+    if let Some(last) = bits.last_mut()
+        && !rest.is_empty()
+    {
+        *last = rest.iter().enumerate().fold(0, |acc, (i, &v)| acc | (u8::from(v) << i));
     }
 }
 
@@ -255,6 +270,25 @@ impl<'a> TrajectoryView<'a> {
             rgb: self.rgb.to_vec(),
             depth,
             valid,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pack_bits;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn packed_bits_match_one_flag_at_a_time(flags in proptest::collection::vec(any::<bool>(), 0..200)) {
+            let mut bits = vec![0xAA; flags.len().div_ceil(8)];
+            pack_bits(&flags, &mut bits);
+            let mut expected = vec![0u8; flags.len().div_ceil(8)];
+            for (i, _) in flags.iter().enumerate().filter(|(_, f)| **f) {
+                expected[i / 8] |= 1 << (i % 8);
+            }
+            prop_assert_eq!(bits, expected);
         }
     }
 }
