@@ -103,7 +103,7 @@ pub fn run(
     tch::set_num_threads(config.learner.threads as i32);
     let telemetry = LearnerTelemetry::start(config)?;
     let cods = resolve_cods_weights(config)?;
-    let device = tch::Device::cuda_if_available();
+    let device = pickfleet_common::nets::device::best_device();
     let spec = PolicySpec::from_config(config, action_map(&config.sim));
     // Seeded initialization: the same config starts from the same weights.
     tch::manual_seed(config.seed as i64);

@@ -2,11 +2,9 @@
 //!
 //! `torch-sys` (a direct dependency of each such crate, `links = "tch"`) exports the folder of
 //! the libtorch it linked as `DEP_TCH_LIBTORCH_LIB`. We give the crate's binaries, tests and
-//! benches an rpath to it, so they run with no `LD_LIBRARY_PATH`, and link `libtorch_cuda`
-//! explicitly: downstream binaries otherwise drop it through `--as-needed` (tch-rs issue 980)
-//! and silently never see a GPU.
-
-use std::path::Path;
+//! benches an rpath to it, so they run with no `LD_LIBRARY_PATH`. `libtorch_cuda` is not linked
+//! (`--as-needed` drops it, tch-rs issue 980): it would add ~270 MB to every actor. The learner
+//! loads it at run time through this rpath (`pickfleet_common::nets::device`).
 
 fn main() {
     println!("cargo:rerun-if-env-changed=DEP_TCH_LIBTORCH_LIB");
@@ -16,10 +14,4 @@ fn main() {
         return;
     };
     println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
-    if Path::new(&lib).join("libtorch_cuda.so").exists() {
-        println!("cargo:rustc-link-arg=-Wl,--no-as-needed");
-        println!("cargo:rustc-link-arg=-L{lib}");
-        println!("cargo:rustc-link-arg=-ltorch_cuda");
-        println!("cargo:rustc-link-arg=-Wl,--as-needed");
-    }
 }

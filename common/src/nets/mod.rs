@@ -4,6 +4,7 @@
 
 pub mod adam;
 pub mod cods;
+pub mod device;
 pub mod policy;
 pub mod policy_io;
 #[cfg(test)]

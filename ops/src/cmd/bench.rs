@@ -28,6 +28,8 @@ pub struct BenchCmd {
 enum BenchWhat {
     /// Trajectory throughput/latency and weights broadcast of one transport backend.
     Transport(TransportArgs),
+    /// A real fleet per actor count: env steps/s, transport share of step time, memory.
+    Fleet(super::bench_fleet::FleetBenchArgs),
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -77,6 +79,7 @@ impl BenchCmd {
     pub fn run(self) -> Result<()> {
         match self.what {
             BenchWhat::Transport(args) => args.run(),
+            BenchWhat::Fleet(args) => args.run(),
         }
     }
 }

@@ -1,6 +1,7 @@
 //! The subcommands. Only those that really work are listed; each lives in its own file.
 
 mod bench;
+mod bench_fleet;
 mod cods;
 mod config;
 mod dataset;
@@ -34,7 +35,8 @@ pub enum Command {
     Learner(fleet::LearnerCmd),
     /// One actor process of a fleet (`launch` starts them; run by hand across machines).
     Actor(fleet::ActorCmd),
-    /// Benchmarks: `bench transport --transport shm|zenoh` (trajectories, weights broadcast).
+    /// Benchmarks: `bench transport --transport shm|zenoh` (trajectories, weights broadcast),
+    /// `bench fleet --actors 1,2,4` (a real fleet: env steps/s, transport share, memory).
     Bench(bench::BenchCmd),
 }
 

@@ -21,19 +21,18 @@ fn help_runs_without_ld_library_path() {
 }
 
 #[test]
-fn binary_links_libtorch_cuda_and_resolves_every_library() {
+fn binary_resolves_every_library_and_leaves_libtorch_cuda_to_run_time() {
     let out = Command::new("ldd")
         .arg(pickfleet_bin())
         .env_remove("LD_LIBRARY_PATH")
         .output()
         .expect("run ldd");
     let listing = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        listing.contains("libtorch_cuda.so"),
-        "libtorch_cuda.so not linked (tch-rs#980):\n{listing}"
-    );
     assert!(listing.contains("libtorch_cpu.so"), "{listing}");
     assert!(!listing.contains("not found"), "unresolved libraries:\n{listing}");
+    // Linked, libtorch_cuda and the CUDA libraries would add ~270 MB to every actor; the
+    // learner loads it at run time (pickfleet_common::nets::device, tested there).
+    assert!(!listing.contains("libtorch_cuda.so"), "libtorch_cuda.so is linked:\n{listing}");
 }
 
 #[test]

@@ -1,0 +1,57 @@
+//! Which device torch computes on. The binaries do not link `libtorch_cuda`: loading it (and the
+//! CUDA libraries it pulls in) adds about 270 MB of resident memory to every process, while
+//! libtorch's CPU part alone is about 125 MB — and actors compute on the CPU. Processes that may
+//! use a GPU (the learner) load it at run time with [`load_cuda`] before asking torch for a
+//! device ([`best_device`]); the library is found through the binary's rpath.
+
+use std::ffi::CStr;
+
+const LIBTORCH_CUDA: &CStr = c"libtorch_cuda.so";
+
+/// Loads `libtorch_cuda.so` into the process (once; later calls are cheap), so that torch sees
+/// CUDA devices. Errs with the loader's message when the library is missing (a CPU-only
+/// libtorch) or cannot be loaded.
+pub fn load_cuda() -> Result<(), String> {
+    // SAFETY: dlopen/dlerror with a NUL-terminated name; the handle is kept for the process's
+    // lifetime (never dlclose'd), as torch's registrations in the library require.
+    unsafe {
+        let handle = libc::dlopen(LIBTORCH_CUDA.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL);
+        if handle.is_null() {
+            let message = libc::dlerror();
+            return Err(if message.is_null() {
+                "libtorch_cuda.so could not be loaded".to_string()
+            } else {
+                CStr::from_ptr(message).to_string_lossy().into_owned()
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The first CUDA device when libtorch's CUDA part loads and a GPU is there, else the CPU.
+pub fn best_device() -> tch::Device {
+    match load_cuda() {
+        Ok(()) => {
+            let device = tch::Device::cuda_if_available();
+            tracing::info!("CUDA support loaded; {} GPU(s)", tch::Cuda::device_count());
+            device
+        }
+        Err(reason) => {
+            tracing::info!("no CUDA support ({reason}): computing on the CPU");
+            tch::Device::Cpu
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_wheels_libtorch_cuda_loads_at_run_time() {
+        // The torch wheel of ops/scripts/setup-torch.sh is the CUDA build: its libtorch_cuda
+        // is found through the rpath and loads on a machine without a GPU too.
+        super::load_cuda().expect("libtorch_cuda.so loads");
+        super::load_cuda().expect("a second load is harmless");
+        let device = super::best_device();
+        assert_eq!(device.is_cuda(), tch::Cuda::is_available());
+    }
+}
