@@ -143,6 +143,30 @@ pub struct PolicyOutput {
     pub value: Tensor,
 }
 
+/// The frozen CODs stream's five levels (conv1, layer1–4) for a batch, computed without a
+/// graph. The learner computes them once per update and reuses them in every epoch.
+#[derive(Debug)]
+pub struct CodsLevels(pub [Tensor; 5]);
+
+impl CodsLevels {
+    fn of(features: &CodsFeatures) -> Self {
+        let f = features;
+        Self([&f.conv1, &f.layer1, &f.layer2, &f.layer3, &f.layer4].map(Tensor::shallow_clone))
+    }
+
+    /// The rows `index` (`[k]` int64) of every level.
+    pub fn select(&self, index: &Tensor) -> Self {
+        Self(std::array::from_fn(|i| self.0[i].index_select(0, index)))
+    }
+
+    /// `parts` stacked along the batch dimension.
+    pub fn cat(parts: &[CodsLevels]) -> Self {
+        Self(std::array::from_fn(|i| {
+            Tensor::cat(&parts.iter().map(|p| p.0[i].shallow_clone()).collect::<Vec<_>>(), 0)
+        }))
+    }
+}
+
 /// The two-stream picking policy.
 #[derive(Debug)]
 pub struct PolicyNet {
@@ -266,18 +290,25 @@ impl PolicyNet {
     /// Logits and values for a batch. Gradients flow into the trainable part only; the CODs
     /// stream runs without building a graph.
     pub fn forward(&self, input: &PolicyInput) -> PolicyOutput {
-        let cods = self.cods.as_ref().map(|net| {
+        let cods = self.cods_levels(input);
+        self.forward_with(input, cods.as_ref())
+    }
+
+    /// The frozen CODs stream's levels for `input` (no graph); `None` without a CODs stream.
+    pub fn cods_levels(&self, input: &PolicyInput) -> Option<CodsLevels> {
+        self.cods.as_ref().map(|net| {
             let xs = input.for_mode(self.spec.cods.input);
-            tch::no_grad(|| net.forward_features(&xs, false))
+            CodsLevels::of(&tch::no_grad(|| net.forward_features(&xs, false)))
+        })
+    }
+
+    /// Like [`Self::forward`], with the CODs levels of `input` computed before (by
+    /// [`Self::cods_levels`]; `None` for the `depth_only` variant).
+    pub fn forward_with(&self, input: &PolicyInput, cods: Option<&CodsLevels>) -> PolicyOutput {
+        let depth = self.depth.as_ref().map(|net| {
+            CodsLevels::of(&net.forward_features(&input.for_mode(InputMode::Depth), false))
         });
-        let depth = self
-            .depth
-            .as_ref()
-            .map(|net| net.forward_features(&input.for_mode(InputMode::Depth), false));
-        let levels = |f: &CodsFeatures| {
-            [&f.conv1, &f.layer1, &f.layer2, &f.layer3, &f.layer4].map(Tensor::shallow_clone)
-        };
-        let (c, d) = (cods.as_ref().map(levels), depth.as_ref().map(levels));
+        let (c, d) = (cods.map(|l| &l.0), depth.as_ref().map(|l| &l.0));
         let merged: Vec<Tensor> = (0..5)
             .map(|i| {
                 let parts: Vec<Tensor> =

@@ -81,6 +81,24 @@ fn every_variant_gives_action_map_logits_and_a_value() {
 }
 
 #[test]
+fn precomputed_cods_levels_give_the_same_outputs_row_for_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let cods = write_cods(dir.path(), CODS);
+    let net = PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu).unwrap();
+    let frames: Vec<Frame> = (0..3).map(|s| frame(32, 16, s)).collect();
+    let all: Vec<PickObs<'_>> = frames.iter().map(|f| obs(f, 32)).collect();
+    let levels = net.cods_levels(&PolicyInput::from_obs(&all, Device::Cpu)).unwrap();
+    // Rows 2 and 0 of the cache, against a plain forward of those two frames.
+    let picked = [obs(&frames[2], 32), obs(&frames[0], 32)];
+    let input = PolicyInput::from_obs(&picked, Device::Cpu);
+    let cached = levels.select(&tch::Tensor::from_slice(&[2i64, 0]));
+    let (a, b) = (net.forward(&input), net.forward_with(&input, Some(&cached)));
+    let max_diff = (a.logits - b.logits).abs().max().double_value(&[]);
+    assert!(max_diff < 1e-5, "logits differ by {max_diff}");
+    assert!((a.value - b.value).abs().max().double_value(&[]) < 1e-5);
+}
+
+#[test]
 fn cods_stream_is_frozen_and_its_file_checked() {
     let dir = tempfile::tempdir().unwrap();
     let cods = write_cods(dir.path(), CODS);

@@ -7,6 +7,7 @@ use super::loss::{LossWeights, clip_grad_norm, clipped_loss, normalize_advantage
 use pickfleet_common::checkpoint::NamedTensor;
 use pickfleet_common::config::LearnerConfig;
 use pickfleet_common::nets::adam::{Adam, AdamConfig};
+use pickfleet_common::nets::policy::CodsLevels;
 use pickfleet_common::nets::policy_io::{PickObs, PolicyInput, masked_entropy, masked_log_probs};
 use pickfleet_common::nets::{PolicyNet, weights};
 use std::collections::HashMap;
@@ -79,11 +80,18 @@ impl Trainer {
             value_coef: self.config.value_coef,
             entropy_coef: self.config.entropy_coef,
         };
+        // The frozen stream's features do not change during an update: computed once, reused
+        // by every epoch's minibatches.
+        let cods = self.cods_levels(batch, &samples);
+        let device = self.policy.trainable().device();
         for _ in 0..self.config.epochs {
             let order = self.shuffled(samples.len());
             for minibatch in order.chunks(self.config.minibatch_steps) {
                 let picked: Vec<(usize, usize)> = minibatch.iter().map(|&i| samples[i]).collect();
-                let parts = self.minibatch_loss(batch, &picked, weights);
+                let rows: Vec<i64> = minibatch.iter().map(|&i| i as i64).collect();
+                let rows = Tensor::from_slice(&rows).to_device(device);
+                let cods = cods.as_ref().map(|levels| levels.select(&rows));
+                let parts = self.minibatch_loss(batch, &picked, cods.as_ref(), weights);
                 self.adam.zero_grad();
                 parts.total.backward();
                 stats.grad_norm += clip_grad_norm(&params, self.config.max_grad_norm);
@@ -110,10 +118,26 @@ impl Trainer {
         stats
     }
 
+    /// The CODs levels of every sample of `batch` (in `samples` order), computed
+    /// `minibatch_steps` at a time.
+    fn cods_levels(&self, batch: &Batch, samples: &[(usize, usize)]) -> Option<CodsLevels> {
+        let device = self.policy.trainable().device();
+        let parts: Option<Vec<CodsLevels>> = samples
+            .chunks(self.config.minibatch_steps)
+            .map(|picked| {
+                let obs: Vec<PickObs<'_>> =
+                    picked.iter().map(|&(c, s)| step_obs(batch, c, s)).collect();
+                self.policy.cods_levels(&PolicyInput::from_obs(&obs, device))
+            })
+            .collect();
+        parts.map(|parts| CodsLevels::cat(&parts))
+    }
+
     fn minibatch_loss(
         &self,
         batch: &Batch,
         picked: &[(usize, usize)],
+        cods: Option<&CodsLevels>,
         weights: LossWeights,
     ) -> super::loss::LossParts {
         let mut obs = Vec::with_capacity(picked.len());
@@ -121,16 +145,8 @@ impl Trainer {
         for &(c, s) in picked {
             let prepared = &batch.chunks[c];
             let chunk = &prepared.chunk;
-            let (h, w) = (chunk.dims.height as usize, chunk.dims.width as usize);
             let map_w = chunk.dims.map_width as usize;
-            let map = chunk.dims.map_height as usize * map_w;
-            obs.push(PickObs {
-                width: w,
-                height: h,
-                rgb: &chunk.rgb[s * h * w * 3..(s + 1) * h * w * 3],
-                depth: &chunk.depth[s * h * w..(s + 1) * h * w],
-                valid: &chunk.valid[s * map..(s + 1) * map],
-            });
+            obs.push(step_obs(batch, c, s));
             let step = &chunk.steps[s];
             actions.push(i64::from(step.action_y) * map_w as i64 + i64::from(step.action_x));
             old.push(step.behaviour_log_prob);
@@ -139,7 +155,7 @@ impl Trainer {
         }
         let device = self.policy.trainable().device();
         let input = PolicyInput::from_obs(&obs, device);
-        let out = self.policy.forward(&input);
+        let out = self.policy.forward_with(&input, cods);
         let log_probs = masked_log_probs(&out.logits, &input.valid);
         let actions = Tensor::from_slice(&actions).to_device(device).unsqueeze(1);
         let new_log_probs = log_probs.gather(1, &actions, false).squeeze_dim(1);
@@ -206,4 +222,18 @@ fn named((name, t): (String, Tensor)) -> NamedTensor {
 fn tensor(t: &NamedTensor) -> (String, Tensor) {
     let shape: Vec<i64> = t.shape.iter().map(|&d| d as i64).collect();
     (t.name.clone(), Tensor::from_slice(&t.data).reshape(&shape))
+}
+
+/// The observation of step `s` of chunk `c`, borrowed from the chunk.
+fn step_obs(batch: &Batch, c: usize, s: usize) -> PickObs<'_> {
+    let chunk = &batch.chunks[c].chunk;
+    let (h, w) = (chunk.dims.height as usize, chunk.dims.width as usize);
+    let map = chunk.dims.map_height as usize * chunk.dims.map_width as usize;
+    PickObs {
+        width: w,
+        height: h,
+        rgb: &chunk.rgb[s * h * w * 3..(s + 1) * h * w * 3],
+        depth: &chunk.depth[s * h * w..(s + 1) * h * w],
+        valid: &chunk.valid[s * map..(s + 1) * map],
+    }
 }
