@@ -18,14 +18,16 @@ use crate::config::TransportConfig;
 use crate::wire::{Kind, Message, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::BackpressureAction;
+use iceoryx2::port::ReceiveError;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::publish_subscribe;
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, VecDeque};
 use std::time::{Duration, Instant};
 
 type Svc = ipc_threadsafe::Service;
@@ -172,6 +174,9 @@ fn send_with(
 
 /// The learner's end.
 pub struct ShmLearner {
+    /// Received, not yet delivered trajectory samples: one per actor per round (see
+    /// [`ShmLearner::take_round`]). First, so they are released before the subscriber.
+    round: VecDeque<Sample<Svc, [u8], ()>>,
     config: TransportConfig,
     services: Services,
     trajectories: Subscriber<Svc, [u8], ()>,
@@ -229,7 +234,23 @@ impl ShmLearner {
             metrics,
             alive: BTreeSet::new(),
             last_connection_update: Instant::now(),
+            round: VecDeque::new(),
         })
+    }
+
+    /// Takes the oldest waiting sample of every actor that has one, in connection order. Each
+    /// connection lends one sample at a time (`subscriber_max_borrowed_samples(1)`), so holding
+    /// them makes `receive` move on to the next actor. Without this, iceoryx2's `receive`, which
+    /// always scans the connections from the first, serves the first busy actor only and starves
+    /// the others while it keeps the queue full.
+    fn take_round(&mut self) -> Result<(), TransportError> {
+        loop {
+            match self.trajectories.receive() {
+                Ok(Some(sample)) => self.round.push_back(sample),
+                Ok(None) | Err(ReceiveError::ExceedsMaxBorrows) => return Ok(()),
+                Err(e) => return Err(err("receiving", e)),
+            }
+        }
     }
 
     /// Lets late-joining actors' subscribers receive the current weights (history), and wakes
@@ -283,7 +304,10 @@ impl LearnerTransport for ShmLearner {
         let deadline = Instant::now() + timeout;
         let poll = Duration::from_millis(self.config.shm.liveness_poll_ms);
         loop {
-            while let Some(sample) = self.trajectories.receive().map_err(|e| err("receiving", e))? {
+            if self.round.is_empty() {
+                self.take_round()?;
+            }
+            while let Some(sample) = self.round.pop_front() {
                 if super::deliver_trajectory(sample.payload(), &self.metrics, f) {
                     return Ok(true);
                 }

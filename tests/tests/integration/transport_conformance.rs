@@ -210,6 +210,52 @@ fn nothing_lost_under_back_pressure(backend: Backend) {
     );
 }
 
+/// Two actors that always have a chunk ready, and a learner slower than both: each actor gets
+/// a fair part of what the learner takes (neither waits while the other is served).
+fn busy_actors_share_a_slow_learner_fairly(backend: Backend) {
+    let setup = Setup::new(backend, &["transport.trajectory_queue=2", "transport.max_actors=2"]);
+    let mut learner = setup.learner();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let senders: Vec<_> = (0..2u32)
+        .map(|id| {
+            let mut actor = setup.actor(id);
+            let stop = std::sync::Arc::clone(&stop);
+            std::thread::spawn(move || {
+                let mut seq = 0;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let chunk = synthetic::trajectory(id, seq, SIDE, STEPS);
+                    if actor.send_trajectory(&chunk).is_ok() {
+                        seq += 1;
+                    }
+                }
+            })
+        })
+        .collect();
+    let mut taken = [0u32; 2];
+    let deadline = Instant::now() + WAIT;
+    // Let both actors connect and fill their queues before counting.
+    while taken.iter().any(|&n| n == 0) {
+        assert!(Instant::now() < deadline, "both actors never got through: {taken:?}");
+        if let Some(chunk) = learner.recv_trajectory(Duration::from_millis(200)).expect("receive") {
+            taken[chunk.actor_id as usize] += 1;
+        }
+    }
+    taken = [0; 2];
+    while taken.iter().sum::<u32>() < 40 {
+        assert!(Instant::now() < deadline, "only {taken:?} chunks within {WAIT:?}");
+        if let Some(chunk) = learner.recv_trajectory(Duration::from_millis(200)).expect("receive") {
+            taken[chunk.actor_id as usize] += 1;
+            std::thread::sleep(Duration::from_millis(10)); // the learner's update
+        }
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    while learner.recv_trajectory(Duration::from_millis(50)).expect("receive").is_some() {}
+    for sender in senders {
+        sender.join().expect("sender");
+    }
+    assert!(taken.iter().all(|&n| n >= 10), "unfair: chunks taken per actor {taken:?}");
+}
+
 /// Weights published before an actor exists reach it at once; a newer version follows.
 fn late_joiner_gets_latest_weights(backend: Backend) {
     let setup = Setup::new(backend, &[]);
@@ -304,6 +350,10 @@ macro_rules! conformance {
             #[test]
             fn nothing_lost_under_back_pressure() {
                 super::nothing_lost_under_back_pressure($backend);
+            }
+            #[test]
+            fn busy_actors_share_a_slow_learner_fairly() {
+                super::busy_actors_share_a_slow_learner_fairly($backend);
             }
             #[test]
             fn late_joiner_gets_latest_weights() {
