@@ -234,7 +234,7 @@ fn busy_actors_share_a_slow_learner_fairly(backend: Backend) {
     let mut taken = [0u32; 2];
     let deadline = Instant::now() + WAIT;
     // Let both actors connect and fill their queues before counting.
-    while taken.iter().any(|&n| n == 0) {
+    while taken.contains(&0) {
         assert!(Instant::now() < deadline, "both actors never got through: {taken:?}");
         if let Some(chunk) = learner.recv_trajectory(Duration::from_millis(200)).expect("receive") {
             taken[chunk.actor_id as usize] += 1;
