@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CodsConfig {
-    /// Threads torch may use (`tch::set_num_threads`). Default 2.
+    /// Threads torch may use (`tch::set_num_threads`). Default 1: at the default sizes one
+    /// thread ran 15-20× faster than two on this 2-core machine while other work kept the
+    /// cores busy (README, CODs).
     pub threads: usize,
     /// `[cods.net]`: the ResNet34-8s.
     pub net: CodsNetConfig,
@@ -24,7 +26,7 @@ pub struct CodsConfig {
 impl Default for CodsConfig {
     fn default() -> Self {
         Self {
-            threads: 2,
+            threads: 1,
             net: CodsNetConfig::default(),
             dataset: CodsDatasetConfig::default(),
             train: CodsTrainConfig::default(),

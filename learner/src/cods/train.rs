@@ -68,6 +68,21 @@ struct CheckpointState {
     descriptor_dim: i64,
 }
 
+/// Makes this thread's SSE unit treat denormal floats as zero (flush-to-zero and
+/// denormals-are-zero, what `torch.set_flush_denormal(True)` does). Training drives Adam's
+/// second moments and some gradients into the denormal range, where every float operation takes
+/// a slow path; with one torch thread all work runs on this thread.
+pub fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(deprecated)]
+    // SAFETY: sets only the FTZ (bit 15) and DAZ (bit 6) flags of this thread's MXCSR, which
+    // every x86-64 CPU has; no memory is touched.
+    unsafe {
+        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+        _mm_setcsr(_mm_getcsr() | 0x8040);
+    }
+}
+
 /// Learning rate at `iteration` (0-based).
 pub fn learning_rate(config: &CodsConfig, iteration: u64) -> f64 {
     let t = &config.train;
@@ -220,6 +235,7 @@ pub fn bench(
     data: &Path,
     iterations: usize,
 ) -> Result<Vec<f64>, CodsError> {
+    flush_denormals();
     let mut split = Split::open(data, "train")?;
     let (vs, net) = new_network(config.net.spec(), seed, config.train.zero_init_residual);
     let mut adam = Adam::new(&vs, adam_config(config));
@@ -249,6 +265,7 @@ pub fn train(
     resume: bool,
     progress: &mut dyn FnMut(&TrainProgress),
 ) -> Result<TrainSummary, CodsError> {
+    flush_denormals();
     let mut split = Split::open(&paths.data, "train")?;
     let spec = config.net.spec();
     let (mut vs, net) = new_network(spec, seed, config.train.zero_init_residual);
@@ -362,6 +379,17 @@ mod tests {
         let (vs, _) = new_network(spec, 3, false);
         // (tch starts batch-norm scales uniform in [0, 1].)
         assert!(vs.variables()["layer1.0.bn2.weight"].abs().max().double_value(&[]) > 0.0);
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn flushed_denormals_become_zero_in_rust_and_torch() {
+        let tiny = std::hint::black_box(f32::MIN_POSITIVE);
+        assert!(tiny * std::hint::black_box(0.5) > 0.0, "denormals exist before");
+        flush_denormals();
+        assert_eq!(tiny * std::hint::black_box(0.5), 0.0);
+        let t = tch::Tensor::from_slice(&[tiny]) * 0.5;
+        assert_eq!(t.double_value(&[0]), 0.0);
     }
 
     #[test]
