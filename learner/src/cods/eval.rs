@@ -96,6 +96,7 @@ pub fn evaluate(
     config: &CodsEvalConfig,
     seed: u64,
 ) -> Result<EvalReport, CodsError> {
+    super::train::flush_denormals();
     let mut rng = SplitMix64::new(seed ^ 0xE7A1);
     let (mut error_sum, mut correct, mut points, mut pairs) = (0.0, 0usize, 0usize, 0usize);
     for _ in 0..config.pairs * 20 {
