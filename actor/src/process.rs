@@ -75,6 +75,7 @@ pub fn run(
         return Err(ProcessError::NoCodsWeights);
     }
     tch::set_num_threads(config.actor.threads as i32);
+    pickfleet_common::nets::device::flush_denormals();
     let telemetry = ActorTelemetry::start(config, actor_id)?;
     let env = Env::new(&config.sim, Split::Train)?;
     let (map_w, map_h) = env.action_size();

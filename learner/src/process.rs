@@ -101,6 +101,7 @@ pub fn run(
         return Err(ProcessError::CheckpointsExist(config.checkpoint.dir.clone()));
     }
     tch::set_num_threads(config.learner.threads as i32);
+    pickfleet_common::nets::device::flush_denormals();
     let telemetry = LearnerTelemetry::start(config)?;
     let cods = resolve_cods_weights(config)?;
     let device = pickfleet_common::nets::device::best_device();

@@ -11,4 +11,7 @@ if [ "$#" -eq 0 ]; then
   # continuing from its newest checkpoint when there is one. Ctrl-C checkpoints and stops it.
   set -- launch --resume
 fi
+# torch's OpenMP threads sleep rather than spin while waiting: `train` and a fleet run more busy
+# threads than a small machine has cores (spinning made updates 5x slower on 2 cores).
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
 exec "${CARGO_TARGET_DIR:-target}/release/pickfleet" "$@"

@@ -2,7 +2,8 @@
 //! CUDA libraries it pulls in) adds about 270 MB of resident memory to every process, while
 //! libtorch's CPU part alone is about 125 MB — and actors compute on the CPU. Processes that may
 //! use a GPU (the learner) load it at run time with [`load_cuda`] before asking torch for a
-//! device ([`best_device`]); the library is found through the binary's rpath.
+//! device ([`best_device`]); the library is found through the binary's rpath. Every thread that
+//! runs torch work calls [`flush_denormals`] first.
 
 use std::ffi::CStr;
 
@@ -43,8 +44,37 @@ pub fn best_device() -> tch::Device {
     }
 }
 
+/// Makes this thread's SSE unit treat denormal floats as zero (flush-to-zero and
+/// denormals-are-zero, what `torch.set_flush_denormal(True)` does). Training drives Adam's
+/// second moments and some gradients into the denormal range, where every float operation takes
+/// a slow path (CODs training ran 8.7x slower). Torch's own worker threads keep their flags: with
+/// one torch thread all work runs on the calling thread.
+pub fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(deprecated)]
+    // SAFETY: sets only the FTZ (bit 15) and DAZ (bit 6) flags of this thread's MXCSR, which
+    // every x86-64 CPU has; no memory is touched.
+    unsafe {
+        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+        _mm_setcsr(_mm_getcsr() | 0x8040);
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    use super::flush_denormals;
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn flushed_denormals_become_zero_in_rust_and_torch() {
+        let tiny = std::hint::black_box(f32::MIN_POSITIVE);
+        assert!(tiny * std::hint::black_box(0.5) > 0.0, "denormals exist before");
+        flush_denormals();
+        assert_eq!(tiny * std::hint::black_box(0.5), 0.0);
+        let t = tch::Tensor::from_slice(&[tiny]) * 0.5;
+        assert_eq!(t.double_value(&[0]), 0.0);
+    }
+
     #[test]
     fn the_wheels_libtorch_cuda_loads_at_run_time() {
         // The torch wheel of ops/scripts/setup-torch.sh is the CUDA build: its libtorch_cuda

@@ -68,20 +68,7 @@ struct CheckpointState {
     descriptor_dim: i64,
 }
 
-/// Makes this thread's SSE unit treat denormal floats as zero (flush-to-zero and
-/// denormals-are-zero, what `torch.set_flush_denormal(True)` does). Training drives Adam's
-/// second moments and some gradients into the denormal range, where every float operation takes
-/// a slow path; with one torch thread all work runs on this thread.
-pub fn flush_denormals() {
-    #[cfg(target_arch = "x86_64")]
-    #[allow(deprecated)]
-    // SAFETY: sets only the FTZ (bit 15) and DAZ (bit 6) flags of this thread's MXCSR, which
-    // every x86-64 CPU has; no memory is touched.
-    unsafe {
-        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
-        _mm_setcsr(_mm_getcsr() | 0x8040);
-    }
-}
+pub use pickfleet_common::nets::device::flush_denormals;
 
 /// Learning rate at `iteration` (0-based).
 pub fn learning_rate(config: &CodsConfig, iteration: u64) -> f64 {
@@ -379,17 +366,6 @@ mod tests {
         let (vs, _) = new_network(spec, 3, false);
         // (tch starts batch-norm scales uniform in [0, 1].)
         assert!(vs.variables()["layer1.0.bn2.weight"].abs().max().double_value(&[]) > 0.0);
-    }
-
-    #[test]
-    #[cfg(target_arch = "x86_64")]
-    fn flushed_denormals_become_zero_in_rust_and_torch() {
-        let tiny = std::hint::black_box(f32::MIN_POSITIVE);
-        assert!(tiny * std::hint::black_box(0.5) > 0.0, "denormals exist before");
-        flush_denormals();
-        assert_eq!(tiny * std::hint::black_box(0.5), 0.0);
-        let t = tch::Tensor::from_slice(&[tiny]) * 0.5;
-        assert_eq!(t.double_value(&[0]), 0.0);
     }
 
     #[test]

@@ -76,6 +76,7 @@ impl TrainCmd {
         // dropped for lag later).
         config.transport.max_actors = config.actor.count;
         tch::set_num_threads(config.learner.threads as i32);
+        pickfleet_common::nets::device::flush_denormals();
         tch::manual_seed(config.seed as i64);
 
         let spec = PolicySpec::from_config(&config, action_map(&config.sim));
@@ -107,6 +108,7 @@ impl TrainCmd {
                 .with_lockstep(config.learner.lockstep);
             let stop = stop.clone();
             actors.push(std::thread::spawn(move || {
+                pickfleet_common::nets::device::flush_denormals();
                 let result = actor.run(transport.as_mut(), &stop, None);
                 (id, result)
             }));

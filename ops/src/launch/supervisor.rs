@@ -224,11 +224,16 @@ impl Drop for Supervisor {
 
 /// Starts `exe args…` in its own process group (a terminal's Ctrl-C reaches only the
 /// supervisor, which stops the children in order) and with a parent-death signal (a killed
-/// supervisor leaves no orphans).
+/// supervisor leaves no orphans). Unless the user chose otherwise, torch's OpenMP threads sleep
+/// instead of spinning while they wait (`OMP_WAIT_POLICY=PASSIVE`): a fleet has more busy
+/// threads than cores, and spinning threads slowed the learner's updates fivefold.
 fn spawn_child(exe: &PathBuf, args: &[OsString]) -> std::io::Result<Child> {
     use std::os::unix::process::CommandExt;
     let mut command = Command::new(exe);
     command.args(args).process_group(0);
+    if std::env::var_os("OMP_WAIT_POLICY").is_none() {
+        command.env("OMP_WAIT_POLICY", "PASSIVE");
+    }
     // SAFETY: prctl is async-signal-safe and touches only this (forked) process.
     unsafe {
         command.pre_exec(|| {
