@@ -46,8 +46,8 @@ pub struct PolicyConfig {
     /// `cods_depth`, `depth_only` or `cods_only`. Default `cods_depth` (*paper*).
     pub variant: PolicyVariant,
     /// CODs weights file (safetensors from `pickfleet cods train`); its SHA-256 is recorded.
-    /// Empty: `pickfleet train` writes a randomly initialised CODs stream next to the
-    /// checkpoints and uses that (an untrained descriptor). Default empty.
+    /// Empty: `train` and the learner write a seeded, untrained CODs stream once to
+    /// `<checkpoint.dir>/cods-untrained.safetensors` and use that. Default empty.
     pub cods_weights: PathBuf,
     /// Width multiplier of the trainable depth stream's ResNet34-8s (1.0 = 64/128/256/512,
     /// *paper*). Default 0.125 (CPU-sized).

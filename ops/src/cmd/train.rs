@@ -8,9 +8,8 @@ use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
 use clap::Args;
 use pickfleet_actor::rollout::ActorLoop;
-use pickfleet_common::Config;
 use pickfleet_common::config::TransportBackend;
-use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights};
+use pickfleet_common::nets::{PolicyNet, PolicySpec};
 use pickfleet_common::transport::{TransportFactory, TransportMetrics};
 use pickfleet_learner::ac::{LearnerLoop, Trainer, UpdateReport};
 use pickfleet_learner::eval::curve::{self, CurvePoint};
@@ -41,35 +40,18 @@ pub struct TrainCmd {
     common: CommonArgs,
 }
 
-/// Writes a randomly initialised CODs stream (seeded) when no CODs weights are configured.
-fn ensure_cods_weights(config: &mut Config, run_dir: &Path) -> Result<()> {
-    if !config.policy.variant.has_cods() || !config.policy.cods_weights.as_os_str().is_empty() {
-        return Ok(());
-    }
-    let path = run_dir.join("cods-random-init.safetensors");
-    if !path.exists() {
-        tch::manual_seed(config.seed as i64);
-        let vs = tch::nn::VarStore::new(Device::Cpu);
-        let _net = CodsNet::new(&vs.root(), config.cods.net.spec());
-        std::fs::create_dir_all(run_dir)
-            .with_context(|| format!("creating {}", run_dir.display()))?;
-        weights::save_var_store(&vs, &path)?;
-        tracing::warn!(
-            "policy.cods_weights is empty: using an untrained CODs stream ({})",
-            path.display()
-        );
-    }
-    config.policy.cods_weights = std::path::absolute(&path)?;
-    Ok(())
-}
-
 impl TrainCmd {
     pub fn run(self) -> Result<()> {
         let mut config = self.common.load_config()?;
         let run_dir = config.checkpoint.dir.parent().map(Path::to_path_buf).unwrap_or_default();
         let out = self.out.clone().unwrap_or_else(|| run_dir.clone());
         std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-        ensure_cods_weights(&mut config, &run_dir)?;
+        if config.policy.variant.has_cods() {
+            // policy.cods_weights, or an untrained CODs stream written once into checkpoint.dir
+            // (the same rule as the learner process).
+            let cods = pickfleet_learner::process::resolve_cods_weights(&config)?;
+            config.policy.cods_weights = std::path::absolute(cods)?;
+        }
         config.transport.backend = TransportBackend::Mem;
         // The mem hub buffers trajectory_queue × max_actors chunks: sized for the actors that
         // exist, an actor cannot run far ahead of the learner (chunks that would only be
