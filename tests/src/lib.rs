@@ -71,25 +71,7 @@ impl Drop for ChildGuard {
     }
 }
 
-/// A plain HTTP/1.1 GET on loopback; returns (status code, body).
-pub fn http_get(url: &str) -> std::io::Result<(u16, String)> {
-    use std::io::{Read, Write};
-    let rest = url.strip_prefix("http://").ok_or_else(|| std::io::Error::other("http:// only"))?;
-    let (host, path) =
-        rest.split_once('/').map(|(h, p)| (h, format!("/{p}"))).unwrap_or((rest, "/".into()));
-    let mut stream = std::net::TcpStream::connect(host)?;
-    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
-    write!(stream, "GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n")?;
-    let mut response = String::new();
-    stream.read_to_string(&mut response)?;
-    let (head, body) = response.split_once("\r\n\r\n").unwrap_or((&response, ""));
-    let status = head
-        .split_whitespace()
-        .nth(1)
-        .and_then(|code| code.parse().ok())
-        .ok_or_else(|| std::io::Error::other(format!("bad HTTP response: {head}")))?;
-    Ok((status, body.to_string()))
-}
+pub use pickfleet_common::metrics::scrape::{http_get, metric_value};
 
 /// A `pickfleet launch` (or any pickfleet process) under test: its stderr lines are collected
 /// as they come, so a test can wait for log lines (metrics URLs, child pids, restarts).
@@ -215,14 +197,6 @@ pub fn process_alive(pid: u32) -> bool {
         Ok(stat) => stat.rsplit(") ").next().is_some_and(|rest| !rest.starts_with('Z')),
         Err(_) => false,
     }
-}
-
-/// The value of an un-labelled sample `name` in Prometheus text, if present.
-pub fn metric_value(text: &str, name: &str) -> Option<f64> {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find_map(|l| l.strip_prefix(name).and_then(|rest| rest.strip_prefix(' ')))
-        .and_then(|v| v.trim().parse().ok())
 }
 
 /// Scrapes `url` and reads `name` (0 when the endpoint is not up yet or lacks it).

@@ -175,6 +175,7 @@ impl LearnerLoop {
         let mut last_checkpoint = Instant::now();
         let started_at = Instant::now();
         let max_secs = self.config.learner.max_secs;
+        let lockstep = self.config.learner.lockstep;
         let out_of_time = || max_secs > 0 && started_at.elapsed().as_secs() >= max_secs;
         let mut since_report = (0.0f64, 0u64);
         let mut chunk_lags = Vec::new();
@@ -215,8 +216,7 @@ impl LearnerLoop {
             self.counters.dropped_chunks = self.batcher.dropped_chunks;
             self.counters.dropped_steps = self.batcher.dropped_steps;
             // Lockstep trains on each chunk as it comes (the actor waits for the result).
-            let batch_steps =
-                if self.config.learner.lockstep { 1 } else { self.config.learner.batch_steps };
+            let batch_steps = if lockstep { 1 } else { self.config.learner.batch_steps };
             let Some(batch) = self.batcher.take(batch_steps) else { continue };
             let started = Instant::now();
             let stats = self.trainer.update(&batch);
@@ -225,7 +225,6 @@ impl LearnerLoop {
             let update_secs = started.elapsed().as_secs_f64();
             // Lockstep checkpoints every update, before the actor sees the new weights: a
             // learner killed at any point resumes at the actor's version or one ahead of it.
-            let lockstep = self.config.learner.lockstep;
             if lockstep {
                 self.checkpoint()?;
                 last_checkpoint = Instant::now();

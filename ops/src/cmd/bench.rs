@@ -6,6 +6,7 @@
 //! node or zenoh session), so the bytes take the backend's real path. Chunks are 16 steps of
 //! 128² RGB-D; weights are the policy's real trainable tensors (`PolicyNet::export_weights`).
 
+use super::stats::median;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
@@ -82,11 +83,6 @@ impl BenchCmd {
             BenchWhat::Fleet(args) => args.run(),
         }
     }
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {

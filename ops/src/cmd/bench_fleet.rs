@@ -12,11 +12,13 @@
 //! Each fleet checkpoints into a fresh temporary directory (removed after) and gets its own
 //! iceoryx2/zenoh names, so the bench never touches a running fleet.
 
+use super::stats::median;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use pickfleet_common::metrics::scrape::{http_get, metric_value};
 use serde_json::json;
-use std::io::{BufRead, Read, Write};
+use std::io::BufRead;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -173,31 +175,18 @@ impl BenchFleet {
     }
 }
 
-/// Body of `GET url` (a plain-HTTP metrics endpoint on loopback).
-fn http_get(url: &str) -> Result<String> {
-    let rest = url.strip_prefix("http://").context("an http:// URL")?;
-    let (host, path) = rest.split_once('/').unwrap_or((rest, ""));
-    let mut stream =
-        std::net::TcpStream::connect(host).with_context(|| format!("connecting to {url}"))?;
-    stream.set_read_timeout(Some(Duration::from_secs(5)))?;
-    write!(stream, "GET /{path} HTTP/1.0\r\nHost: {host}\r\nConnection: close\r\n\r\n")?;
-    let mut response = String::new();
-    stream.read_to_string(&mut response)?;
-    let (_, body) = response.split_once("\r\n\r\n").context("an HTTP response")?;
-    Ok(body.to_string())
-}
-
-/// The value of the sample `name` (no labels) in OpenMetrics `text`.
-fn metric(text: &str, name: &str) -> Option<f64> {
-    text.lines().find_map(|line| {
-        let (key, value) = line.split_once(' ')?;
-        (key == name).then(|| value.split_whitespace().next()?.parse().ok()).flatten()
-    })
+/// The metrics text served at `url`.
+fn scrape(url: &str) -> Result<String> {
+    let (status, body) = http_get(url).with_context(|| format!("GET {url}"))?;
+    if status != 200 {
+        bail!("GET {url}: HTTP {status}");
+    }
+    Ok(body)
 }
 
 fn sample_actor(url: &str) -> Result<ActorSample> {
-    let text = http_get(url)?;
-    let read = |name: &str| metric(&text, name).with_context(|| format!("{name} in {url}"));
+    let text = scrape(url)?;
+    let read = |name: &str| metric_value(&text, name).with_context(|| format!("{name} in {url}"));
     Ok(ActorSample {
         env_steps: read("pickfleet_actor_env_steps_total")?,
         step_seconds: read("pickfleet_actor_step_seconds_sum")?,
@@ -239,11 +228,6 @@ fn memory(pid: u32) -> Result<Memory> {
         file_mb: field("RssFile:")?,
         shmem_mb: field("RssShmem:")?,
     })
-}
-
-fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
 }
 
 impl FleetBenchArgs {
@@ -289,9 +273,9 @@ impl FleetBenchArgs {
         }
         std::thread::sleep(Duration::from_secs(self.warm_up_secs));
         let read_learner = |url: &str| -> Result<(f64, f64)> {
-            let text = http_get(url)?;
-            let updates = metric(&text, "pickfleet_learner_updates_total").unwrap_or(0.0);
-            let steps = metric(&text, "pickfleet_learner_env_steps_total").unwrap_or(0.0);
+            let text = scrape(url)?;
+            let updates = metric_value(&text, "pickfleet_learner_updates_total").unwrap_or(0.0);
+            let steps = metric_value(&text, "pickfleet_learner_env_steps_total").unwrap_or(0.0);
             Ok((updates, steps))
         };
         let before: Vec<ActorSample> =

@@ -10,6 +10,7 @@ mod eval_policy;
 mod fleet;
 mod progress;
 mod sim;
+mod stats;
 mod train;
 
 use anyhow::Result;

@@ -1,6 +1,7 @@
 //! `pickfleet sim render` (drop N objects, write RGB, depth, segmentation, normals and valid-mask
 //! PNGs) and `pickfleet sim bench` (time the environment's stages; DESIGN §3).
 
+use super::stats::median;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
@@ -111,14 +112,6 @@ fn render(args: RenderArgs) -> Result<()> {
     Ok(())
 }
 
-fn median_ms(values: &mut [f64]) -> f64 {
-    if values.is_empty() {
-        return 0.0;
-    }
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
-}
-
 fn bench(args: BenchArgs) -> Result<()> {
     let config = args.common.load_config()?;
     let split: Split = args.split.parse()?;
@@ -169,15 +162,15 @@ fn bench(args: BenchArgs) -> Result<()> {
         "steps": step_ms.len(),
         "picks": picks,
         "resolution": config.sim.camera.resolution,
-        "step_ms_median": median_ms(&mut step_ms),
-        "render_ms_median": median_ms(&mut render_ms),
-        "render_only_ms_median": median_ms(&mut render_only),
-        "settle_ms_median": median_ms(&mut settle_ms),
-        "settle_steps_median": median_ms(&mut settle_steps),
+        "step_ms_median": median(&mut step_ms),
+        "render_ms_median": median(&mut render_ms),
+        "render_only_ms_median": median(&mut render_only),
+        "settle_ms_median": median(&mut settle_ms),
+        "settle_steps_median": median(&mut settle_steps),
         "settles_at_step_cap": settle_capped,
-        "grasp_ms_median": median_ms(&mut grasp_ms),
-        "arm_ms_median": median_ms(&mut arm_ms),
-        "reset_ms_median": median_ms(&mut reset_ms),
+        "grasp_ms_median": median(&mut grasp_ms),
+        "arm_ms_median": median(&mut arm_ms),
+        "reset_ms_median": median(&mut reset_ms),
         "steps_per_s": step_ms.len() as f64 / total_step_s.max(1e-9),
         "env_heap_mb": peak_env_bytes as f64 / 1e6,
         "process_peak_rss_mb": peak_rss_mb(),

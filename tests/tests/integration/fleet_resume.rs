@@ -2,7 +2,7 @@
 //! resumed with `--resume`, or whose learner is killed and restarted by the supervisor, ends with
 //! the same weights and optimizer state, byte for byte, as the same fleet run straight through.
 
-use crate::fleet_support::{latest_state, launch_args};
+use crate::fleet_support::{latest_state, launch_args, newest_checkpoint};
 use pickfleet_tests::Fleet;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -27,16 +27,8 @@ fn run_to_end(fleet: Fleet) {
     assert!(status.success(), "launch failed: {status}");
 }
 
-/// The newest checkpoint directory in `dir`.
-fn newest_checkpoint(dir: &Path) -> PathBuf {
-    let mut ckpts: Vec<PathBuf> = std::fs::read_dir(dir)
-        .expect("checkpoint dir")
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("ckpt-")))
-        .collect();
-    ckpts.sort();
-    ckpts.pop().expect("a checkpoint")
+fn final_checkpoint(dir: &Path) -> PathBuf {
+    newest_checkpoint(dir).expect("a checkpoint")
 }
 
 fn read(path: PathBuf) -> Vec<u8> {
@@ -66,7 +58,7 @@ fn a_lockstep_run_stopped_and_resumed_ends_with_the_weights_of_an_uninterrupted_
     assert!(stopped_version < final_version, "the run ended before it was interrupted");
 
     run_to_end(lockstep_fleet(interrupted.path(), true));
-    let (a, b) = (newest_checkpoint(straight.path()), newest_checkpoint(interrupted.path()));
+    let (a, b) = (final_checkpoint(straight.path()), final_checkpoint(interrupted.path()));
     let resumed_end = latest_state(interrupted.path()).expect("final state");
     assert_eq!(resumed_end["version"], end["version"], "{resumed_end} vs {end}");
     assert_eq!(resumed_end["env_steps"], end["env_steps"], "{resumed_end} vs {end}");
@@ -100,7 +92,7 @@ fn a_lockstep_learner_killed_mid_run_resumes_to_the_same_weights() {
     pickfleet_tests::send_signal(pid, libc::SIGKILL);
     fleet.wait_for_line("learner restarted", Duration::from_secs(30));
     run_to_end(fleet);
-    let (a, b) = (newest_checkpoint(straight.path()), newest_checkpoint(crashed.path()));
+    let (a, b) = (final_checkpoint(straight.path()), final_checkpoint(crashed.path()));
     let crashed_end = latest_state(crashed.path()).expect("final state");
     assert_eq!(crashed_end["version"], end["version"], "{crashed_end} vs {end}");
     for file in ["weights.safetensors", "optimizer.safetensors"] {

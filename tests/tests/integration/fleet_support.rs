@@ -2,7 +2,7 @@
 //! its own, so fleet tests run in parallel without meeting each other.
 
 use pickfleet_tests::unique_name;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// A free TCP port on loopback (for zenoh endpoints and metrics).
 pub fn free_port() -> u16 {
@@ -46,8 +46,8 @@ pub fn toml_str(text: &str) -> String {
     format!("'{text}'")
 }
 
-/// The newest checkpoint's `state.json` in `dir`, if any.
-pub fn latest_state(dir: &Path) -> Option<serde_json::Value> {
+/// The newest checkpoint directory (`ckpt-<version>`) in `dir`, if any.
+pub fn newest_checkpoint(dir: &Path) -> Option<PathBuf> {
     let mut ckpts: Vec<_> = std::fs::read_dir(dir)
         .ok()?
         .filter_map(Result::ok)
@@ -55,6 +55,11 @@ pub fn latest_state(dir: &Path) -> Option<serde_json::Value> {
         .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("ckpt-")))
         .collect();
     ckpts.sort();
-    let text = std::fs::read_to_string(ckpts.last()?.join("state.json")).ok()?;
+    ckpts.pop()
+}
+
+/// The newest checkpoint's `state.json` in `dir`, if any.
+pub fn latest_state(dir: &Path) -> Option<serde_json::Value> {
+    let text = std::fs::read_to_string(newest_checkpoint(dir)?.join("state.json")).ok()?;
     serde_json::from_str(&text).ok()
 }

@@ -3,6 +3,7 @@
 //! learner throughput (samples/s of full updates: `learner.epochs` passes of minibatches).
 //! The observations are real: episodes of the simulator's train split with random valid picks.
 
+use crate::cmd::stats::median;
 use anyhow::Result;
 use pickfleet_actor::rollout::pick_obs;
 use pickfleet_common::Config;
@@ -11,11 +12,6 @@ use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use pickfleet_learner::ac::{Batcher, Trainer};
 use pickfleet_sim::{Env, Obs, SimRng, Split, heuristics};
 use std::time::Instant;
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
-}
 
 /// `steps` observations from random-valid episodes, as one chunk per observation.
 fn observations(config: &Config, steps: usize) -> Result<Vec<Obs>> {
@@ -86,9 +82,9 @@ pub fn run(policy: PolicyNet, config: &Config, iterations: usize) -> Result<serd
         "trainable_parameters": trainer.policy.trainable_parameters(),
         "frozen_parameters": trainer.policy.frozen_parameters(),
         "threads": config.learner.threads,
-        "inference_ms_median": median(infer_ms),
+        "inference_ms_median": median(&mut infer_ms),
         "inference_iterations": iterations,
-        "learner_samples_per_s_median": median(samples_per_s),
+        "learner_samples_per_s_median": median(&mut samples_per_s),
         "learner_epochs": config.learner.epochs,
         "learner_batch_steps": batch_steps,
     }))
