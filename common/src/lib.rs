@@ -6,6 +6,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod metrics;
 pub mod nets;
+pub mod stats;
 pub mod transport;
 pub mod wire;
 

@@ -32,6 +32,21 @@ pub struct Frame {
     pub surface: Vec<[f32; 3]>,
 }
 
+/// `count` indices below `n`, in random order, none repeated before all `n` have been drawn.
+fn distinct_draws(n: usize, count: usize, rng: &mut SimRng) -> Vec<usize> {
+    let mut drawn = Vec::with_capacity(count);
+    while drawn.len() < count {
+        let mut round: Vec<usize> = (0..n).collect();
+        // Fisher–Yates, then as much of the round as is still wanted.
+        for i in (1..n).rev() {
+            round.swap(i, rng.below(i + 1));
+        }
+        round.truncate(count - drawn.len());
+        drawn.extend(round);
+    }
+    drawn
+}
+
 /// A settled scene that is rendered from many poses.
 pub struct StaticScene {
     scene: Scene,
@@ -46,7 +61,11 @@ impl std::fmt::Debug for StaticScene {
 }
 
 impl StaticScene {
-    /// Drops `num_objects` objects of `split` (drawn with replacement by `seed`) and settles.
+    /// Drops `num_objects` objects of `split` and settles. The objects are distinct instances,
+    /// drawn by `seed`, as long as the split has enough: a physical object set holds each object
+    /// once, and two copies of a shape under random textures could not be told apart by their
+    /// descriptors. A scene larger than the split repeats instances, each at most once more
+    /// than any other.
     pub fn new(
         config: &SimConfig,
         split: Split,
@@ -57,8 +76,10 @@ impl StaticScene {
         let set = ObjectSet::load(&config.objects, split)?;
         let objects: Vec<Arc<ObjectModel>> = set.objects.into_iter().map(Arc::new).collect();
         let mut rng = SimRng::new(seed);
-        let models: Vec<Arc<ObjectModel>> =
-            (0..num_objects).map(|_| objects[rng.below(objects.len())].clone()).collect();
+        let models: Vec<Arc<ObjectModel>> = distinct_draws(objects.len(), num_objects, &mut rng)
+            .into_iter()
+            .map(|i| objects[i].clone())
+            .collect();
         let mut scene = Scene::new(config);
         scene.drop_objects(&models, &mut rng);
         let statics = StaticMeshes::of(&scene);
@@ -147,5 +168,28 @@ impl StaticScene {
     /// The underlying scene.
     pub fn scene(&self) -> &Scene {
         &self.scene
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn draws_are_distinct_until_the_split_runs_out() {
+        let mut rng = SimRng::new(7);
+        let mut few = distinct_draws(28, 15, &mut rng);
+        few.sort_unstable();
+        few.dedup();
+        assert_eq!(few.len(), 15);
+        // 30 of 13: every instance twice, four of them a third time.
+        let many = distinct_draws(13, 30, &mut rng);
+        assert_eq!(many.len(), 30);
+        let counts: Vec<usize> =
+            (0..13).map(|i| many.iter().filter(|&&j| j == i).count()).collect();
+        assert!(counts.iter().all(|&c| c == 2 || c == 3), "{counts:?}");
+        let mut first_round = many[..13].to_vec();
+        first_round.sort_unstable();
+        assert_eq!(first_round, (0..13).collect::<Vec<_>>());
     }
 }

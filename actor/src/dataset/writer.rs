@@ -220,6 +220,14 @@ mod tests {
         let view = format::read_view(&scene, 2, 24, 24).unwrap();
         assert!(view.segmentation.iter().any(|&s| s != 0), "the scene shows an object");
         assert!(view.depth.iter().any(|&d| d > 0.0));
+        for s in 0..2 {
+            let mut names =
+                format::read_scene_meta(&format::scene_dir(dir.path(), "test", s)).unwrap().objects;
+            let count = names.len();
+            names.sort();
+            names.dedup();
+            assert_eq!(names.len(), count, "scene {s} repeats an instance");
+        }
 
         // Interrupt: drop one view and a half-written temporary file; the rerun restores both.
         std::fs::remove_file(format::view_meta_path(&scene, 2)).unwrap();

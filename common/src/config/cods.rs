@@ -65,12 +65,14 @@ impl CodsNetConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CodsDatasetConfig {
-    /// Scenes per split when `--scenes` is not given. Default 30 (*paper*: 170).
+    /// Scenes per split when `--scenes` is not given. Default 170 (*paper*).
     pub scenes: usize,
-    /// Views per scene when `--views` is not given. Default 12 (*paper*: 80).
+    /// Views per scene when `--views` is not given. Default 80 (*paper*; at 128² a split of
+    /// 170 × 80 views takes about 2 minutes and 3 GB).
     pub views: usize,
     /// Image width and height of the views in pixels (the intrinsics follow
-    /// `sim.camera.fov_deg`). Default 64 (*paper*: 256).
+    /// `sim.camera.fov_deg`). Default 128 (*paper*: 256): at 64² the output-stride-8
+    /// descriptor map is 8 × 8 cells and most objects cover less than one.
     pub resolution: usize,
     /// Share of scenes with a single object. Default 0.118 (*paper*: 20 of 170).
     pub single_object_fraction: f64,
@@ -85,9 +87,9 @@ pub struct CodsDatasetConfig {
 impl Default for CodsDatasetConfig {
     fn default() -> Self {
         Self {
-            scenes: 30,
-            views: 12,
-            resolution: 64,
+            scenes: 170,
+            views: 80,
+            resolution: 128,
             single_object_fraction: 0.118,
             min_objects: 2,
             max_objects: 15,
@@ -100,11 +102,11 @@ impl Default for CodsDatasetConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CodsTrainConfig {
-    /// Training iterations (one image pair each, batch 1). Default 2000 (the CPU budget of the
-    /// README's Table I; the paper trains far longer).
+    /// Training iterations (one image pair each, batch 1). Default 16000 (the CPU budget of the
+    /// README's Table I, about 25 minutes on one core; the paper trains far longer).
     pub iterations: u64,
-    /// Adam learning rate. Default 1e-3 (learns faster than 1e-4 in a CPU budget of a few
-    /// thousand iterations; the paper prints 1e-1, which diverges with Adam).
+    /// Adam learning rate. Default 3e-3 (with batch statistics it learned faster than 1e-3 and
+    /// 3e-4 in 3000 iterations, README CODs; the paper prints 1e-1, which diverges with Adam).
     pub lr: f64,
     /// Adam L2 weight decay. Default 1e-4 (*paper*).
     pub weight_decay: f64,
@@ -121,24 +123,24 @@ pub struct CodsTrainConfig {
     pub margin: f64,
     /// Save weights and optimizer state every this many iterations. Default 500.
     pub checkpoint_every: u64,
-    /// Batch norm normalizes with the statistics of each training pair (true) or always with
-    /// its running statistics, which then keep their initial 0/1 and batch norm acts as a
-    /// learned per-channel affine map (false). Two similar images are too few for batch
-    /// statistics: with true the network learns to rely on them and evaluation (running
-    /// statistics) sees another network. Default false.
+    /// Batch norm normalizes with the statistics of each training pair, both views together,
+    /// and updates its running statistics, which evaluation and the policy use (true); or it
+    /// always uses the running statistics, which then keep their initial 0/1, so batch norm is
+    /// a learned per-channel affine map (false). Default true: at 128² it reached 0.156 test
+    /// error in 3000 iterations where false reached 0.186 (README, CODs).
     pub batch_statistics: bool,
     /// Start every residual block as the identity: the last batch-norm scale of each block
     /// (`layer*.*.bn2.weight`) starts at 0 (Goyal et al. 2017), so the from-scratch network
-    /// without batch statistics starts as a shallow one and deepens as it trains; it learned
-    /// faster than tch's default initialization (README, CODs). Default true.
+    /// starts as a shallow one and deepens as it trains; it learned faster than tch's default
+    /// initialization (README, CODs). Default true.
     pub zero_init_residual: bool,
 }
 
 impl Default for CodsTrainConfig {
     fn default() -> Self {
         Self {
-            iterations: 2000,
-            lr: 1e-3,
+            iterations: 16000,
+            lr: 3e-3,
             weight_decay: 1e-4,
             lr_decay: 0.9,
             lr_decay_every: 5000,
@@ -146,7 +148,7 @@ impl Default for CodsTrainConfig {
             non_matches: 1500,
             margin: 0.5,
             checkpoint_every: 500,
-            batch_statistics: false,
+            batch_statistics: true,
             zero_init_residual: true,
         }
     }

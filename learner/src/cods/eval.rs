@@ -1,7 +1,8 @@
 //! Evaluation of a descriptor network (paper Table I): for random image pairs of a split and
 //! true matches (a in A, b in B), the best match b* of a is the pixel of B whose descriptor is
 //! nearest a's. `matching_error` = mean |b* − b| / image diagonal; `accuracy` = share of b* on
-//! a's object. Also the paper's figures: descriptors as RGB (3 principal components) and a
+//! a's object; `on_background` = share of b* on the background; `median_error` = the median of
+//! the normalized errors (robust to the far-off wrong matches the mean weighs). Also the paper's figures: descriptors as RGB (3 principal components) and a
 //! matching heatmap.
 
 use super::CodsError;
@@ -11,6 +12,7 @@ use super::rng::SplitMix64;
 use pickfleet_actor::dataset::format::{self, View};
 use pickfleet_common::config::CodsEvalConfig;
 use pickfleet_common::nets::{CodsNet, CodsNetSpec, weights};
+use pickfleet_common::stats::median;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use tch::nn::{self, ModuleT};
@@ -23,6 +25,10 @@ pub struct EvalReport {
     pub matching_error: f64,
     /// Share of best matches that lie on the true match's object.
     pub accuracy: f64,
+    /// Share of best matches that lie on the background (segmentation 0).
+    pub on_background: f64,
+    /// Median of the normalized errors.
+    pub median_error: f64,
     /// Image pairs evaluated.
     pub pairs: usize,
     /// Points evaluated in all.
@@ -56,10 +62,12 @@ fn nearest(queries: &Tensor, map: &Tensor) -> (Vec<i64>, Tensor) {
 }
 
 /// Summed normalized errors and on-object best matches of one pair.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 struct PairScore {
     error_sum: f64,
     correct: usize,
+    on_background: usize,
+    errors: Vec<f64>,
 }
 
 /// Scores `matches` (A pixel, true B pixel) given `[D, H·W]` descriptor maps of A and B: the
@@ -77,13 +85,16 @@ fn score_matches(
     let diagonal = ((width * width + height * height) as f64).sqrt();
     let index: Vec<i64> = matches.iter().map(|m| m.0 as i64).collect();
     let (best, _) = nearest(&da.index_select(1, &Tensor::from_slice(&index)), db);
-    let mut score = PairScore { error_sum: 0.0, correct: 0 };
+    let mut score = PairScore { error_sum: 0.0, correct: 0, on_background: 0, errors: Vec::new() };
     for (&(ia, ib), &found) in matches.iter().zip(&best) {
         let found = found as usize;
         let (tx, ty) = ((ib % width) as f64, (ib / width) as f64);
         let (fx, fy) = ((found % width) as f64, (found / width) as f64);
-        score.error_sum += ((tx - fx).powi(2) + (ty - fy).powi(2)).sqrt() / diagonal;
+        let error = ((tx - fx).powi(2) + (ty - fy).powi(2)).sqrt() / diagonal;
+        score.error_sum += error;
+        score.errors.push(error);
         score.correct += usize::from(b.segmentation[found] == segmentation_a[ia]);
+        score.on_background += usize::from(b.segmentation[found] == 0);
     }
     score
 }
@@ -99,6 +110,7 @@ pub fn evaluate(
     super::train::flush_denormals();
     let mut rng = SplitMix64::new(seed ^ 0xE7A1);
     let (mut error_sum, mut correct, mut points, mut pairs) = (0.0, 0usize, 0usize, 0usize);
+    let (mut on_background, mut errors) = (0usize, Vec::new());
     for _ in 0..config.pairs * 20 {
         if pairs == config.pairs {
             break;
@@ -112,6 +124,8 @@ pub fn evaluate(
         let score = score_matches(&da, &db, &b, &a.segmentation, &matches);
         error_sum += score.error_sum;
         correct += score.correct;
+        on_background += score.on_background;
+        errors.extend(score.errors);
         points += matches.len();
         pairs += 1;
     }
@@ -121,6 +135,8 @@ pub fn evaluate(
     Ok(EvalReport {
         matching_error: error_sum / points as f64,
         accuracy: correct as f64 / points as f64,
+        on_background: on_background as f64 / points as f64,
+        median_error: median(&mut errors),
         pairs,
         points,
     })
@@ -306,6 +322,8 @@ mod tests {
         let diagonal = (2.0f64 * 32.0 * 32.0).sqrt();
         assert!(score.error_sum / 40.0 < 1.5 / diagonal, "{score:?}");
         assert_eq!(score.correct, 40);
+        assert_eq!(score.on_background, 0);
+        assert!(score.errors.iter().all(|&e| e < 1.5 / diagonal), "{score:?}");
         // Descriptors of B flattened column-major instead: far off.
         let transposed = db.reshape([3, 32, 32]).transpose(1, 2).reshape([3, -1]);
         let wrong = score_matches(&da, &transposed, &b, &a.segmentation, &matches);
@@ -324,6 +342,8 @@ mod tests {
         assert_eq!(report.pairs, 3);
         assert_eq!(report.points, 30);
         assert!(report.matching_error > 0.0 && report.matching_error < 1.0);
+        assert!(report.median_error <= 1.0 && (0.0..=1.0).contains(&report.on_background));
+        assert!(report.accuracy + report.on_background <= 1.0 + 1e-9);
         let files = write_figures(&net, &mut split, &dir.path().join("fig"), 0, 0.5).unwrap();
         assert_eq!(files.len(), 3);
         for file in files {

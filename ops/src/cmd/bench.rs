@@ -6,12 +6,12 @@
 //! node or zenoh session), so the bytes take the backend's real path. Chunks are 16 steps of
 //! 128² RGB-D; weights are the policy's real trainable tensors (`PolicyNet::export_weights`).
 
-use super::stats::median;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use pickfleet_common::config::{Config, TransportBackend};
 use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights as net_weights};
+use pickfleet_common::stats::median;
 use pickfleet_common::transport::{ActorTransport, TransportFactory, TransportMetrics};
 use pickfleet_common::wire::{self, Message, WeightsBuffer, synthetic};
 use serde_json::json;

@@ -12,11 +12,11 @@
 //! Each fleet checkpoints into a fresh temporary directory (removed after) and gets its own
 //! iceoryx2/zenoh names, so the bench never touches a running fleet.
 
-use super::stats::median;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use pickfleet_common::metrics::scrape::{http_get, metric_value};
+use pickfleet_common::stats::median;
 use serde_json::json;
 use std::io::BufRead;
 use std::path::PathBuf;

@@ -6,6 +6,7 @@ use crate::cmd::progress::Progress;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
+use pickfleet_common::stats::median;
 use pickfleet_learner::cods::data::Split;
 use pickfleet_learner::cods::{self, TrainPaths};
 use std::path::PathBuf;
@@ -84,12 +85,6 @@ impl CodsCmd {
     }
 }
 
-fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    if n % 2 == 1 { values[n / 2] } else { (values[n / 2 - 1] + values[n / 2]) / 2.0 }
-}
-
 impl TrainArgs {
     fn run(self) -> Result<()> {
         let config = self.common.load_config()?;
@@ -155,8 +150,14 @@ impl EvalArgs {
         );
         if !self.common.json {
             println!(
-                "matching_error {:.4}  accuracy {:.4}  ({} pairs, {} points)",
-                report.matching_error, report.accuracy, report.pairs, report.points
+                "matching_error {:.4}  median {:.4}  accuracy {:.4}  on background {:.4}  \
+                 ({} pairs, {} points)",
+                report.matching_error,
+                report.median_error,
+                report.accuracy,
+                report.on_background,
+                report.pairs,
+                report.points
             );
         }
         self.common.emit_json(&json);

@@ -10,7 +10,6 @@ mod eval_policy;
 mod fleet;
 mod progress;
 mod sim;
-mod stats;
 mod train;
 
 use anyhow::Result;

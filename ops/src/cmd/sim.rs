@@ -1,10 +1,10 @@
 //! `pickfleet sim render` (drop N objects, write RGB, depth, segmentation, normals and valid-mask
 //! PNGs) and `pickfleet sim bench` (time the environment's stages; DESIGN §3).
 
-use super::stats::median;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
+use pickfleet_common::stats::median;
 use pickfleet_sim::{Env, Pixel, SimRng, Split, heuristics, image};
 use std::path::PathBuf;
 use std::time::Instant;

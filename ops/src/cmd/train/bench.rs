@@ -3,11 +3,11 @@
 //! learner throughput (samples/s of full updates: `learner.epochs` passes of minibatches).
 //! The observations are real: episodes of the simulator's train split with random valid picks.
 
-use crate::cmd::stats::median;
 use anyhow::Result;
 use pickfleet_actor::rollout::pick_obs;
 use pickfleet_common::Config;
 use pickfleet_common::nets::PolicyNet;
+use pickfleet_common::stats::median;
 use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use pickfleet_learner::ac::{Batcher, Trainer};
 use pickfleet_sim::{Env, Obs, SimRng, Split, heuristics};
