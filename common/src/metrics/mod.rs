@@ -1,6 +1,7 @@
 //! Metrics: a [`prometheus_client`] registry per process and the HTTP server that exposes it as
-//! OpenMetrics text on `/metrics` ([`scrape`] reads it back). Metric families themselves are registered by the subsystem that
-//! owns them (actor, learner, transport) into the registry this module serves.
+//! OpenMetrics text on `/metrics` ([`scrape`] reads it back). Metric families themselves are
+//! registered by the subsystem that owns them (actor, learner, transport) into the registry this
+//! module serves.
 
 mod families;
 pub mod scrape;

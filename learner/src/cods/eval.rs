@@ -2,8 +2,8 @@
 //! true matches (a in A, b in B), the best match b* of a is the pixel of B whose descriptor is
 //! nearest a's. `matching_error` = mean |b* − b| / image diagonal; `accuracy` = share of b* on
 //! a's object; `on_background` = share of b* on the background; `median_error` = the median of
-//! the normalized errors (robust to the far-off wrong matches the mean weighs). Also the paper's figures: descriptors as RGB (3 principal components) and a
-//! matching heatmap.
+//! the normalized errors (robust to the far-off wrong matches the mean weighs). Also the paper's
+//! figures: descriptors as RGB (3 principal components) and a matching heatmap.
 
 use super::CodsError;
 use super::correspond::{find_match, sample_matches};
@@ -61,10 +61,9 @@ fn nearest(queries: &Tensor, map: &Tensor) -> (Vec<i64>, Tensor) {
     (best, d2)
 }
 
-/// Summed normalized errors and on-object best matches of one pair.
+/// Normalized errors, on-object and on-background best matches of one pair.
 #[derive(Debug, Clone, PartialEq)]
 struct PairScore {
-    error_sum: f64,
     correct: usize,
     on_background: usize,
     errors: Vec<f64>,
@@ -85,14 +84,12 @@ fn score_matches(
     let diagonal = ((width * width + height * height) as f64).sqrt();
     let index: Vec<i64> = matches.iter().map(|m| m.0 as i64).collect();
     let (best, _) = nearest(&da.index_select(1, &Tensor::from_slice(&index)), db);
-    let mut score = PairScore { error_sum: 0.0, correct: 0, on_background: 0, errors: Vec::new() };
+    let mut score = PairScore { correct: 0, on_background: 0, errors: Vec::new() };
     for (&(ia, ib), &found) in matches.iter().zip(&best) {
         let found = found as usize;
         let (tx, ty) = ((ib % width) as f64, (ib / width) as f64);
         let (fx, fy) = ((found % width) as f64, (found / width) as f64);
-        let error = ((tx - fx).powi(2) + (ty - fy).powi(2)).sqrt() / diagonal;
-        score.error_sum += error;
-        score.errors.push(error);
+        score.errors.push(((tx - fx).powi(2) + (ty - fy).powi(2)).sqrt() / diagonal);
         score.correct += usize::from(b.segmentation[found] == segmentation_a[ia]);
         score.on_background += usize::from(b.segmentation[found] == 0);
     }
@@ -107,10 +104,10 @@ pub fn evaluate(
     config: &CodsEvalConfig,
     seed: u64,
 ) -> Result<EvalReport, CodsError> {
-    super::train::flush_denormals();
+    pickfleet_common::nets::device::flush_denormals();
     let mut rng = SplitMix64::new(seed ^ 0xE7A1);
-    let (mut error_sum, mut correct, mut points, mut pairs) = (0.0, 0usize, 0usize, 0usize);
-    let (mut on_background, mut errors) = (0usize, Vec::new());
+    let (mut correct, mut on_background, mut pairs) = (0usize, 0usize, 0usize);
+    let mut errors = Vec::new();
     for _ in 0..config.pairs * 20 {
         if pairs == config.pairs {
             break;
@@ -122,18 +119,17 @@ pub fn evaluate(
         }
         let (da, db) = describe_pair(net, &a, &b);
         let score = score_matches(&da, &db, &b, &a.segmentation, &matches);
-        error_sum += score.error_sum;
         correct += score.correct;
         on_background += score.on_background;
         errors.extend(score.errors);
-        points += matches.len();
         pairs += 1;
     }
+    let points = errors.len();
     if points == 0 {
         return Err(CodsError::NoMatches(split.dir().to_path_buf()));
     }
     Ok(EvalReport {
-        matching_error: error_sum / points as f64,
+        matching_error: errors.iter().sum::<f64>() / points as f64,
         accuracy: correct as f64 / points as f64,
         on_background: on_background as f64 / points as f64,
         median_error: median(&mut errors),
@@ -320,14 +316,14 @@ mod tests {
         let (da, db) = (world_descriptors(&a), world_descriptors(&b));
         let score = score_matches(&da, &db, &b, &a.segmentation, &matches);
         let diagonal = (2.0f64 * 32.0 * 32.0).sqrt();
-        assert!(score.error_sum / 40.0 < 1.5 / diagonal, "{score:?}");
+        assert!(score.errors.iter().sum::<f64>() / 40.0 < 1.5 / diagonal, "{score:?}");
         assert_eq!(score.correct, 40);
         assert_eq!(score.on_background, 0);
         assert!(score.errors.iter().all(|&e| e < 1.5 / diagonal), "{score:?}");
         // Descriptors of B flattened column-major instead: far off.
         let transposed = db.reshape([3, 32, 32]).transpose(1, 2).reshape([3, -1]);
         let wrong = score_matches(&da, &transposed, &b, &a.segmentation, &matches);
-        assert!(wrong.error_sum / 40.0 > 3.0 / diagonal, "{wrong:?}");
+        assert!(wrong.errors.iter().sum::<f64>() / 40.0 > 3.0 / diagonal, "{wrong:?}");
     }
 
     #[test]

@@ -10,6 +10,7 @@ use super::loss::contrastive_loss;
 use super::rng::SplitMix64;
 use pickfleet_common::config::CodsConfig;
 use pickfleet_common::nets::adam::AdamConfig;
+use pickfleet_common::nets::device::flush_denormals;
 use pickfleet_common::nets::{Adam, CodsNet, CodsNetSpec, InputMode, weights};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -67,8 +68,6 @@ struct CheckpointState {
     width: f64,
     descriptor_dim: i64,
 }
-
-pub use pickfleet_common::nets::device::flush_denormals;
 
 /// Learning rate at `iteration` (0-based).
 pub fn learning_rate(config: &CodsConfig, iteration: u64) -> f64 {
