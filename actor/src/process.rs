@@ -80,7 +80,7 @@ pub fn run(
     let env = Env::new(&config.sim, Split::Train)?;
     let (map_w, map_h) = env.action_size();
     let spec = PolicySpec::from_config(config, (map_h as i64, map_w as i64));
-    let policy = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu)?;
+    let policy = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, config.seed)?;
     let factory = TransportFactory::new(&config.transport, telemetry.transport.clone());
     let mut transport = factory.actor(actor_id)?;
     let mut actor = ActorLoop::new(actor_id, env, policy, &config.actor, config.seed)

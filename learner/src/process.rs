@@ -7,6 +7,7 @@ use crate::eval::action_map;
 use pickfleet_common::Config;
 use pickfleet_common::checkpoint::CheckpointStore;
 use pickfleet_common::metrics::{self, LearnerMetrics, MetricsServer};
+use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights};
 use pickfleet_common::transport::{TransportFactory, TransportMetrics};
 use prometheus_client::registry::Registry;
@@ -64,9 +65,11 @@ fn write_untrained_cods(config: &Config, path: &Path) -> Result<(), ProcessError
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| fail(&e))?;
     }
-    tch::manual_seed(config.seed as i64);
-    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let _net = CodsNet::new(&vs.root(), config.cods.net.spec());
+    let vs = seeded(config.seed, || {
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let _net = CodsNet::new(&vs.root(), config.cods.net.spec());
+        vs
+    });
     weights::save_var_store(&vs, path).map_err(|e| fail(&e))
 }
 
@@ -107,8 +110,7 @@ pub fn run(
     let device = pickfleet_common::nets::device::best_device();
     let spec = PolicySpec::from_config(config, action_map(&config.sim));
     // Seeded initialization: the same config starts from the same weights.
-    tch::manual_seed(config.seed as i64);
-    let policy = PolicyNet::new(spec, &cods, device).map_err(LearnerError::from)?;
+    let policy = PolicyNet::new(spec, &cods, device, config.seed).map_err(LearnerError::from)?;
     tracing::info!("policy on {device:?}: {}", policy.describe());
     let mut config = config.clone();
     config.policy.cods_weights = cods;

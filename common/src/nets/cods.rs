@@ -149,6 +149,7 @@ impl ModuleT for CodsNet {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nets::seed::seeded;
     use tch::{Device, Kind};
 
     fn spec(input: InputMode, width: f64) -> CodsNetSpec {
@@ -157,9 +158,11 @@ mod tests {
 
     #[test]
     fn forward_shapes_follow_output_stride_8() {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let net = CodsNet::new(&vs.root(), spec(InputMode::Rgbd, 0.125));
-        let xs = Tensor::randn([2, 4, 64, 48], (Kind::Float, Device::Cpu));
+        let (_vs, net, xs) = seeded(1, || {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = CodsNet::new(&vs.root(), spec(InputMode::Rgbd, 0.125));
+            (vs, net, Tensor::randn([2, 4, 64, 48], (Kind::Float, Device::Cpu)))
+        });
         let f = net.forward_features(&xs, false);
         assert_eq!(f.descriptors.size(), vec![2, 8, 64, 48]);
         assert_eq!(f.conv1.size(), vec![2, 8, 32, 24]);
@@ -172,8 +175,11 @@ mod tests {
 
     #[test]
     fn parameter_names_follow_torchvision() {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let _net = CodsNet::new(&vs.root(), spec(InputMode::Depth, 1.0));
+        let vs = seeded(1, || {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let _net = CodsNet::new(&vs.root(), spec(InputMode::Depth, 1.0));
+            vs
+        });
         let vars = vs.variables();
         for name in [
             "conv1.weight",

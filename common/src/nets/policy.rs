@@ -192,8 +192,18 @@ pub fn file_sha256(path: &Path) -> Result<String, PolicyError> {
 
 impl PolicyNet {
     /// Builds the network on `device`. The CODs stream (for variants that have it) is loaded
-    /// from `cods_weights` and frozen; the trainable part starts from torch's initialisation.
-    pub fn new(spec: PolicySpec, cods_weights: &Path, device: Device) -> Result<Self, PolicyError> {
+    /// from `cods_weights` and frozen; the trainable part starts from torch's initialisation,
+    /// drawn from `seed` (the same seed gives the same weights).
+    pub fn new(
+        spec: PolicySpec,
+        cods_weights: &Path,
+        device: Device,
+        seed: u64,
+    ) -> Result<Self, PolicyError> {
+        super::seed::seeded(seed, || Self::build(spec, cods_weights, device))
+    }
+
+    fn build(spec: PolicySpec, cods_weights: &Path, device: Device) -> Result<Self, PolicyError> {
         let mut frozen = nn::VarStore::new(device);
         let (cods, cods_hash) = if spec.variant.has_cods() {
             let net = CodsNet::new(&frozen.root(), spec.cods);

@@ -4,6 +4,7 @@
 use super::cods::{CodsNet, CodsNetSpec, InputMode};
 use super::policy::{PolicyNet, PolicySpec};
 use super::policy_io::{PickObs, PolicyInput, masked_entropy, masked_log_probs, sample_index};
+use super::seed::seeded;
 use super::weights;
 use crate::config::PolicyVariant;
 use crate::wire::{Message, MessageView, decode};
@@ -15,8 +16,11 @@ pub(crate) const CODS: CodsNetSpec =
 
 /// Writes a randomly initialised CODs stream of `spec` to `dir/cods.safetensors`.
 pub(crate) fn write_cods(dir: &Path, spec: CodsNetSpec) -> PathBuf {
-    let vs = nn::VarStore::new(Device::Cpu);
-    let _net = CodsNet::new(&vs.root(), spec);
+    let vs = seeded(2, || {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = CodsNet::new(&vs.root(), spec);
+        vs
+    });
     let path = dir.join("cods.safetensors");
     weights::save_var_store(&vs, &path).unwrap();
     path
@@ -63,7 +67,7 @@ fn every_variant_gives_action_map_logits_and_a_value() {
     let batch: Vec<PickObs<'_>> = frames.iter().map(|f| obs(f, 32)).collect();
     let input = PolicyInput::from_obs(&batch, Device::Cpu);
     for variant in [PolicyVariant::CodsDepth, PolicyVariant::DepthOnly, PolicyVariant::CodsOnly] {
-        let net = PolicyNet::new(spec(variant, (16, 16)), &cods, Device::Cpu).unwrap();
+        let net = PolicyNet::new(spec(variant, (16, 16)), &cods, Device::Cpu, 1).unwrap();
         let out = net.forward(&input);
         assert_eq!(out.logits.size(), vec![2, 256], "{variant:?}");
         assert_eq!(out.value.size(), vec![2], "{variant:?}");
@@ -76,7 +80,8 @@ fn every_variant_gives_action_map_logits_and_a_value() {
         assert!(names.iter().all(|n| !n.starts_with("conv1")), "CODs tensors are not trainable");
     }
     // An action map other than half the image is reached by interpolation.
-    let net = PolicyNet::new(spec(PolicyVariant::DepthOnly, (12, 20)), &cods, Device::Cpu).unwrap();
+    let net =
+        PolicyNet::new(spec(PolicyVariant::DepthOnly, (12, 20)), &cods, Device::Cpu, 1).unwrap();
     assert_eq!(net.forward(&input).logits.size(), vec![2, 240]);
 }
 
@@ -84,7 +89,8 @@ fn every_variant_gives_action_map_logits_and_a_value() {
 fn precomputed_cods_levels_give_the_same_outputs_row_for_row() {
     let dir = tempfile::tempdir().unwrap();
     let cods = write_cods(dir.path(), CODS);
-    let net = PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu).unwrap();
+    let net =
+        PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu, 1).unwrap();
     let frames: Vec<Frame> = (0..3).map(|s| frame(32, 16, s)).collect();
     let all: Vec<PickObs<'_>> = frames.iter().map(|f| obs(f, 32)).collect();
     let levels = net.cods_levels(&PolicyInput::from_obs(&all, Device::Cpu)).unwrap();
@@ -102,7 +108,8 @@ fn precomputed_cods_levels_give_the_same_outputs_row_for_row() {
 fn cods_stream_is_frozen_and_its_file_checked() {
     let dir = tempfile::tempdir().unwrap();
     let cods = write_cods(dir.path(), CODS);
-    let net = PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu).unwrap();
+    let net =
+        PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu, 1).unwrap();
     assert!(net.frozen().variables().values().all(|t| !t.requires_grad()));
     assert_eq!(net.cods_hash(), super::policy::file_sha256(&cods).unwrap());
 
@@ -118,7 +125,7 @@ fn cods_stream_is_frozen_and_its_file_checked() {
     // A CODs file of another width is refused, naming a tensor.
     let other = tempfile::tempdir().unwrap();
     let wide = write_cods(other.path(), CodsNetSpec { width: 0.125, ..CODS });
-    let error = PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &wide, Device::Cpu)
+    let error = PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &wide, Device::Cpu, 1)
         .unwrap_err()
         .to_string();
     assert!(error.contains("CODs stream") && error.contains('`'), "{error}");
@@ -126,6 +133,7 @@ fn cods_stream_is_frozen_and_its_file_checked() {
         spec(PolicyVariant::CodsOnly, (16, 16)),
         Path::new("/nonexistent"),
         Device::Cpu,
+        1,
     );
     assert!(missing.unwrap_err().to_string().contains("/nonexistent"));
 }
@@ -154,7 +162,8 @@ fn masked_categorical_matches_hand_values() {
 fn acting_picks_valid_pixels_and_greedy_picks_the_mode() {
     let dir = tempfile::tempdir().unwrap();
     let cods = write_cods(dir.path(), CODS);
-    let net = PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu).unwrap();
+    let net =
+        PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu, 1).unwrap();
     let f = frame(32, 16, 5);
     let o = obs(&f, 32);
     for u in [0.0, 0.3, 0.7, 0.999] {
@@ -175,9 +184,10 @@ fn acting_picks_valid_pixels_and_greedy_picks_the_mode() {
 fn weights_messages_round_trip_and_misfits_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let cods = write_cods(dir.path(), CODS);
-    let a = PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu).unwrap();
+    let a =
+        PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu, 1).unwrap();
     let mut b =
-        PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu).unwrap();
+        PolicyNet::new(spec(PolicyVariant::CodsDepth, (16, 16)), &cods, Device::Cpu, 1).unwrap();
     let frame_bytes = Message::Weights(&a.export_weights(7).unwrap()).encode().unwrap();
     let MessageView::Weights(view) = decode(&frame_bytes).unwrap() else { panic!("not weights") };
     assert_eq!(view.version, 7);
@@ -186,7 +196,7 @@ fn weights_messages_round_trip_and_misfits_are_refused() {
         assert!(t.equal(&b.trainable().variables()[&name]), "{name} differs");
     }
     let mut c =
-        PolicyNet::new(spec(PolicyVariant::DepthOnly, (16, 16)), &cods, Device::Cpu).unwrap();
+        PolicyNet::new(spec(PolicyVariant::DepthOnly, (16, 16)), &cods, Device::Cpu, 1).unwrap();
     let error = c.import_weights(&view).unwrap_err().to_string();
     assert!(error.contains('`'), "{error}");
 }

@@ -117,12 +117,15 @@ pub fn load_var_store(vs: &mut nn::VarStore, path: &Path) -> Result<(), WeightsE
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nets::seed::seeded;
     use tch::{Device, Kind};
 
     fn store(out_channels: i64) -> nn::VarStore {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let _ = nn::conv2d(vs.root() / "conv1", 3, out_channels, 3, Default::default());
-        vs
+        seeded(1, || {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let _ = nn::conv2d(vs.root() / "conv1", 3, out_channels, 3, Default::default());
+            vs
+        })
     }
 
     #[test]

@@ -6,6 +6,7 @@ use super::run::LearnerLoop;
 use super::update::Trainer;
 use pickfleet_common::Config;
 use pickfleet_common::config::PolicyVariant;
+use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{CodsNet, CodsNetSpec, InputMode, PolicyNet, PolicySpec, weights};
 use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use std::path::Path;
@@ -16,8 +17,11 @@ const CODS: CodsNetSpec = CodsNetSpec { input: InputMode::Rgbd, width: 0.0625, d
 fn policy(dir: &Path) -> PolicyNet {
     let path = dir.join("cods.safetensors");
     if !path.exists() {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let _net = CodsNet::new(&vs.root(), CODS);
+        let vs = seeded(2, || {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let _net = CodsNet::new(&vs.root(), CODS);
+            vs
+        });
         weights::save_var_store(&vs, &path).unwrap();
     }
     let spec = PolicySpec {
@@ -28,7 +32,7 @@ fn policy(dir: &Path) -> PolicyNet {
         value_hidden: 8,
         action_size: (16, 16),
     };
-    PolicyNet::new(spec, &path, Device::Cpu).unwrap()
+    PolicyNet::new(spec, &path, Device::Cpu, 1).unwrap()
 }
 
 /// A chunk of `steps` random 32² observations, rewards alternating ±0.1, the last one terminal.

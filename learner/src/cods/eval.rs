@@ -11,6 +11,7 @@ use super::data::{Split, pair_input};
 use super::rng::SplitMix64;
 use pickfleet_actor::dataset::format::{self, View};
 use pickfleet_common::config::CodsEvalConfig;
+use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{CodsNet, CodsNetSpec, weights};
 use pickfleet_common::stats::median;
 use serde::Serialize;
@@ -37,8 +38,13 @@ pub struct EvalReport {
 
 /// Loads a network of shape `spec` from a weights file (refusing tensors that do not fit).
 pub fn load_network(spec: CodsNetSpec, path: &Path) -> Result<(nn::VarStore, CodsNet), CodsError> {
-    let mut vs = nn::VarStore::new(Device::Cpu);
-    let net = CodsNet::new(&vs.root(), spec);
+    // (The initial draws are overwritten by the load; `seeded` keeps them from disturbing a
+    // seeded build on another thread.)
+    let (mut vs, net) = seeded(0, || {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = CodsNet::new(&vs.root(), spec);
+        (vs, net)
+    });
     weights::load_var_store(&mut vs, path)?;
     Ok((vs, net))
 }
@@ -349,7 +355,7 @@ mod tests {
 
     #[test]
     fn principal_colours_span_the_byte_range() {
-        let desc = Tensor::randn([8, 50], (Kind::Float, Device::Cpu));
+        let desc = seeded(1, || Tensor::randn([8, 50], (Kind::Float, Device::Cpu)));
         let colours = principal_colours(&desc);
         assert_eq!(colours.len(), 150);
         for c in 0..3 {

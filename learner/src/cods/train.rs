@@ -11,6 +11,7 @@ use super::rng::SplitMix64;
 use pickfleet_common::config::CodsConfig;
 use pickfleet_common::nets::adam::AdamConfig;
 use pickfleet_common::nets::device::flush_denormals;
+use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{Adam, CodsNet, CodsNetSpec, InputMode, weights};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -83,7 +84,7 @@ fn adam_config(config: &CodsConfig) -> AdamConfig {
     }
 }
 
-/// A freshly initialized network (`tch::manual_seed(seed)` first, so the same seed gives the
+/// A freshly initialized network ([`seeded`] by `seed`, so the same seed gives the
 /// same weights). With `zero_init_residual` every residual block starts as the identity: its
 /// last batch-norm scale (`layer*.*.bn2.weight`) is 0.
 pub fn new_network(
@@ -91,9 +92,11 @@ pub fn new_network(
     seed: u64,
     zero_init_residual: bool,
 ) -> (nn::VarStore, CodsNet) {
-    tch::manual_seed(seed as i64);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let net = CodsNet::new(&vs.root(), spec);
+    let (vs, net) = seeded(seed, || {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = CodsNet::new(&vs.root(), spec);
+        (vs, net)
+    });
     if zero_init_residual {
         tch::no_grad(|| {
             for (name, mut tensor) in vs.variables() {
@@ -358,7 +361,7 @@ mod tests {
         }
         // A block without projection passes its input through unchanged (ReLU of a ReLU
         // output): layer1 output equals the max-pooled stem output.
-        let xs = tch::Tensor::randn([1, 4, 32, 32], (tch::Kind::Float, Device::Cpu));
+        let xs = seeded(1, || tch::Tensor::randn([1, 4, 32, 32], (tch::Kind::Float, Device::Cpu)));
         let f = net.forward_features(&xs, false);
         let pooled = f.conv1.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
         assert!(f.layer1.allclose(&pooled, 1e-6, 1e-6, false));

@@ -101,7 +101,7 @@ pub fn load_checkpoint(path: &Path, device: Device) -> Result<LoadedPolicy, Eval
     let config = pickfleet_common::config::load_str(&checkpoint.config_toml, &origin, &[])
         .map_err(|source| EvalError::Config { path: dir.clone(), source })?;
     let spec = PolicySpec::from_config(&config, action_map(&config.sim));
-    let policy = PolicyNet::new(spec, &config.policy.cods_weights, device)?;
+    let policy = PolicyNet::new(spec, &config.policy.cods_weights, device, config.seed)?;
     if let Some(expected) = checkpoint_cods_hash(&checkpoint.config_toml)
         && expected != policy.cods_hash()
     {

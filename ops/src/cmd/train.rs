@@ -59,10 +59,9 @@ impl TrainCmd {
         config.transport.max_actors = config.actor.count;
         tch::set_num_threads(config.learner.threads as i32);
         pickfleet_common::nets::device::flush_denormals();
-        tch::manual_seed(config.seed as i64);
 
         let spec = PolicySpec::from_config(&config, action_map(&config.sim));
-        let policy = PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu)?;
+        let policy = PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu, config.seed)?;
         tracing::info!("{}", policy.describe());
         if let Some(iterations) = self.bench {
             let report = bench::run(policy, &config, iterations.max(1))?;
@@ -85,7 +84,8 @@ impl TrainCmd {
         for id in 0..config.actor.count as u32 {
             let mut transport = factory.actor(id)?;
             let env = Env::new(&config.sim, Split::Train)?;
-            let policy = PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu)?;
+            let policy =
+                PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu, config.seed)?;
             let mut actor = ActorLoop::new(id, env, policy, &config.actor, config.seed)
                 .with_lockstep(config.learner.lockstep);
             let stop = stop.clone();
