@@ -7,7 +7,6 @@ use crate::eval::action_map;
 use pickfleet_common::Config;
 use pickfleet_common::checkpoint::CheckpointStore;
 use pickfleet_common::metrics::{self, LearnerMetrics, MetricsServer};
-use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights};
 use pickfleet_common::transport::{TransportFactory, TransportMetrics};
 use prometheus_client::registry::Registry;
@@ -65,11 +64,7 @@ fn write_untrained_cods(config: &Config, path: &Path) -> Result<(), ProcessError
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| fail(&e))?;
     }
-    let vs = seeded(config.seed, || {
-        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-        let _net = CodsNet::new(&vs.root(), config.cods.net.spec());
-        vs
-    });
+    let (vs, _net) = CodsNet::seeded(config.cods.net.spec(), config.seed);
     weights::save_var_store(&vs, path).map_err(|e| fail(&e))
 }
 

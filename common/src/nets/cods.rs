@@ -4,6 +4,7 @@
 //! returns the conv1 and layer1–4 features, which the picking policy reuses.
 
 use super::resnet::{Layer, LayerShape, Stem, scaled_channels};
+use super::seed::seeded;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 use tch::nn::{self, ModuleT};
@@ -82,6 +83,16 @@ pub struct CodsNet {
 }
 
 impl CodsNet {
+    /// A network of `spec` in a new CPU var store, its weights drawn from `seed` ([`seeded`]:
+    /// the same seed gives the same weights, whatever other threads draw).
+    pub fn seeded(spec: CodsNetSpec, seed: u64) -> (nn::VarStore, Self) {
+        seeded(seed, || {
+            let vs = nn::VarStore::new(tch::Device::Cpu);
+            let net = Self::new(&vs.root(), spec);
+            (vs, net)
+        })
+    }
+
     /// Builds the network's parameters under `path` (`conv1`, `bn1`, `layer1.0.conv1`, …,
     /// `descriptor`).
     pub fn new(path: &nn::Path, spec: CodsNetSpec) -> Self {
@@ -149,7 +160,6 @@ impl ModuleT for CodsNet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nets::seed::seeded;
     use tch::{Device, Kind};
 
     fn spec(input: InputMode, width: f64) -> CodsNetSpec {
@@ -158,11 +168,8 @@ mod tests {
 
     #[test]
     fn forward_shapes_follow_output_stride_8() {
-        let (_vs, net, xs) = seeded(1, || {
-            let vs = nn::VarStore::new(Device::Cpu);
-            let net = CodsNet::new(&vs.root(), spec(InputMode::Rgbd, 0.125));
-            (vs, net, Tensor::randn([2, 4, 64, 48], (Kind::Float, Device::Cpu)))
-        });
+        let (_vs, net) = CodsNet::seeded(spec(InputMode::Rgbd, 0.125), 1);
+        let xs = seeded(1, || Tensor::randn([2, 4, 64, 48], (Kind::Float, Device::Cpu)));
         let f = net.forward_features(&xs, false);
         assert_eq!(f.descriptors.size(), vec![2, 8, 64, 48]);
         assert_eq!(f.conv1.size(), vec![2, 8, 32, 24]);
@@ -175,11 +182,7 @@ mod tests {
 
     #[test]
     fn parameter_names_follow_torchvision() {
-        let vs = seeded(1, || {
-            let vs = nn::VarStore::new(Device::Cpu);
-            let _net = CodsNet::new(&vs.root(), spec(InputMode::Depth, 1.0));
-            vs
-        });
+        let (vs, _net) = CodsNet::seeded(spec(InputMode::Depth, 1.0), 1);
         let vars = vs.variables();
         for name in [
             "conv1.weight",

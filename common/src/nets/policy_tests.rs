@@ -4,23 +4,18 @@
 use super::cods::{CodsNet, CodsNetSpec, InputMode};
 use super::policy::{PolicyNet, PolicySpec};
 use super::policy_io::{PickObs, PolicyInput, masked_entropy, masked_log_probs, sample_index};
-use super::seed::seeded;
 use super::weights;
 use crate::config::PolicyVariant;
 use crate::wire::{Message, MessageView, decode};
 use std::path::{Path, PathBuf};
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Device, Kind, Tensor};
 
 pub(crate) const CODS: CodsNetSpec =
     CodsNetSpec { input: InputMode::Rgbd, width: 0.0625, descriptor_dim: 8 };
 
 /// Writes a randomly initialised CODs stream of `spec` to `dir/cods.safetensors`.
 pub(crate) fn write_cods(dir: &Path, spec: CodsNetSpec) -> PathBuf {
-    let vs = seeded(2, || {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let _net = CodsNet::new(&vs.root(), spec);
-        vs
-    });
+    let (vs, _net) = CodsNet::seeded(spec, 2);
     let path = dir.join("cods.safetensors");
     weights::save_var_store(&vs, &path).unwrap();
     path

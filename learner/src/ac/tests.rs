@@ -6,7 +6,6 @@ use super::run::LearnerLoop;
 use super::update::Trainer;
 use pickfleet_common::Config;
 use pickfleet_common::config::PolicyVariant;
-use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{CodsNet, CodsNetSpec, InputMode, PolicyNet, PolicySpec, weights};
 use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use std::path::Path;
@@ -17,11 +16,7 @@ const CODS: CodsNetSpec = CodsNetSpec { input: InputMode::Rgbd, width: 0.0625, d
 fn policy(dir: &Path) -> PolicyNet {
     let path = dir.join("cods.safetensors");
     if !path.exists() {
-        let vs = seeded(2, || {
-            let vs = nn::VarStore::new(Device::Cpu);
-            let _net = CodsNet::new(&vs.root(), CODS);
-            vs
-        });
+        let (vs, _net) = CodsNet::seeded(CODS, 2);
         weights::save_var_store(&vs, &path).unwrap();
     }
     let spec = PolicySpec {

@@ -11,13 +11,12 @@ use super::data::{Split, pair_input};
 use super::rng::SplitMix64;
 use pickfleet_actor::dataset::format::{self, View};
 use pickfleet_common::config::CodsEvalConfig;
-use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{CodsNet, CodsNetSpec, weights};
 use pickfleet_common::stats::median;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use tch::nn::{self, ModuleT};
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 /// The metrics of one evaluation.
 #[derive(Debug, Clone, Serialize)]
@@ -38,13 +37,9 @@ pub struct EvalReport {
 
 /// Loads a network of shape `spec` from a weights file (refusing tensors that do not fit).
 pub fn load_network(spec: CodsNetSpec, path: &Path) -> Result<(nn::VarStore, CodsNet), CodsError> {
-    // (The initial draws are overwritten by the load; `seeded` keeps them from disturbing a
-    // seeded build on another thread.)
-    let (mut vs, net) = seeded(0, || {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let net = CodsNet::new(&vs.root(), spec);
-        (vs, net)
-    });
+    // (The initial draws are overwritten by the load; drawing them seeded keeps them from
+    // disturbing a seeded build on another thread.)
+    let (mut vs, net) = CodsNet::seeded(spec, 0);
     weights::load_var_store(&mut vs, path)?;
     Ok((vs, net))
 }
@@ -295,6 +290,8 @@ mod tests {
     use crate::cods::data::tests::write_plane_dataset;
     use crate::cods::train::new_network;
     use pickfleet_common::nets::InputMode;
+    use pickfleet_common::nets::seed::seeded;
+    use tch::Device;
 
     #[test]
     fn nearest_finds_the_closest_column() {

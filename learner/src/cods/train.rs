@@ -11,12 +11,10 @@ use super::rng::SplitMix64;
 use pickfleet_common::config::CodsConfig;
 use pickfleet_common::nets::adam::AdamConfig;
 use pickfleet_common::nets::device::flush_denormals;
-use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{Adam, CodsNet, CodsNetSpec, InputMode, weights};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use tch::Device;
 use tch::nn::{self, ModuleT};
 
 /// Where a run reads and writes.
@@ -84,19 +82,14 @@ fn adam_config(config: &CodsConfig) -> AdamConfig {
     }
 }
 
-/// A freshly initialized network ([`seeded`] by `seed`, so the same seed gives the
-/// same weights). With `zero_init_residual` every residual block starts as the identity: its
+/// A freshly initialized network ([`CodsNet::seeded`]: the same seed gives the same weights). With `zero_init_residual` every residual block starts as the identity: its
 /// last batch-norm scale (`layer*.*.bn2.weight`) is 0.
 pub fn new_network(
     spec: CodsNetSpec,
     seed: u64,
     zero_init_residual: bool,
 ) -> (nn::VarStore, CodsNet) {
-    let (vs, net) = seeded(seed, || {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let net = CodsNet::new(&vs.root(), spec);
-        (vs, net)
-    });
+    let (vs, net) = CodsNet::seeded(spec, seed);
     if zero_init_residual {
         tch::no_grad(|| {
             for (name, mut tensor) in vs.variables() {
@@ -335,6 +328,8 @@ pub fn train(
 mod tests {
     use super::*;
     use crate::cods::data::tests::write_plane_dataset;
+    use pickfleet_common::nets::seed::seeded;
+    use tch::Device;
 
     fn tiny_config(iterations: u64) -> CodsConfig {
         let mut config = CodsConfig::default();

@@ -10,7 +10,6 @@ use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use pickfleet_common::config::{Config, TransportBackend};
-use pickfleet_common::nets::seed::seeded;
 use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights as net_weights};
 use pickfleet_common::stats::median;
 use pickfleet_common::transport::{ActorTransport, TransportFactory, TransportMetrics};
@@ -172,11 +171,7 @@ fn policy_weights(config: &Config) -> Result<WeightsBuffer> {
     let spec = PolicySpec::from_config(config, (map, map));
     let cods_path = std::env::temp_dir()
         .join(format!("pickfleet-bench-cods-{}.safetensors", std::process::id()));
-    let vs = seeded(config.seed, || {
-        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-        let _cods = CodsNet::new(&vs.root(), spec.cods);
-        vs
-    });
+    let (vs, _cods) = CodsNet::seeded(spec.cods, config.seed);
     net_weights::save_var_store(&vs, &cods_path)?;
     let net = PolicyNet::new(spec, &cods_path, tch::Device::Cpu, config.seed);
     let _ = std::fs::remove_file(&cods_path);
