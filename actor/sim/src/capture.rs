@@ -106,7 +106,7 @@ impl StaticScene {
 
     /// New random textures for every object and the table (and the basket).
     pub fn randomize_textures(&mut self, seed: u64) {
-        let mut rng = SimRng::derive(seed, 0x7e47);
+        let mut rng = SimRng::derive(seed, crate::policy::stream::CAPTURE_POSES);
         for o in &mut self.scene.objects {
             o.texture = Texture::random(&mut rng);
         }
@@ -117,7 +117,7 @@ impl StaticScene {
     /// A random pose over the workspace looking at the bin: on a cap of the sphere about the
     /// basket centre (0.35–0.7 m away, up to 50° from vertical), aimed near the centre.
     pub fn random_view(&self, seed: u64) -> CameraPose {
-        let mut rng = SimRng::derive(seed, 0x51e3);
+        let mut rng = SimRng::derive(seed, crate::policy::stream::CAPTURE_TEXTURES);
         let distance = rng.range(0.35, 0.7);
         let tilt = rng.range(0.0, 50f32.to_radians());
         let azimuth = rng.range(0.0, std::f32::consts::TAU);

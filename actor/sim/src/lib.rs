@@ -31,6 +31,7 @@ pub mod image;
 pub mod mesh;
 pub mod metrics;
 pub mod objects;
+pub mod policy;
 pub mod render;
 pub mod rng;
 pub mod scene;
@@ -38,6 +39,7 @@ pub mod suction;
 
 pub use config::SimConfig;
 pub use env::{Env, Obs, Pixel, Step, StepInfo};
+pub use policy::{Decision, EvalSpec, Policy, evaluate};
 pub use rng::SimRng;
 
 use std::path::PathBuf;
