@@ -1,6 +1,7 @@
 //! pickfleet-actor: the actor side of the fleet — it runs [`pickfleet_sim`] environments, picks
-//! actions with the local copy of the policy, and streams trajectories to the learner.
+//! actions with the local copy of the policy ([`network`]), and streams trajectories to the
+//! learner ([`rollout`], [`process`]).
 
-pub mod dataset;
+pub mod network;
 pub mod process;
 pub mod rollout;

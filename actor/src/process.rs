@@ -5,11 +5,11 @@
 //! away, and takes the restarted learner's weights when they come.
 
 use crate::rollout::{ActorLoop, RolloutCounters, RolloutError};
-use pickfleet_common::Config;
-use pickfleet_common::metrics::{self, ActorMetrics, MetricsServer};
-use pickfleet_common::nets::{PolicyNet, PolicySpec};
-use pickfleet_common::transport::{TransportFactory, TransportMetrics};
+use pickfleet_config::Config;
+use pickfleet_metrics::{ActorMetrics, MetricsServer};
+use pickfleet_nets::{PolicyNet, PolicySpec};
 use pickfleet_sim::{Env, Split};
+use pickfleet_transport::{TransportFactory, TransportMetrics};
 use prometheus_client::registry::Registry;
 use std::sync::atomic::AtomicBool;
 
@@ -23,11 +23,11 @@ pub enum ProcessError {
     #[error("{0}")]
     Rollout(#[from] RolloutError),
     #[error("metrics endpoint: {0}")]
-    Metrics(#[from] metrics::ServeError),
+    Metrics(#[from] pickfleet_metrics::ServeError),
     #[error("transport: {0}")]
-    Transport(#[from] pickfleet_common::transport::TransportError),
+    Transport(#[from] pickfleet_transport::TransportError),
     #[error("policy: {0}")]
-    Policy(#[from] pickfleet_common::nets::PolicyError),
+    Policy(#[from] pickfleet_nets::PolicyError),
     #[error("simulator: {0}")]
     Sim(#[from] pickfleet_sim::SimError),
 }
@@ -55,7 +55,7 @@ impl ActorTelemetry {
         let metrics = ActorMetrics::register(&mut registry);
         let transport = TransportMetrics::register(&mut registry);
         let port = metrics_port(config, actor_id);
-        let server = metrics::serve_configured(
+        let server = pickfleet_metrics::serve_configured(
             registry,
             &config.metrics,
             port,
@@ -65,27 +65,33 @@ impl ActorTelemetry {
     }
 }
 
+/// Actor `actor_id` as every entry point builds it: a train-split environment,
+/// the policy network (seeded like the learner's; its weights arrive from the learner), the
+/// lockstep mode of `learner.lockstep`. Needs the fleet's CODs file in `policy.cods_weights`.
+pub fn build(config: &Config, actor_id: u32) -> Result<ActorLoop, ProcessError> {
+    if config.policy.cods_weights.as_os_str().is_empty() {
+        return Err(ProcessError::NoCodsWeights);
+    }
+    let env = Env::new(&config.sim, Split::Train)?;
+    let spec = PolicySpec::from_config(config);
+    let policy = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, config.seed)?;
+    Ok(ActorLoop::new(actor_id, env, policy, &config.actor, config.seed)
+        .with_lockstep(config.learner.lockstep))
+}
+
 /// Runs actor `actor_id` until `stop` is set.
 pub fn run(
     config: &Config,
     actor_id: u32,
     stop: &AtomicBool,
 ) -> Result<RolloutCounters, ProcessError> {
-    if config.policy.cods_weights.as_os_str().is_empty() {
-        return Err(ProcessError::NoCodsWeights);
-    }
     tch::set_num_threads(config.actor.threads as i32);
-    pickfleet_common::nets::device::flush_denormals();
+    pickfleet_nets::device::flush_denormals();
+    let actor = build(config, actor_id)?;
     let telemetry = ActorTelemetry::start(config, actor_id)?;
-    let env = Env::new(&config.sim, Split::Train)?;
-    let (map_w, map_h) = env.action_size();
-    let spec = PolicySpec::from_config(config, (map_h as i64, map_w as i64));
-    let policy = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, config.seed)?;
+    let mut actor = actor.with_metrics(telemetry.metrics.clone());
     let factory = TransportFactory::new(&config.transport, telemetry.transport.clone());
     let mut transport = factory.actor(actor_id)?;
-    let mut actor = ActorLoop::new(actor_id, env, policy, &config.actor, config.seed)
-        .with_metrics(telemetry.metrics.clone())
-        .with_lockstep(config.learner.lockstep);
     tracing::info!("actor {actor_id} waiting for the learner's weights");
     let counters = actor.run(transport.as_mut(), stop, None)?;
     tracing::info!(

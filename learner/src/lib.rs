@@ -1,7 +1,8 @@
-//! pickfleet-learner: the learner side of the fleet — descriptor (CODs) training, the
-//! actor-critic update loop over trajectories from the actors, weight broadcast and evaluation.
+//! pickfleet-learner: the learner side of the fleet — the clipped actor-critic update loop
+//! ([`ac`]) over the actors' trajectories, weight [`broadcast`], checkpoints, and the learner
+//! [`process`]. CODs pre-training is its own crate (`pickfleet-cods`); evaluation is the
+//! simulator's one `evaluate` loop.
 
 pub mod ac;
-pub mod cods;
-pub mod eval;
+pub mod broadcast;
 pub mod process;

@@ -2,13 +2,12 @@
 //! [`crate::ac`] over the configured transport (shm or zenoh), with its Prometheus endpoint,
 //! checkpoints, and a clean stop on SIGINT/SIGTERM (a final checkpoint is written).
 
-use crate::ac::{LearnerCounters, LearnerError, LearnerLoop, Trainer};
-use crate::eval::action_map;
-use pickfleet_common::Config;
-use pickfleet_common::checkpoint::CheckpointStore;
-use pickfleet_common::metrics::{self, LearnerMetrics, MetricsServer};
-use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights};
-use pickfleet_common::transport::{TransportFactory, TransportMetrics};
+use crate::ac::{LearnerCounters, LearnerError, LearnerLoop, Trainer, UpdateReport};
+use pickfleet_config::Config;
+use pickfleet_metrics::{LearnerMetrics, MetricsServer};
+use pickfleet_nets::checkpoint::CheckpointStore;
+use pickfleet_nets::{CodsNet, PolicyNet, PolicySpec, weights};
+use pickfleet_transport::{TransportFactory, TransportMetrics};
 use prometheus_client::registry::Registry;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -23,9 +22,9 @@ pub enum ProcessError {
     #[error("{0}")]
     Learner(#[from] LearnerError),
     #[error("metrics endpoint: {0}")]
-    Metrics(#[from] metrics::ServeError),
+    Metrics(#[from] pickfleet_metrics::ServeError),
     #[error("transport: {0}")]
-    Transport(#[from] pickfleet_common::transport::TransportError),
+    Transport(#[from] pickfleet_transport::TransportError),
     #[error("CODs weights: {0}")]
     Cods(String),
 }
@@ -81,29 +80,38 @@ impl LearnerTelemetry {
         let mut registry = Registry::default();
         let metrics = LearnerMetrics::register(&mut registry);
         let transport = TransportMetrics::register(&mut registry);
-        let server =
-            metrics::serve_configured(registry, &config.metrics, config.metrics.port, "learner")?;
+        let server = pickfleet_metrics::serve_configured(
+            registry,
+            &config.metrics,
+            config.metrics.port,
+            "learner",
+        )?;
         Ok(Self { metrics, transport, server })
     }
 }
 
-/// Runs the learner until `stop` is set (or `learner.total_env_steps` is reached); writes a
-/// checkpoint at the end.
-pub fn run(
-    config: &Config,
-    options: LearnerOptions,
-    stop: &AtomicBool,
-) -> Result<LearnerCounters, ProcessError> {
+/// Refuses to start fresh over a checkpoint folder that holds checkpoints (`--resume` continues
+/// from them). The one place this rule lives: `launch`, `learner` and `train` all ask it.
+pub fn refuse_occupied(config: &Config, resume: bool) -> Result<(), ProcessError> {
     let store = CheckpointStore::new(&config.checkpoint.dir, config.checkpoint.keep);
-    if !options.resume && !store.list().map_err(LearnerError::from)?.is_empty() {
+    if !resume && !store.list().map_err(LearnerError::from)?.is_empty() {
         return Err(ProcessError::CheckpointsExist(config.checkpoint.dir.clone()));
     }
-    tch::set_num_threads(config.learner.threads as i32);
-    pickfleet_common::nets::device::flush_denormals();
-    let telemetry = LearnerTelemetry::start(config)?;
+    Ok(())
+}
+
+/// The learner as every entry point builds it: the occupied-folder refusal, the
+/// fleet's CODs file (see [`resolve_cods_weights`]; the returned config names it), the policy
+/// on the best device with seeded initialization, and — with `options.resume` — the state of
+/// the newest whole checkpoint.
+pub fn build(
+    config: &Config,
+    options: LearnerOptions,
+) -> Result<(LearnerLoop, Config), ProcessError> {
+    refuse_occupied(config, options.resume)?;
     let cods = resolve_cods_weights(config)?;
-    let device = pickfleet_common::nets::device::best_device();
-    let spec = PolicySpec::from_config(config, action_map(&config.sim));
+    let device = pickfleet_nets::device::best_device();
+    let spec = PolicySpec::from_config(config);
     // Seeded initialization: the same config starts from the same weights.
     let policy = PolicyNet::new(spec, &cods, device, config.seed).map_err(LearnerError::from)?;
     tracing::info!("policy on {device:?}: {}", policy.describe());
@@ -117,15 +125,19 @@ pub fn run(
                 path.display(),
                 learner.counters().version
             ),
-            None => tracing::info!("no checkpoint in {}: starting fresh", store.dir().display()),
+            None => tracing::info!(
+                "no checkpoint in {}: starting fresh",
+                config.checkpoint.dir.display()
+            ),
         }
     }
-    let factory = TransportFactory::new(&config.transport, telemetry.transport.clone());
-    let mut transport = factory.learner()?;
-    let m = &telemetry.metrics;
-    let mut last = learner.counters();
-    m.weight_version.set(last.version as i64);
-    let counters = learner.run(transport.as_mut(), stop, &mut |_, report| {
+    Ok((learner, config))
+}
+
+impl LearnerTelemetry {
+    /// Records one update's report into the learner's families.
+    pub fn record(&self, report: &UpdateReport, last: &mut LearnerCounters) {
+        let m = &self.metrics;
         let c = report.counters;
         m.updates.inc_by(c.updates - last.updates);
         m.env_steps.inc_by(c.env_steps - last.env_steps);
@@ -142,8 +154,27 @@ pub fn run(
         for &lag in &report.chunk_lags {
             m.policy_lag.observe(lag as f64);
         }
-        last = c;
-    })?;
+        *last = c;
+    }
+}
+
+/// Runs the learner process until `stop` is set (or `learner.total_env_steps` is reached);
+/// writes a checkpoint at the end.
+pub fn run(
+    config: &Config,
+    options: LearnerOptions,
+    stop: &AtomicBool,
+) -> Result<LearnerCounters, ProcessError> {
+    tch::set_num_threads(config.learner.threads as i32);
+    pickfleet_nets::device::flush_denormals();
+    let (mut learner, config) = build(config, options)?;
+    let telemetry = LearnerTelemetry::start(&config)?;
+    let factory = TransportFactory::new(&config.transport, telemetry.transport.clone());
+    let mut transport = factory.learner()?;
+    let mut last = learner.counters();
+    telemetry.metrics.weight_version.set(last.version as i64);
+    let counters = learner
+        .run(transport.as_mut(), stop, &mut |_, report| telemetry.record(report, &mut last))?;
     tracing::info!(
         "learner stopped at version {} after {} updates, {} env steps",
         counters.version,

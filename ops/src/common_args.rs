@@ -3,7 +3,7 @@
 
 use anyhow::Result;
 use clap::Args;
-use pickfleet_common::Config;
+use pickfleet_config::Config;
 use std::path::PathBuf;
 
 /// `--config FILE`, repeated `--set key.path=value`, `--json`.
@@ -23,7 +23,7 @@ pub struct CommonArgs {
 impl CommonArgs {
     /// The configuration these arguments name, validated.
     pub fn load_config(&self) -> Result<Config> {
-        Ok(pickfleet_common::config::load(self.config.as_deref(), &self.overrides)?)
+        Ok(pickfleet_config::load(self.config.as_deref(), &self.overrides)?)
     }
 
     /// Prints `value` as one JSON line when `--json` was given.

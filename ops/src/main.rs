@@ -5,6 +5,7 @@
 mod cmd;
 mod common_args;
 mod launch;
+mod plots;
 
 use clap::Parser;
 
@@ -38,7 +39,7 @@ fn main() -> std::process::ExitCode {
                 }
             }
             eprintln!("pickfleet: error: {}", line.replace('\n', " "));
-            let refused_config = error.chain().any(|c| c.is::<pickfleet_common::ConfigError>());
+            let refused_config = error.chain().any(|c| c.is::<pickfleet_config::ConfigError>());
             std::process::ExitCode::from(if refused_config { 2 } else { 1 })
         }
     }

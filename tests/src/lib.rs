@@ -4,7 +4,7 @@
 pub mod netns;
 
 use std::path::PathBuf;
-use std::process::{Child, Command};
+use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
 
 /// The folder of the binaries built with the tests (`target/<profile>/`).
@@ -26,6 +26,30 @@ pub fn pickfleet_bin() -> PathBuf {
         path.display()
     );
     path
+}
+
+/// `pickfleet ARGS`, ready to run from the repository root without `LD_LIBRARY_PATH` (the binary
+/// finds libtorch through its rpath). Callers add environment or arguments before running it.
+pub fn pickfleet_command(args: &[&str]) -> Command {
+    let mut command = Command::new(pickfleet_bin());
+    command.args(args).env_remove("LD_LIBRARY_PATH").current_dir(repo_root());
+    command
+}
+
+/// Runs `pickfleet ARGS` (see [`pickfleet_command`]) to its end.
+pub fn pickfleet(args: &[&str]) -> Output {
+    pickfleet_command(args).output().expect("run pickfleet")
+}
+
+/// The JSON object on the last line of stdout of a run that succeeded; panics with both
+/// streams otherwise.
+pub fn last_json(out: &Output) -> serde_json::Value {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "status {:?}\nstdout: {stdout}\nstderr: {stderr}", out.status);
+    let line = stdout.lines().last().unwrap_or_default();
+    serde_json::from_str(line)
+        .unwrap_or_else(|e| panic!("no JSON ({e}) in stdout {stdout:?}; stderr: {stderr}"))
 }
 
 /// The repository root (for config/*.toml).
@@ -71,7 +95,7 @@ impl Drop for ChildGuard {
     }
 }
 
-pub use pickfleet_common::metrics::scrape::{http_get, metric_value};
+pub use pickfleet_metrics::scrape::{http_get, metric_value};
 
 /// A `pickfleet launch` (or any pickfleet process) under test: its stderr lines are collected
 /// as they come, so a test can wait for log lines (metrics URLs, child pids, restarts).

@@ -8,7 +8,9 @@
 //! point, PCA normal, 60° clip) → [`suction`] (7-ray rule, optional seal model) → [`arm`] (UR5
 //! FK/IK and approach collision checks) → [`env`] (episodes, rewards, terminal rules) →
 //! [`metrics`] (completion, average picked, success rate). [`heuristics`] are the baseline
-//! policies and [`capture`] renders settled scenes from many poses for the CODs dataset.
+//! policies, [`policy`] the seam every picker implements and the one [`evaluate`] loop;
+//! [`capture`] renders settled scenes from many poses and [`dataset`] stores them for CODs.
+//! The `[sim]` config section lives in `pickfleet-config` and is re-exported as [`config`].
 //!
 //! The API others build on:
 //! - [`Env`]: `new(config, split)`, `reset(seed)`, `reset_with(seed, n)`, `step(pixel)`,
@@ -23,7 +25,8 @@
 
 pub mod arm;
 pub mod capture;
-pub mod config;
+pub use pickfleet_config::sim as config;
+pub mod dataset;
 pub mod env;
 pub mod grasp;
 pub mod heuristics;
@@ -35,6 +38,7 @@ pub mod policy;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod stats;
 pub mod suction;
 
 pub use config::SimConfig;
@@ -96,7 +100,7 @@ impl std::str::FromStr for Split {
 pub enum SimError {
     /// The configuration is out of range.
     #[error("invalid sim config: {0}")]
-    Config(#[from] config::InvalidValue),
+    Config(#[from] pickfleet_config::InvalidValue),
     /// An action outside the action map.
     #[error("pixel ({x}, {y}) is outside the {width} × {height} action map")]
     PixelOutOfRange { x: usize, y: usize, width: usize, height: usize },

@@ -10,9 +10,9 @@
 //! lockstep before it publishes, so a restarted one is never behind the actor's version.
 
 use super::{ActorLoop, Pending, RolloutCounters, RolloutError};
-use pickfleet_common::transport::ActorTransport;
-use pickfleet_common::wire::TrajectoryChunk;
 use pickfleet_sim::SimRng;
+use pickfleet_transport::ActorTransport;
+use pickfleet_transport::wire::TrajectoryChunk;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 

@@ -10,12 +10,14 @@
 
 mod lockstep;
 
-use pickfleet_common::config::ActorConfig;
-use pickfleet_common::metrics::ActorMetrics;
-use pickfleet_common::nets::{PickObs, PolicyError, PolicyNet};
-use pickfleet_common::transport::{ActorTransport, TransportError};
-use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk, WireError};
-use pickfleet_sim::{Env, Obs, Pixel, SimError, SimRng};
+use crate::network::{NetworkPolicy, WeightsSource};
+use pickfleet_config::ActorConfig;
+use pickfleet_metrics::ActorMetrics;
+use pickfleet_nets::PolicyError;
+use pickfleet_sim::policy::{Policy, PolicyFailure, stream};
+use pickfleet_sim::{Env, Obs, SimError, SimRng};
+use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk, WireError};
+use pickfleet_transport::{ActorTransport, TransportError};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -27,20 +29,11 @@ pub enum RolloutError {
     #[error("simulator: {0}")]
     Sim(#[from] SimError),
     #[error("weights from the learner do not fit this policy: {0}")]
-    Policy(#[from] PolicyError),
+    Weights(#[from] PolicyError),
+    #[error("policy: {0}")]
+    Policy(PolicyFailure),
     #[error("trajectory chunk: {0}")]
     Wire(#[from] WireError),
-}
-
-/// `PickObs` borrowing a simulator observation.
-pub fn pick_obs(obs: &Obs) -> PickObs<'_> {
-    PickObs {
-        width: obs.width,
-        height: obs.height,
-        rgb: &obs.rgb,
-        depth: &obs.depth,
-        valid: &obs.valid,
-    }
 }
 
 /// Totals of one actor's run.
@@ -73,7 +66,7 @@ struct Pending {
 pub struct ActorLoop {
     actor_id: u32,
     env: Env,
-    policy: PolicyNet,
+    policy: NetworkPolicy,
     config: ActorConfig,
     seed: u64,
     sampler: SimRng,
@@ -86,21 +79,22 @@ pub struct ActorLoop {
 }
 
 impl ActorLoop {
-    /// An actor over `env` with `policy` (its trainable weights arrive from the learner).
+    /// An actor over `env` with `net` (its trainable weights arrive from the learner), sampling
+    /// its actions (or greedy, `actor.greedy`).
     pub fn new(
         actor_id: u32,
         env: Env,
-        policy: PolicyNet,
+        net: pickfleet_nets::PolicyNet,
         config: &ActorConfig,
         seed: u64,
     ) -> Self {
         Self {
             actor_id,
             env,
-            policy,
+            policy: NetworkPolicy::new(net, config.greedy, format!("actor {actor_id}")),
             config: config.clone(),
             seed,
-            sampler: SimRng::derive(seed, 0xac70_0000 + u64::from(actor_id)),
+            sampler: SimRng::derive(seed, stream::ACTOR_SAMPLER + u64::from(actor_id)),
             counters: RolloutCounters::default(),
             has_weights: false,
             resets: 0,
@@ -147,9 +141,9 @@ impl ActorLoop {
     ) -> Result<(), RolloutError> {
         let newer_than = self.has_weights.then_some(self.counters.version);
         let mut result = Ok(());
-        let policy = &mut self.policy;
+        let net = self.policy.net_mut();
         let got = transport.recv_weights_with(newer_than, timeout, &mut |view| {
-            result = policy.import_weights(view);
+            result = net.import_trainable(&WeightsSource(view));
         })?;
         result?;
         if let Some(version) = got {
@@ -244,19 +238,18 @@ impl ActorLoop {
         episode_id: u64,
         pending: &mut Pending,
     ) -> Result<pickfleet_sim::Step, RolloutError> {
-        let u = f64::from(self.sampler.unit());
-        let (decisions, _) = self.policy.act(&[pick_obs(obs)], self.config.greedy, &[u]);
-        let d = decisions[0];
-        let step = self.env.step(Pixel { x: d.x as usize, y: d.y as usize })?;
+        let d = self.policy.act(obs, &self.env, &mut self.sampler).map_err(RolloutError::Policy)?;
+        let step = self.env.step(d.pixel)?;
         pending.rgb.extend_from_slice(&obs.rgb);
         pending.depth.extend_from_slice(&obs.depth);
         pending.valid.extend_from_slice(&obs.valid);
         pending.steps.push(StepRecord {
             episode_id,
-            action_x: d.x,
-            action_y: d.y,
-            behaviour_log_prob: d.log_prob,
-            value: d.value,
+            action_x: d.pixel.x as u32,
+            action_y: d.pixel.y as u32,
+            // The network policy always reports both.
+            behaviour_log_prob: d.log_prob.unwrap_or_default(),
+            value: d.value.unwrap_or_default(),
             reward: step.reward,
             done: step.done,
         });

@@ -6,7 +6,7 @@
 //! A chunk that ends mid-episode cannot bootstrap from the next observation (it is in the next
 //! chunk): its last step serves only as the bootstrap value V(s_T) and is not trained on.
 
-use pickfleet_common::wire::TrajectoryChunk;
+use pickfleet_transport::wire::TrajectoryChunk;
 
 /// GAE over one chunk: for every step t, δ_t = r_t + γ·V_{t+1}·(1 − done_t) − V_t and
 /// A_t = δ_t + γλ·(1 − done_t)·A_{t+1}; returns R_t = A_t + V_t. When the last step is not
@@ -152,7 +152,7 @@ impl Batcher {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pickfleet_common::wire::{ImageDims, StepRecord};
+    use pickfleet_transport::wire::{ImageDims, StepRecord};
 
     fn close(a: &[f32], b: &[f32]) -> bool {
         a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)

@@ -4,9 +4,10 @@
 
 use super::batch::{Batcher, Offer};
 use super::update::{Trainer, UpdateStats};
-use pickfleet_common::checkpoint::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore};
-use pickfleet_common::transport::{LearnerTransport, PeerEvent, TransportError};
-use pickfleet_common::{Config, nets::PolicyError};
+use pickfleet_config::Config;
+use pickfleet_nets::PolicyError;
+use pickfleet_nets::checkpoint::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore};
+use pickfleet_transport::{LearnerTransport, PeerEvent, TransportError};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -131,7 +132,7 @@ impl LearnerLoop {
                 counters: counters.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
                 rng: vec![self.trainer.rng_state()],
             },
-            config_toml: crate::eval::config_with_cods_hash(
+            config_toml: pickfleet_nets::checkpoint::config_with_cods_hash(
                 &self.config,
                 self.trainer.policy.cods_hash(),
             ),
@@ -140,14 +141,15 @@ impl LearnerLoop {
     }
 
     fn publish(&self, transport: &mut dyn LearnerTransport) -> Result<(), LearnerError> {
-        let weights = self.trainer.policy.export_weights(self.counters.version)?;
+        let weights =
+            crate::broadcast::weights_message(&self.trainer.policy, self.counters.version)?;
         transport.publish_weights(&weights)?;
         Ok(())
     }
 
     /// Whether `chunk` is taken: in lockstep only a chunk made with the current weights is (a
     /// resent duplicate, or one from before a restart, is skipped without counting).
-    fn wanted(&self, chunk: &pickfleet_common::wire::TrajectoryChunk) -> bool {
+    fn wanted(&self, chunk: &pickfleet_transport::wire::TrajectoryChunk) -> bool {
         let current = chunk.policy_version == self.counters.version;
         if self.config.learner.lockstep && !current {
             tracing::debug!(

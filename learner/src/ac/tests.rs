@@ -4,10 +4,10 @@
 use super::batch::Batcher;
 use super::run::LearnerLoop;
 use super::update::Trainer;
-use pickfleet_common::Config;
-use pickfleet_common::config::PolicyVariant;
-use pickfleet_common::nets::{CodsNet, CodsNetSpec, InputMode, PolicyNet, PolicySpec, weights};
-use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk};
+use pickfleet_config::Config;
+use pickfleet_config::PolicyVariant;
+use pickfleet_nets::{CodsNet, CodsNetSpec, InputMode, PolicyNet, PolicySpec, weights};
+use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use std::path::Path;
 use tch::{Device, nn};
 
@@ -34,8 +34,10 @@ fn policy(dir: &Path) -> PolicyNet {
 fn chunk(steps: usize, seed: u64) -> TrajectoryChunk {
     let mut state = seed;
     let mut next = || {
-        state = pickfleet_sim::rng::splitmix(state);
-        state
+        // A 64-bit LCG: test data only.
+        state =
+            state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        state >> 17
     };
     let dims = ImageDims { height: 32, width: 32, map_height: 16, map_width: 16 };
     let records = (0..steps)

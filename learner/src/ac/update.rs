@@ -4,12 +4,12 @@
 
 use super::batch::Batch;
 use super::loss::{LossWeights, clip_grad_norm, clipped_loss, normalize_advantages};
-use pickfleet_common::checkpoint::NamedTensor;
-use pickfleet_common::config::LearnerConfig;
-use pickfleet_common::nets::adam::{Adam, AdamConfig};
-use pickfleet_common::nets::policy::CodsLevels;
-use pickfleet_common::nets::policy_io::{PickObs, PolicyInput, masked_entropy, masked_log_probs};
-use pickfleet_common::nets::{PolicyNet, weights};
+use pickfleet_config::LearnerConfig;
+use pickfleet_nets::adam::{Adam, AdamConfig};
+use pickfleet_nets::checkpoint::NamedTensor;
+use pickfleet_nets::policy::CodsLevels;
+use pickfleet_nets::policy_io::{PickObs, PolicyInput, masked_entropy, masked_log_probs};
+use pickfleet_nets::{PolicyNet, weights};
 use std::collections::HashMap;
 use std::path::Path;
 use tch::{Device, Kind, Tensor};

@@ -4,16 +4,16 @@
 //!
 //! Learner and actors are threads of this process, each with its own endpoint (its own iceoryx2
 //! node or zenoh session), so the bytes take the backend's real path. Chunks are 16 steps of
-//! 128² RGB-D; weights are the policy's real trainable tensors (`PolicyNet::export_weights`).
+//! 128² RGB-D; weights are the policy's real trainable tensors (`pickfleet_learner::broadcast::weights_message`).
 
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use pickfleet_common::config::{Config, TransportBackend};
-use pickfleet_common::nets::{CodsNet, PolicyNet, PolicySpec, weights as net_weights};
-use pickfleet_common::stats::median;
-use pickfleet_common::transport::{ActorTransport, TransportFactory, TransportMetrics};
-use pickfleet_common::wire::{self, Message, WeightsBuffer, synthetic};
+use pickfleet_config::{Config, TransportBackend};
+use pickfleet_nets::{CodsNet, PolicyNet, PolicySpec, weights as net_weights};
+use pickfleet_sim::stats::median;
+use pickfleet_transport::wire::{self, Message, WeightsBuffer, synthetic};
+use pickfleet_transport::{ActorTransport, TransportFactory, TransportMetrics};
 use serde_json::json;
 use std::path::PathBuf;
 use std::sync::mpsc;
@@ -166,16 +166,14 @@ fn stage_split(msg: &Message<'_>, repeats: usize) -> Result<serde_json::Value> {
 /// The trainable weights of the policy `config` describes (a fresh CODs stream is written to a
 /// temporary file and removed, as `train` does without CODs weights).
 fn policy_weights(config: &Config) -> Result<WeightsBuffer> {
-    let cam = &config.sim.camera;
-    let map = (cam.resolution / cam.action_stride) as i64;
-    let spec = PolicySpec::from_config(config, (map, map));
+    let spec = PolicySpec::from_config(config);
     let cods_path = std::env::temp_dir()
         .join(format!("pickfleet-bench-cods-{}.safetensors", std::process::id()));
     let (vs, _cods) = CodsNet::seeded(spec.cods, config.seed);
     net_weights::save_var_store(&vs, &cods_path)?;
     let net = PolicyNet::new(spec, &cods_path, tch::Device::Cpu, config.seed);
     let _ = std::fs::remove_file(&cods_path);
-    Ok(net?.export_weights(1)?)
+    Ok(pickfleet_learner::broadcast::weights_message(&net?, 1)?)
 }
 
 /// The 1, 5 and 15 minute load averages (Linux), as context for the numbers.
@@ -187,7 +185,7 @@ fn load_average() -> Option<String> {
 impl TransportArgs {
     fn run(self) -> Result<()> {
         let mut config = self.common.load_config()?;
-        let paper = pickfleet_common::config::load(Some(&self.paper_config), &[])
+        let paper = pickfleet_config::load(Some(&self.paper_config), &[])
             .with_context(|| format!("paper config {}", self.paper_config.display()))?;
         eprintln!("bench: building the default and the paper policy to size the weights");
         let models = [("default", policy_weights(&config)?), ("paper", policy_weights(&paper)?)];

@@ -15,8 +15,8 @@
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use pickfleet_common::metrics::scrape::{http_get, metric_value};
-use pickfleet_common::stats::median;
+use pickfleet_metrics::scrape::{http_get, metric_value};
+use pickfleet_sim::stats::median;
 use serde_json::json;
 use std::io::BufRead;
 use std::path::PathBuf;

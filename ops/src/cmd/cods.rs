@@ -6,9 +6,9 @@ use crate::cmd::progress::Progress;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use pickfleet_common::stats::median;
-use pickfleet_learner::cods::data::Split;
-use pickfleet_learner::cods::{self, TrainPaths};
+use pickfleet_cods::TrainPaths;
+use pickfleet_cods::data::Split;
+use pickfleet_sim::stats::median;
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -91,12 +91,13 @@ impl TrainArgs {
         tch::set_num_threads(config.cods.threads as i32);
         let paths = TrainPaths { data: self.data.clone(), out: self.out.clone() };
         let mut bar = Progress::new("cods train", config.cods.train.iterations);
-        let summary = cods::train(&config.cods, config.seed, &paths, self.resume, &mut |p| {
-            bar.set(
-                p.iteration,
-                &format!("loss {:.4} matches {} lr {:.2e}", p.loss, p.matches, p.lr),
-            );
-        })?;
+        let summary =
+            pickfleet_cods::train(&config.cods, config.seed, &paths, self.resume, &mut |p| {
+                bar.set(
+                    p.iteration,
+                    &format!("loss {:.4} matches {} lr {:.2e}", p.loss, p.matches, p.lr),
+                );
+            })?;
         bar.finish();
         tracing::info!(
             iterations = summary.iterations,
@@ -123,21 +124,28 @@ impl EvalArgs {
             Some(path) => {
                 let file =
                     if path.is_dir() { path.join("weights.safetensors") } else { path.clone() };
-                cods::load_network(spec, &file)?
+                pickfleet_cods::load_network(spec, &file)?
             }
-            None => cods::new_network(spec, config.seed, config.cods.train.zero_init_residual),
+            None => {
+                pickfleet_cods::new_network(spec, config.seed, config.cods.train.zero_init_residual)
+            }
         };
         let mut split = Split::open(&self.data, &self.split)?;
-        let report = cods::evaluate(&net, &mut split, &config.cods.eval, config.seed)?;
+        let report = pickfleet_cods::evaluate(&net, &mut split, &config.cods.eval, config.seed)?;
         tracing::info!(
             split = %self.split, matching_error = report.matching_error, accuracy = report.accuracy,
             pairs = report.pairs, points = report.points, "cods eval"
         );
         let mut json = serde_json::to_value(&report)?;
         if let Some(dir) = &self.figures {
-            let files =
-                cods::write_figures(&net, &mut split, dir, config.seed, config.cods.train.margin)
-                    .with_context(|| format!("writing figures into {}", dir.display()))?;
+            let files = pickfleet_cods::write_figures(
+                &net,
+                &mut split,
+                dir,
+                config.seed,
+                config.cods.train.margin,
+            )
+            .with_context(|| format!("writing figures into {}", dir.display()))?;
             json["figures"] = serde_json::json!(files);
         }
         json["split"] = serde_json::json!(self.split);
@@ -170,7 +178,8 @@ impl BenchArgs {
         let config = self.common.load_config()?;
         tch::set_num_threads(config.cods.threads as i32);
         anyhow::ensure!(self.iterations >= 1, "--iterations must be at least 1");
-        let mut times = cods::bench(&config.cods, config.seed, &self.data, self.iterations)?;
+        let mut times =
+            pickfleet_cods::bench(&config.cods, config.seed, &self.data, self.iterations)?;
         let median_s = median(&mut times);
         let split = Split::open(&self.data, "train")?;
         let (width, height) = split.image_size();

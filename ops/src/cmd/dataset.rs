@@ -1,13 +1,13 @@
 //! `pickfleet dataset --scenes S --views V --out DIR`: renders static scenes from random camera
-//! poses into the CODs dataset format (`pickfleet_actor::dataset::format`), one folder per object
+//! poses into the CODs dataset format (`pickfleet_sim::dataset::format`), one folder per object
 //! split. Resumable: run it again with the same arguments to finish an interrupted run.
 
 use crate::cmd::progress::Progress;
 use crate::common_args::CommonArgs;
 use anyhow::Result;
 use clap::Args;
-use pickfleet_actor::dataset::{DatasetPlan, write_dataset};
 use pickfleet_sim::Split;
+use pickfleet_sim::dataset::{DatasetPlan, write_dataset};
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]

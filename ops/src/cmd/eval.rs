@@ -1,15 +1,25 @@
-//! `pickfleet eval --policy random|heuristic …`: runs episodes on a split and reports the paper's
-//! metrics (completion, avg_picked, success_rate) plus IK failures, collisions and objects lost.
+//! `pickfleet eval --policy random|heuristic|CKPT …`: runs episodes on a split through the
+//! simulator's one `evaluate` loop and reports the paper's metrics (completion, avg_picked,
+//! success_rate) plus IK failures, collisions and objects lost. Episodes and seeds come from
+//! `[eval]` (`eval.episodes`, `eval.seed`; `--episodes` overrides the count), so every policy
+//! meets the same bins. A checkpoint policy is rebuilt from the config stored with it (shape,
+//! CODs file); the simulator comes from this command's config. `--matrix` runs the paper's
+//! table: train/test/novel × 20 and 30 objects (× sampled and greedy for a checkpoint).
 
 use crate::common_args::CommonArgs;
-use anyhow::{Result, bail};
+use crate::plots::heatmap;
+use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use pickfleet_sim::metrics::Metrics;
-use pickfleet_sim::{Env, Obs, Pixel, SimRng, Split, heuristics};
+use pickfleet_actor::network::NetworkPolicy;
+use pickfleet_config::Config;
+use pickfleet_nets::checkpoint::{LoadedPolicy, load_policy};
+use pickfleet_sim::policy::{Heuristic, RandomPolicy, stream};
+use pickfleet_sim::{Env, EvalSpec, Policy, SimRng, Split, evaluate};
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum HeuristicKind {
-    /// Lowest depth variance in a 5 × 5 patch.
+    /// Lowest depth variance in a cup-sized window.
     Flattest,
     /// Nearest the camera.
     Highest,
@@ -29,78 +39,59 @@ pub struct EvalCmd {
     /// Objects per episode (default: sim.num_objects).
     #[arg(long)]
     objects: Option<usize>,
-    /// Episodes.
-    #[arg(long, default_value_t = 50)]
-    episodes: usize,
+    /// Episodes (default: eval.episodes).
+    #[arg(long)]
+    episodes: Option<usize>,
     /// Checkpoint policies: take the most likely valid pixel instead of sampling.
     #[arg(long)]
     greedy: bool,
     /// Checkpoint policies: write a PNG of the first observation with the action heatmap and
     /// the chosen pixel.
     #[arg(long, value_name = "FILE")]
-    heatmap: Option<std::path::PathBuf>,
-    /// Checkpoint policies: every split × 20 and 30 objects × sampled and greedy.
+    heatmap: Option<PathBuf>,
+    /// Every split × 20 and 30 objects (× sampled and greedy for a checkpoint).
     #[arg(long)]
     matrix: bool,
     #[command(flatten)]
     common: CommonArgs,
 }
 
+/// The policy `--policy` names, and what the report says about it.
+struct Chosen {
+    /// Builds the policy for one row (`greedy` matters to checkpoints only).
+    make: Box<dyn Fn(bool) -> Result<Box<dyn Policy>>>,
+    /// Fields added to every row.
+    about: serde_json::Value,
+    /// Whether greedy and sampled differ (a checkpoint).
+    stochastic: bool,
+}
+
 impl EvalCmd {
     pub fn run(self) -> Result<()> {
         let config = self.common.load_config()?;
         let split: Split = self.split.parse()?;
-        let policy: fn(&Obs, &mut SimRng) -> Pixel = match self.policy.as_str() {
-            "random" => heuristics::random_valid,
-            "heuristic" => match self.heuristic {
-                HeuristicKind::Flattest => heuristics::flattest_patch,
-                HeuristicKind::Highest => heuristics::highest_point,
-            },
-            other if std::path::Path::new(other).is_dir() => {
-                let request = super::eval_policy::CheckpointEval {
-                    checkpoint: std::path::Path::new(other),
-                    split,
-                    objects: self.objects.unwrap_or(config.sim.num_objects),
-                    episodes: self.episodes,
-                    greedy: self.greedy,
-                    heatmap: self.heatmap.clone(),
-                    matrix: self.matrix,
-                };
-                let report = super::eval_policy::run(&request, &config)?;
-                if self.common.json {
-                    self.common.emit_json(&report);
-                } else {
-                    println!("{}", serde_json::to_string_pretty(&report)?);
-                }
-                return Ok(());
-            }
-            other => bail!("--policy `{other}`: not random, heuristic or a checkpoint directory"),
-        };
         let objects = self.objects.unwrap_or(config.sim.num_objects);
-        let mut env = Env::new(&config.sim, split)?;
-        let mut episodes = Vec::with_capacity(self.episodes);
-        for e in 0..self.episodes {
-            let seed = config.seed.wrapping_add(e as u64);
-            env.reset_with(seed, objects);
-            let mut rng = SimRng::derive(seed, 0xe7a1);
-            while !env.is_done() {
-                let action = policy(env.observation(), &mut rng);
-                env.step(action)?;
+        let chosen = self.choose(&config, split, objects)?;
+        let spec = |split, objects| EvalSpec {
+            split,
+            objects,
+            episodes: self.episodes.unwrap_or(config.eval.episodes),
+            seed: config.eval.seed,
+        };
+        let report = if self.matrix {
+            let mut rows = Vec::new();
+            for split in Split::ALL {
+                for objects in [20, 30] {
+                    let modes: &[bool] = if chosen.stochastic { &[false, true] } else { &[false] };
+                    for &greedy in modes {
+                        rows.push(row(&chosen, &config, spec(split, objects), greedy)?);
+                    }
+                }
             }
-            episodes.push(env.episode_stats().clone());
-        }
-        let m = Metrics::from_episodes(&episodes);
-        tracing::info!(
-            split = %split, objects, episodes = m.episodes, completion = m.completion,
-            avg_picked = m.avg_picked, success_rate = ?m.success_rate, "eval"
-        );
-        let mut report = serde_json::to_value(&m)?;
-        report["policy"] = serde_json::json!(match self.policy.as_str() {
-            "heuristic" => format!("heuristic:{:?}", self.heuristic).to_lowercase(),
-            p => p.to_string(),
-        });
-        report["split"] = serde_json::json!(split.name());
-        report["objects"] = serde_json::json!(objects);
+            serde_json::json!({ "rows": rows })
+        } else {
+            row(&chosen, &config, spec(split, objects), self.greedy)?
+        };
         if self.common.json {
             self.common.emit_json(&report);
         } else {
@@ -108,4 +99,104 @@ impl EvalCmd {
         }
         Ok(())
     }
+
+    fn choose(&self, config: &Config, split: Split, objects: usize) -> Result<Chosen> {
+        fn fixed<P: Policy + Copy + 'static>(policy: P) -> Chosen {
+            Chosen {
+                make: Box::new(move |_| Ok(Box::new(policy))),
+                about: serde_json::json!({ "policy": policy.name() }),
+                stochastic: false,
+            }
+        }
+        Ok(match self.policy.as_str() {
+            "random" => fixed(RandomPolicy),
+            "heuristic" => fixed(match self.heuristic {
+                HeuristicKind::Flattest => Heuristic::Flattest,
+                HeuristicKind::Highest => Heuristic::Highest,
+            }),
+            dir if Path::new(dir).is_dir() => {
+                self.checkpoint(config, Path::new(dir), split, objects)?
+            }
+            other => bail!("--policy `{other}`: not random, heuristic or a checkpoint directory"),
+        })
+    }
+
+    /// A checkpoint policy: loaded once per row (so greedy and sampled rows are independent),
+    /// with the heatmap of its first decision written first when asked.
+    fn checkpoint(
+        &self,
+        config: &Config,
+        dir: &Path,
+        split: Split,
+        objects: usize,
+    ) -> Result<Chosen> {
+        tch::set_num_threads(config.learner.threads as i32);
+        let load = |dir: &Path| -> Result<LoadedPolicy> {
+            load_policy(dir, tch::Device::Cpu)
+                .with_context(|| format!("--policy {}", dir.display()))
+        };
+        let loaded = load(dir)?;
+        tracing::info!(
+            "checkpoint {} (version {}, {} env steps): {}",
+            loaded.path.display(),
+            loaded.state.version,
+            loaded.state.env_steps,
+            loaded.policy.describe()
+        );
+        if let Some(path) = &self.heatmap {
+            let mut env = Env::new(&config.sim, split)?;
+            let obs = env.reset_with(config.eval.seed, objects);
+            let u = f64::from(SimRng::derive(config.eval.seed, stream::EVAL_POLICY).unit());
+            let d = heatmap::write(&loaded.policy, &obs, self.greedy, u, path)?;
+            tracing::info!(
+                "heatmap of the pick at ({}, {}) written to {}",
+                d.x,
+                d.y,
+                path.display()
+            );
+        }
+        let about = serde_json::json!({
+            "policy": loaded.path,
+            "version": loaded.state.version,
+            "env_steps": loaded.state.env_steps,
+        });
+        let path = loaded.path.clone();
+        Ok(Chosen {
+            make: Box::new(move |greedy| {
+                let net = load(&path)?.policy;
+                Ok(Box::new(NetworkPolicy::new(net, greedy, path.display().to_string())))
+            }),
+            about,
+            stochastic: true,
+        })
+    }
+}
+
+/// One evaluation as a JSON row: the metrics, the split, the object count (and greedy, for a
+/// checkpoint), and what `chosen` says about the policy.
+fn row(
+    chosen: &Chosen,
+    config: &Config,
+    spec: EvalSpec,
+    greedy: bool,
+) -> Result<serde_json::Value> {
+    let mut policy = (chosen.make)(greedy)?;
+    let m = evaluate(policy.as_mut(), &config.sim, &spec, |_, _| {})
+        .with_context(|| format!("evaluating on {} with {} objects", spec.split, spec.objects))?;
+    tracing::info!(
+        split = %spec.split, objects = spec.objects, greedy, completion = m.completion,
+        avg_picked = m.avg_picked, success_rate = ?m.success_rate, "eval"
+    );
+    let mut value = serde_json::to_value(&m)?;
+    value["split"] = serde_json::json!(spec.split.name());
+    value["objects"] = serde_json::json!(spec.objects);
+    if chosen.stochastic {
+        value["greedy"] = serde_json::json!(greedy);
+    }
+    if let Some(about) = chosen.about.as_object() {
+        for (k, v) in about {
+            value[k] = v.clone();
+        }
+    }
+    Ok(value)
 }

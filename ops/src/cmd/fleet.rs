@@ -102,18 +102,12 @@ impl LaunchCmd {
         }
         let probe = CommonArgs { overrides: overrides.clone(), ..self.common.clone() };
         let mut config = probe.load_config()?;
-        if config.transport.backend == pickfleet_common::config::TransportBackend::Mem {
+        if config.transport.backend == pickfleet_config::TransportBackend::Mem {
             anyhow::bail!(
                 "transport.backend = \"mem\" works inside one process only: `launch` needs shm or zenoh (or use `pickfleet train`)"
             );
         }
-        let store = pickfleet_common::checkpoint::CheckpointStore::new(&config.checkpoint.dir, 1);
-        if !self.resume && !store.list()?.is_empty() {
-            anyhow::bail!(
-                "checkpoint.dir {} already holds checkpoints: pass --resume to continue from them, or set another checkpoint.dir",
-                config.checkpoint.dir.display()
-            );
-        }
+        pickfleet_learner::process::refuse_occupied(&config, self.resume)?;
         // One CODs file for every process (the frozen stream is checked by hash).
         let cods = pickfleet_learner::process::resolve_cods_weights(&config)?;
         overrides.push(format!("policy.cods_weights={}", toml_escape(&cods.display().to_string())));
@@ -190,7 +184,7 @@ fn toml_escape(text: &str) -> String {
     out
 }
 
-fn print_where_metrics_are(config: &pickfleet_common::Config) {
+fn print_where_metrics_are(config: &pickfleet_config::Config) {
     let m = &config.metrics;
     if !m.enabled {
         eprintln!("pickfleet launch: metrics disabled (metrics.enabled = false)");

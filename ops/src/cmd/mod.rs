@@ -6,7 +6,6 @@ mod cods;
 mod config;
 mod dataset;
 mod eval;
-mod eval_policy;
 mod fleet;
 mod progress;
 mod sim;

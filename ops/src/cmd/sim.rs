@@ -4,7 +4,7 @@
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use pickfleet_common::stats::median;
+use pickfleet_sim::stats::median;
 use pickfleet_sim::{Env, Pixel, SimRng, Split, heuristics, image};
 use std::path::PathBuf;
 use std::time::Instant;

@@ -1,24 +1,26 @@
-//! `pickfleet train`: one learner and `actor.count` actor threads in one process over the `mem`
-//! transport — the quickest way to train on one small machine. Shows progress, evaluates the
-//! live policy every `eval.every_updates` updates (test split, `sim.num_objects` objects), writes
-//! checkpoints to `checkpoint.dir` and the learning curve (CSV + PNG) to `--out`.
+//! `pickfleet train`: one learner and `fleet.actors` actor threads in one process over the `mem`
+//! transport — the quickest way to train on one small machine. The learner and every actor are
+//! built by the same builders as the `learner` and `actor` processes
+//! (`pickfleet_learner::process::build`, `pickfleet_actor::process::build`); only the transport
+//! differs. Shows progress, evaluates the live policy every `eval.every_updates` updates (test
+//! split, `sim.num_objects` objects, the one `evaluate` loop), writes checkpoints to
+//! `checkpoint.dir` and the learning curve (CSV + PNG) to `--out`.
 
 use crate::cmd::progress::Progress;
 use crate::common_args::CommonArgs;
+use crate::plots::curve::{self, CurvePoint};
 use anyhow::{Context, Result};
 use clap::Args;
-use pickfleet_actor::rollout::ActorLoop;
-use pickfleet_common::config::TransportBackend;
-use pickfleet_common::nets::{PolicyNet, PolicySpec};
-use pickfleet_common::transport::{TransportFactory, TransportMetrics};
-use pickfleet_learner::ac::{LearnerLoop, Trainer, UpdateReport};
-use pickfleet_learner::eval::curve::{self, CurvePoint};
-use pickfleet_learner::eval::{self, EvalSpec, action_map};
-use pickfleet_sim::{Env, Split};
+use pickfleet_actor::network::NetworkPolicy;
+use pickfleet_config::TransportBackend;
+use pickfleet_learner::ac::{LearnerLoop, UpdateReport};
+use pickfleet_learner::process::LearnerOptions;
+use pickfleet_nets::{PolicyNet, PolicySpec};
+use pickfleet_sim::{EvalSpec, Split, evaluate};
+use pickfleet_transport::{TransportFactory, TransportMetrics};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use tch::Device;
 
 mod bench;
 
@@ -46,51 +48,36 @@ impl TrainCmd {
         let run_dir = config.checkpoint.dir.parent().map(Path::to_path_buf).unwrap_or_default();
         let out = self.out.clone().unwrap_or_else(|| run_dir.clone());
         std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-        if config.policy.variant.has_cods() {
-            // policy.cods_weights, or an untrained CODs stream written once into checkpoint.dir
-            // (the same rule as the learner process).
-            let cods = pickfleet_learner::process::resolve_cods_weights(&config)?;
-            config.policy.cods_weights = std::path::absolute(cods)?;
-        }
         config.transport.backend = TransportBackend::Mem;
         // The mem hub buffers trajectory_queue × max_actors chunks: sized for the actors that
         // exist, an actor cannot run far ahead of the learner (chunks that would only be
         // dropped for lag later).
-        config.transport.max_actors = config.actor.count;
+        config.transport.max_actors = config.fleet.actors;
         tch::set_num_threads(config.learner.threads as i32);
-        pickfleet_common::nets::device::flush_denormals();
-
-        let spec = PolicySpec::from_config(&config, action_map(&config.sim));
-        let policy = PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu, config.seed)?;
-        tracing::info!("{}", policy.describe());
+        pickfleet_nets::device::flush_denormals();
         if let Some(iterations) = self.bench {
+            let cods = pickfleet_learner::process::resolve_cods_weights(&config)?;
+            let spec = PolicySpec::from_config(&config);
+            let policy = PolicyNet::new(spec, &cods, tch::Device::Cpu, config.seed)?;
+            tracing::info!("{}", policy.describe());
             let report = bench::run(policy, &config, iterations.max(1))?;
             tracing::info!("train bench: {report}");
             self.common.emit_json(&report);
             return Ok(());
         }
-        let mut learner =
-            LearnerLoop::new(Trainer::new(policy, &config.learner, config.seed), &config);
-        if self.resume
-            && let Some(path) = learner.resume()?
-        {
-            tracing::info!("resumed from {}", path.display());
-        }
+        let options = LearnerOptions { resume: self.resume };
+        let (mut learner, config) = pickfleet_learner::process::build(&config, options)?;
 
         let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
         let mut learner_end = factory.learner()?;
         let stop = Arc::new(AtomicBool::new(false));
         let mut actors = Vec::new();
-        for id in 0..config.actor.count as u32 {
+        for id in 0..config.fleet.actors as u32 {
             let mut transport = factory.actor(id)?;
-            let env = Env::new(&config.sim, Split::Train)?;
-            let policy =
-                PolicyNet::new(spec, &config.policy.cods_weights, Device::Cpu, config.seed)?;
-            let mut actor = ActorLoop::new(id, env, policy, &config.actor, config.seed)
-                .with_lockstep(config.learner.lockstep);
+            let mut actor = pickfleet_actor::process::build(&config, id)?;
             let stop = stop.clone();
             actors.push(std::thread::spawn(move || {
-                pickfleet_common::nets::device::flush_denormals();
+                pickfleet_nets::device::flush_denormals();
                 let result = actor.run(transport.as_mut(), &stop, None);
                 (id, result)
             }));
@@ -107,7 +94,6 @@ impl TrainCmd {
             objects: config.sim.num_objects,
             episodes: config.eval.train_episodes,
             seed: config.eval.seed.wrapping_add(updates),
-            greedy: false,
         };
         let mut on_update = |l: &LearnerLoop, r: &UpdateReport| {
             let c = r.counters;
@@ -121,7 +107,8 @@ impl TrainCmd {
                 ..Default::default()
             };
             if eval_every > 0 && c.updates.is_multiple_of(eval_every) {
-                match eval::evaluate(&l.trainer.policy, &config.sim, eval_spec(c.updates)) {
+                let mut live = NetworkPolicy::new(&l.trainer.policy, false, "live");
+                match evaluate(&mut live, &config.sim, &eval_spec(c.updates), |_, _| {}) {
                     Ok(m) => {
                         point.eval_success_rate = Some(m.success_rate_all);
                         point.eval_completion = Some(m.completion);

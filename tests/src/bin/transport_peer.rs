@@ -8,8 +8,8 @@
 //!   receives CHUNKS chunks from actor 1 and checks each, waits for the actor to leave, exits 0.
 
 use anyhow::{Context, Result, bail, ensure};
-use pickfleet_common::transport::{PeerEvent, TransportFactory, TransportMetrics};
-use pickfleet_common::wire::synthetic;
+use pickfleet_transport::wire::synthetic;
+use pickfleet_transport::{PeerEvent, TransportFactory, TransportMetrics};
 use std::io::Write;
 use std::time::{Duration, Instant};
 
@@ -21,7 +21,7 @@ const DEADLINE: Duration = Duration::from_secs(60);
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let (positional, overrides) = split_overrides(&args)?;
-    let config = pickfleet_common::config::load_str("", "transport-peer", &overrides)?;
+    let config = pickfleet_config::load_str("", "transport-peer", &overrides)?;
     let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
     match positional.as_slice() {
         [mode, id, chunks] if mode == "actor" => {

@@ -1,17 +1,8 @@
 //! The `pickfleet` binary as a user meets it: it runs without LD_LIBRARY_PATH, links the CUDA
 //! part of libtorch, and refuses bad configuration with one line naming the key.
 
-use pickfleet_tests::{pickfleet_bin, repo_root};
-use std::process::{Command, Output};
-
-fn pickfleet(args: &[&str]) -> Output {
-    Command::new(pickfleet_bin())
-        .args(args)
-        .env_remove("LD_LIBRARY_PATH")
-        .current_dir(repo_root())
-        .output()
-        .expect("run pickfleet")
-}
+use pickfleet_tests::{pickfleet, pickfleet_bin};
+use std::process::Command;
 
 #[test]
 fn help_runs_without_ld_library_path() {
@@ -31,7 +22,7 @@ fn binary_resolves_every_library_and_leaves_libtorch_cuda_to_run_time() {
     assert!(listing.contains("libtorch_cpu.so"), "{listing}");
     assert!(!listing.contains("not found"), "unresolved libraries:\n{listing}");
     // Linked, libtorch_cuda and the CUDA libraries would add ~270 MB to every actor; the
-    // learner loads it at run time (pickfleet_common::nets::device, tested there).
+    // learner loads it at run time (pickfleet_nets::device, tested there).
     assert!(!listing.contains("libtorch_cuda.so"), "libtorch_cuda.so is linked:\n{listing}");
 }
 

@@ -2,34 +2,13 @@
 //! `pickfleet cods train` (checkpoint, refusal without --resume, resume), `cods eval` with
 //! figures, and the refusals of a damaged dataset file and of weights of another shape.
 
-use pickfleet_tests::{pickfleet_bin, repo_root};
+use pickfleet_tests::{last_json, pickfleet_command};
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
+/// `pickfleet ARGS --config config/smoke.toml`.
 fn pickfleet(args: &[&str]) -> Output {
-    let smoke = repo_root().join("config/smoke.toml");
-    Command::new(pickfleet_bin())
-        .args(args)
-        .args(["--config", smoke.to_str().expect("utf-8 path")])
-        .current_dir(repo_root())
-        .output()
-        .expect("run pickfleet")
-}
-
-fn last_json(out: &Output) -> serde_json::Value {
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout.lines().last().unwrap_or_default();
-    serde_json::from_str(line).unwrap_or_else(|e| {
-        panic!(
-            "no JSON ({e}) in stdout {stdout:?}; stderr: {}",
-            String::from_utf8_lossy(&out.stderr)
-        )
-    })
-}
-
-fn ok(out: Output) -> serde_json::Value {
-    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
-    last_json(&out)
+    pickfleet_command(args).args(["--config", "config/smoke.toml"]).output().expect("run pickfleet")
 }
 
 fn refused(out: Output) -> String {
@@ -47,7 +26,7 @@ fn dataset_train_resume_and_eval() {
     let data = dir.path().join("data");
     let run = dir.path().join("run");
 
-    let written = ok(pickfleet(&[
+    let written = last_json(&pickfleet(&[
         "dataset",
         "--out",
         path(&data),
@@ -58,7 +37,7 @@ fn dataset_train_resume_and_eval() {
         "--json",
     ]));
     assert_eq!(written["views_written"], 12); // smoke: 2 scenes × 3 views × 2 splits
-    let again = ok(pickfleet(&[
+    let again = last_json(&pickfleet(&[
         "dataset",
         "--out",
         path(&data),
@@ -83,7 +62,7 @@ fn dataset_train_resume_and_eval() {
         assert!(data.join("train/scene_0000").join(file).is_file(), "{file}");
     }
 
-    let first = ok(pickfleet(&[
+    let first = last_json(&pickfleet(&[
         "cods",
         "train",
         "--data",
@@ -106,7 +85,7 @@ fn dataset_train_resume_and_eval() {
         "--json",
     ]));
     assert!(error.contains("--resume"), "{error}");
-    let resumed = ok(pickfleet(&[
+    let resumed = last_json(&pickfleet(&[
         "cods",
         "train",
         "--data",
@@ -122,7 +101,7 @@ fn dataset_train_resume_and_eval() {
     );
 
     let figures = dir.path().join("figures");
-    let report = ok(pickfleet(&[
+    let report = last_json(&pickfleet(&[
         "cods",
         "eval",
         "--data",

@@ -129,7 +129,7 @@ fn a_damaged_checkpoint_is_detected_and_the_previous_one_used() {
 
 #[test]
 fn garbage_on_the_transport_is_dropped_and_counted_and_nothing_crashes() {
-    use pickfleet_common::transport::{TransportFactory, TransportMetrics};
+    use pickfleet_transport::{TransportFactory, TransportMetrics};
     let dir = tempfile::tempdir().expect("tempdir");
     let args = launch_args(dir.path(), "shm", 1, &["learner.total_env_steps=0".to_string()]);
     let fleet = Fleet::start(&args);
@@ -142,8 +142,8 @@ fn garbage_on_the_transport_is_dropped_and_counted_and_nothing_crashes() {
     let overrides: Vec<String> =
         args.windows(2).filter(|w| w[0] == "--set").map(|w| w[1].clone()).collect();
     let smoke = pickfleet_tests::repo_root().join("config/smoke.toml");
-    let mut config = pickfleet_common::config::load(Some(&smoke), &overrides).expect("config");
-    config.transport.backend = pickfleet_common::config::TransportBackend::Shm;
+    let mut config = pickfleet_config::load(Some(&smoke), &overrides).expect("config");
+    config.transport.backend = pickfleet_config::TransportBackend::Shm;
     let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
     let mut intruder = factory.actor(3).expect("intruder endpoint");
     // Joined like an actor: it has seen the learner's weights, so it is connected both ways.
@@ -171,7 +171,7 @@ fn garbage_on_the_transport_is_dropped_and_counted_and_nothing_crashes() {
         garbage[0] = n;
         n = n.wrapping_add(1);
         match intruder.send_frame(&garbage) {
-            Ok(()) | Err(pickfleet_common::transport::TransportError::SendTimeout { .. }) => {}
+            Ok(()) | Err(pickfleet_transport::TransportError::SendTimeout { .. }) => {}
             Err(e) => panic!("send garbage: {e:?}"),
         }
         std::thread::sleep(Duration::from_millis(200));

@@ -2,6 +2,7 @@
 
 mod cli_basics;
 mod cods_cli;
+mod crate_graph;
 mod fleet_faults;
 mod fleet_netns;
 mod fleet_prometheus;

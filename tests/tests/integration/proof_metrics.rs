@@ -13,8 +13,7 @@ fn registry_is_served_as_openmetrics_text_on_loopback() {
     registry.register("pickfleet_proof_steps", "Steps counted by the proof test", steps.clone());
     steps.inc_by(42);
 
-    let server =
-        pickfleet_common::metrics::serve(Arc::new(registry), "127.0.0.1", 0).expect("serve");
+    let server = pickfleet_metrics::serve(Arc::new(registry), "127.0.0.1", 0).expect("serve");
     assert!(server.addr().ip().is_loopback());
     let (status, body) = http_get(&server.url()).expect("GET /metrics");
     assert_eq!(status, 200);

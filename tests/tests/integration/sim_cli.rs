@@ -1,22 +1,7 @@
 //! `pickfleet sim render`, `pickfleet sim bench` and `pickfleet eval` as a user runs them (smoke
 //! config: 32² images, 3 objects): files written, the JSON keys DESIGN §3 names, bad input refused.
 
-use pickfleet_tests::{pickfleet_bin, repo_root};
-use std::process::{Command, Output};
-
-fn pickfleet(args: &[&str]) -> Output {
-    Command::new(pickfleet_bin())
-        .args(args)
-        .current_dir(repo_root())
-        .output()
-        .expect("run pickfleet")
-}
-
-fn last_json(out: &Output) -> serde_json::Value {
-    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    serde_json::from_str(stdout.lines().last().expect("a JSON line")).expect("valid JSON")
-}
+use pickfleet_tests::{last_json, pickfleet};
 
 #[test]
 fn sim_render_writes_the_five_pngs() {

@@ -2,29 +2,13 @@
 //! threads over the mem transport, checkpoints, the learning curve; then `pickfleet eval
 //! --policy CKPT` on what it wrote (sampled, greedy, heatmap), `--resume`, and refusals.
 
-use pickfleet_tests::{pickfleet_bin, repo_root};
+use pickfleet_tests::{last_json, pickfleet_command};
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
+/// `pickfleet ARGS` with warnings only on stderr.
 fn pickfleet(args: &[&str]) -> Output {
-    Command::new(pickfleet_bin())
-        .args(args)
-        .current_dir(repo_root())
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("run pickfleet")
-}
-
-fn last_json(out: &Output) -> serde_json::Value {
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "status {:?}\nstdout: {stdout}\nstderr: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let line = stdout.lines().last().expect("a JSON line");
-    serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"))
+    pickfleet_command(args).env("RUST_LOG", "warn").output().expect("run pickfleet")
 }
 
 fn train(dir: &Path, extra: &[&str]) -> serde_json::Value {

@@ -4,13 +4,13 @@
 //! The observations are real: episodes of the simulator's train split with random valid picks.
 
 use anyhow::Result;
-use pickfleet_actor::rollout::pick_obs;
-use pickfleet_common::Config;
-use pickfleet_common::nets::PolicyNet;
-use pickfleet_common::stats::median;
-use pickfleet_common::wire::{ImageDims, StepRecord, TrajectoryChunk};
+use pickfleet_actor::network::pick_obs;
+use pickfleet_config::Config;
 use pickfleet_learner::ac::{Batcher, Trainer};
+use pickfleet_nets::PolicyNet;
+use pickfleet_sim::stats::median;
 use pickfleet_sim::{Env, Obs, SimRng, Split, heuristics};
+use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use std::time::Instant;
 
 /// `steps` observations from random-valid episodes, as one chunk per observation.

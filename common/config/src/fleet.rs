@@ -1,0 +1,53 @@
+//! `[fleet]`: how `pickfleet launch` supervises the learner and actor processes.
+
+use crate::InvalidValue;
+use serde::{Deserialize, Serialize};
+
+/// `[fleet]`: supervision of the processes `pickfleet launch` starts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FleetConfig {
+    /// Actor processes `launch` starts (`--actors` overrides). Default 2.
+    pub actors: usize,
+    /// Delay before restarting a crashed process, in ms; doubles per crash. Default 500.
+    pub restart_initial_ms: u64,
+    /// Longest restart delay, in ms. Default 10000.
+    pub restart_max_ms: u64,
+    /// A process that ran this long before crashing restarts after the initial delay again, in
+    /// seconds. Default 30.
+    pub healthy_after_secs: u64,
+    /// How long processes get to stop (the learner checkpoints) after Ctrl-C before they are
+    /// killed, in seconds. Default 60.
+    pub shutdown_grace_secs: u64,
+}
+
+impl Default for FleetConfig {
+    fn default() -> Self {
+        Self {
+            actors: 2,
+            restart_initial_ms: 500,
+            restart_max_ms: 10_000,
+            healthy_after_secs: 30,
+            shutdown_grace_secs: 60,
+        }
+    }
+}
+
+impl FleetConfig {
+    /// Checks ranges; the key is relative to `[fleet]`.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        if !(1..=256).contains(&self.actors) {
+            return Err(InvalidValue::new("actors", "must be between 1 and 256"));
+        }
+        if self.restart_initial_ms == 0 || self.restart_max_ms < self.restart_initial_ms {
+            return Err(InvalidValue::new(
+                "restart_max_ms",
+                "must be at least restart_initial_ms, which must be at least 1",
+            ));
+        }
+        if self.shutdown_grace_secs == 0 {
+            return Err(InvalidValue::new("shutdown_grace_secs", "must be at least 1"));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,269 @@
+//! The `[policy]`, `[learner]`, `[actor]` and `[eval]` config sections: the picking policy
+//! network (DESIGN §5), the clipped actor-critic learner (DESIGN §6), the actor loop and the
+//! evaluation harness. Paper (*paper*) and reference-code (*code*) values are noted per field.
+
+use crate::InvalidValue;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// Which input streams the policy has (the paper's ablations).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyVariant {
+    /// Frozen CODs stream (RGB-D) and a trainable depth stream (*paper*: "CODs + Depth").
+    CodsDepth,
+    /// The trainable depth stream only.
+    DepthOnly,
+    /// The frozen CODs stream only (the merge convs, decoder and value head still train).
+    CodsOnly,
+}
+
+impl PolicyVariant {
+    /// The name used in config files.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyVariant::CodsDepth => "cods_depth",
+            PolicyVariant::DepthOnly => "depth_only",
+            PolicyVariant::CodsOnly => "cods_only",
+        }
+    }
+
+    /// Whether the variant has the frozen CODs stream.
+    pub fn has_cods(self) -> bool {
+        self != PolicyVariant::DepthOnly
+    }
+
+    /// Whether the variant has the trainable depth stream.
+    pub fn has_depth(self) -> bool {
+        self != PolicyVariant::CodsOnly
+    }
+}
+
+/// `[policy]`: the two-stream picking network. The CODs stream's shape is `[cods.net]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// `cods_depth`, `depth_only` or `cods_only`. Default `cods_depth` (*paper*).
+    pub variant: PolicyVariant,
+    /// CODs weights file (safetensors from `pickfleet cods train`); its SHA-256 is recorded.
+    /// Empty: `train` and the learner write a seeded, untrained CODs stream once to
+    /// `<checkpoint.dir>/cods-untrained.safetensors` and use that. Default empty.
+    pub cods_weights: PathBuf,
+    /// Width multiplier of the trainable depth stream's ResNet34-8s (1.0 = 64/128/256/512,
+    /// *paper*). Default 0.125 (CPU-sized).
+    pub depth_width: f64,
+    /// Width multiplier of the per-level merge convs and the decoder, relative to
+    /// 64/64/128/256/512 channels at conv1/layer1–4 (1.0 *paper*). Default 0.125.
+    pub decoder_width: f64,
+    /// Hidden units of the value head's MLP. Default 64.
+    pub value_hidden: i64,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            variant: PolicyVariant::CodsDepth,
+            cods_weights: PathBuf::new(),
+            depth_width: 0.125,
+            decoder_width: 0.125,
+            value_hidden: 64,
+        }
+    }
+}
+
+/// `[learner]`: the clipped actor-critic update (DESIGN §6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Adam learning rate. Default 5e-4 (*paper*; *code*: 1e-4).
+    pub lr: f64,
+    /// Clipping ε of the probability ratio. Default 0.2 (*paper*).
+    pub clip_epsilon: f64,
+    /// Weight of the entropy bonus. Default 0.001 (*paper*).
+    pub entropy_coef: f64,
+    /// Weight of the smooth-L1 value loss. Default 0.5.
+    pub value_coef: f64,
+    /// Discount γ. Default 0.3 (*paper*).
+    pub gamma: f64,
+    /// GAE λ. Default 1.0 (*code*).
+    pub gae_lambda: f64,
+    /// Passes over every batch. Default 3 (*code*).
+    pub epochs: usize,
+    /// Environment steps per update batch. Default 64.
+    pub batch_steps: usize,
+    /// Steps per minibatch (one optimizer step each). Default 16.
+    pub minibatch_steps: usize,
+    /// Gradient-norm clip. Default 0.5 (*code*).
+    pub max_grad_norm: f64,
+    /// Normalize advantages per minibatch to zero mean and unit spread. Default true.
+    pub normalize_advantages: bool,
+    /// Chunks whose weights lag the learner by more than this many versions are dropped (and
+    /// counted). Default 4.
+    pub max_policy_lag: u64,
+    /// Threads torch may use in the learner (`train`: the whole process). Default 2.
+    pub threads: usize,
+    /// `pickfleet train` stops after this many environment steps (0 = until Ctrl-C).
+    /// Default 20000.
+    pub total_env_steps: u64,
+    /// `pickfleet train` also stops after this many seconds (0 = no limit). Default 3600.
+    pub max_secs: u64,
+    /// New weights go to the actors after every this many updates (and at the start). Default 1.
+    pub broadcast_every: u64,
+    /// Deterministic lockstep with a single actor, for reproducible runs and exact resume
+    /// (slow: the actor waits for every update): every update trains on exactly one chunk, made
+    /// by the actor with the newest weights from an episode seeded by (seed, actor, version);
+    /// a checkpoint is written after every update. Needs one actor, `broadcast_every` = 1 and
+    /// `actor.chunk_steps` >= 2. Default false.
+    pub lockstep: bool,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            lr: 5e-4,
+            clip_epsilon: 0.2,
+            entropy_coef: 0.001,
+            value_coef: 0.5,
+            gamma: 0.3,
+            gae_lambda: 1.0,
+            epochs: 3,
+            batch_steps: 64,
+            minibatch_steps: 16,
+            max_grad_norm: 0.5,
+            normalize_advantages: true,
+            max_policy_lag: 4,
+            threads: 2,
+            total_env_steps: 20_000,
+            max_secs: 3600,
+            broadcast_every: 1,
+            lockstep: false,
+        }
+    }
+}
+
+/// `[actor]`: the actor loop (environment + policy inference → trajectory chunks).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorConfig {
+    /// A chunk is sent at the end of every episode or after this many steps. Default 32.
+    pub chunk_steps: usize,
+    /// Threads torch may use in each actor. Default 1.
+    pub threads: usize,
+    /// Pick the most likely pixel instead of sampling (training wants false). Default false.
+    pub greedy: bool,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        Self { chunk_steps: 32, threads: 1, greedy: false }
+    }
+}
+
+/// `[eval]`: the evaluation harness (`pickfleet eval --policy CKPT`, periodic evaluation).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Episodes per (split, object count). Default 50.
+    pub episodes: usize,
+    /// Seed of the first evaluation episode (episode i uses seed + i). Default 0: every
+    /// published number is on seeds 0–49.
+    pub seed: u64,
+    /// `pickfleet train` evaluates every this many learner updates (0 = never). Default 25.
+    pub every_updates: u64,
+    /// Episodes of each periodic evaluation during `train` (test split, `sim.num_objects`).
+    /// Default 10.
+    pub train_episodes: usize,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { episodes: 50, seed: 0, every_updates: 25, train_episodes: 10 }
+    }
+}
+
+fn positive(key: &str, value: f64) -> Result<(), InvalidValue> {
+    if value > 0.0 && value.is_finite() {
+        Ok(())
+    } else {
+        Err(InvalidValue::new(key, format!("must be positive, got {value}")))
+    }
+}
+
+fn in_unit(key: &str, value: f64) -> Result<(), InvalidValue> {
+    if (0.0..=1.0).contains(&value) {
+        Ok(())
+    } else {
+        Err(InvalidValue::new(key, format!("must be in [0, 1], got {value}")))
+    }
+}
+
+fn at_least_one(key: &str, value: usize) -> Result<(), InvalidValue> {
+    if value >= 1 { Ok(()) } else { Err(InvalidValue::new(key, "must be at least 1")) }
+}
+
+impl PolicyConfig {
+    /// Checks ranges; keys are relative to `[policy]`.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        for (key, value) in
+            [("depth_width", self.depth_width), ("decoder_width", self.decoder_width)]
+        {
+            positive(key, value)?;
+            if value > 4.0 {
+                return Err(InvalidValue::new(key, format!("must be at most 4, got {value}")));
+            }
+        }
+        if self.value_hidden < 1 {
+            return Err(InvalidValue::new("value_hidden", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+impl LearnerConfig {
+    /// Checks ranges; keys are relative to `[learner]`.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        positive("lr", self.lr)?;
+        positive("clip_epsilon", self.clip_epsilon)?;
+        positive("max_grad_norm", self.max_grad_norm)?;
+        for (key, value) in [("entropy_coef", self.entropy_coef), ("value_coef", self.value_coef)] {
+            if !(value >= 0.0 && value.is_finite()) {
+                return Err(InvalidValue::new(key, format!("must be >= 0, got {value}")));
+            }
+        }
+        in_unit("gamma", self.gamma)?;
+        in_unit("gae_lambda", self.gae_lambda)?;
+        at_least_one("epochs", self.epochs)?;
+        at_least_one("batch_steps", self.batch_steps)?;
+        at_least_one("minibatch_steps", self.minibatch_steps)?;
+        at_least_one("threads", self.threads)?;
+        if self.broadcast_every == 0 {
+            return Err(InvalidValue::new("broadcast_every", "must be at least 1"));
+        }
+        if self.lockstep && self.broadcast_every != 1 {
+            return Err(InvalidValue::new("broadcast_every", "must be 1 when lockstep = true"));
+        }
+        if self.minibatch_steps > self.batch_steps {
+            return Err(InvalidValue::new(
+                "minibatch_steps",
+                format!("must be at most batch_steps ({})", self.batch_steps),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl ActorConfig {
+    /// Checks ranges; keys are relative to `[actor]`.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        at_least_one("chunk_steps", self.chunk_steps)?;
+        at_least_one("threads", self.threads)
+    }
+}
+
+impl EvalConfig {
+    /// Checks ranges; keys are relative to `[eval]`.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        at_least_one("episodes", self.episodes)?;
+        at_least_one("train_episodes", self.train_episodes)
+    }
+}

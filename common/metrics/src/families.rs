@@ -1,0 +1,225 @@
+//! The metric families of the actor and the learner processes (DESIGN §7). Each process
+//! registers its family set once in its registry and updates the handles (cheap clones of
+//! atomics) from its loop. The transport's own counters are in `pickfleet_transport::TransportMetrics`.
+
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+use std::sync::atomic::AtomicU64;
+
+/// A gauge holding an f64 (losses, seconds).
+pub type FloatGauge = Gauge<f64, AtomicU64>;
+
+/// `pickfleet_actor_*`: what one actor process did.
+#[derive(Debug, Clone)]
+pub struct ActorMetrics {
+    /// `pickfleet_actor_env_steps_total`: environment steps taken.
+    pub env_steps: Counter,
+    /// `pickfleet_actor_picks_total`: pick attempts (every step is one).
+    pub picks: Counter,
+    /// `pickfleet_actor_pick_successes_total`: picks that lifted an object out.
+    pub pick_successes: Counter,
+    /// `pickfleet_actor_episodes_total`: episodes finished.
+    pub episodes: Counter,
+    /// `pickfleet_actor_episode_return`: return of each finished episode.
+    pub episode_return: Histogram,
+    /// `pickfleet_actor_step_seconds`: wall time of one env step with policy inference.
+    pub step_seconds: Histogram,
+    /// `pickfleet_actor_transport_seconds_total`: time spent sending chunks and taking weights.
+    pub transport_seconds: Counter<f64, AtomicU64>,
+    /// `pickfleet_actor_weight_version`: the weights version in use.
+    pub weight_version: Gauge,
+    /// `pickfleet_actor_chunks_dropped_total`: chunks the learner did not take in time.
+    pub chunks_dropped: Counter,
+}
+
+impl ActorMetrics {
+    /// Registers the actor families in `registry`.
+    pub fn register(registry: &mut Registry) -> Self {
+        let metrics = Self {
+            env_steps: Counter::default(),
+            picks: Counter::default(),
+            pick_successes: Counter::default(),
+            episodes: Counter::default(),
+            episode_return: Histogram::new([-1.5, -1.0, -0.5, 0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0]),
+            step_seconds: Histogram::new(exponential_buckets(0.0005, 2.0, 14)),
+            transport_seconds: Counter::default(),
+            weight_version: Gauge::default(),
+            chunks_dropped: Counter::default(),
+        };
+        let r = registry;
+        r.register(
+            "pickfleet_actor_chunks_dropped",
+            "Trajectory chunks dropped because the learner did not take them in time",
+            metrics.chunks_dropped.clone(),
+        );
+        r.register(
+            "pickfleet_actor_env_steps",
+            "Environment steps taken",
+            metrics.env_steps.clone(),
+        );
+        r.register("pickfleet_actor_picks", "Pick attempts", metrics.picks.clone());
+        r.register(
+            "pickfleet_actor_pick_successes",
+            "Picks that lifted an object out",
+            metrics.pick_successes.clone(),
+        );
+        r.register("pickfleet_actor_episodes", "Episodes finished", metrics.episodes.clone());
+        r.register(
+            "pickfleet_actor_episode_return",
+            "Return of each finished episode",
+            metrics.episode_return.clone(),
+        );
+        r.register(
+            "pickfleet_actor_step_seconds",
+            "Wall time of one environment step including policy inference",
+            metrics.step_seconds.clone(),
+        );
+        r.register(
+            "pickfleet_actor_transport_seconds",
+            "Seconds spent in the transport (sending chunks, taking weights)",
+            metrics.transport_seconds.clone(),
+        );
+        r.register(
+            "pickfleet_actor_weight_version",
+            "Weights version the actor acts with",
+            metrics.weight_version.clone(),
+        );
+        metrics
+    }
+}
+
+/// `pickfleet_learner_*`: what the learner process did.
+#[derive(Debug, Clone)]
+pub struct LearnerMetrics {
+    /// `pickfleet_learner_updates_total`: gradient updates (one per batch).
+    pub updates: Counter,
+    /// `pickfleet_learner_env_steps_total`: environment steps received from actors.
+    pub env_steps: Counter,
+    /// `pickfleet_learner_samples_dropped_total`: steps dropped for exceeding `max_policy_lag`.
+    pub samples_dropped: Counter,
+    /// `pickfleet_learner_policy_loss`, `…_value_loss`, `…_entropy`: of the last update.
+    pub policy_loss: FloatGauge,
+    /// See `policy_loss`.
+    pub value_loss: FloatGauge,
+    /// See `policy_loss`.
+    pub entropy: FloatGauge,
+    /// `pickfleet_learner_policy_lag`: learner version minus chunk version, per chunk.
+    pub policy_lag: Histogram,
+    /// `pickfleet_learner_weight_version`: the newest weights version.
+    pub weight_version: Gauge,
+    /// `pickfleet_learner_broadcast_seconds`: time to publish one weights message.
+    pub broadcast_seconds: Histogram,
+    /// `pickfleet_learner_update_seconds`: time of one update.
+    pub update_seconds: Histogram,
+    /// `pickfleet_learner_actors_alive`: actors the transport reports alive.
+    pub actors_alive: Gauge,
+    /// `pickfleet_learner_checkpoints_total`: checkpoints written.
+    pub checkpoints: Counter,
+}
+
+impl LearnerMetrics {
+    /// Registers the learner families in `registry`.
+    pub fn register(registry: &mut Registry) -> Self {
+        let metrics = Self {
+            updates: Counter::default(),
+            env_steps: Counter::default(),
+            samples_dropped: Counter::default(),
+            policy_loss: FloatGauge::default(),
+            value_loss: FloatGauge::default(),
+            entropy: FloatGauge::default(),
+            policy_lag: Histogram::new([0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0]),
+            weight_version: Gauge::default(),
+            broadcast_seconds: Histogram::new(exponential_buckets(0.0001, 2.0, 16)),
+            update_seconds: Histogram::new(exponential_buckets(0.01, 2.0, 12)),
+            actors_alive: Gauge::default(),
+            checkpoints: Counter::default(),
+        };
+        let r = registry;
+        r.register("pickfleet_learner_updates", "Gradient updates", metrics.updates.clone());
+        r.register(
+            "pickfleet_learner_env_steps",
+            "Environment steps received from actors",
+            metrics.env_steps.clone(),
+        );
+        r.register(
+            "pickfleet_learner_samples_dropped",
+            "Steps dropped for exceeding learner.max_policy_lag",
+            metrics.samples_dropped.clone(),
+        );
+        r.register(
+            "pickfleet_learner_policy_loss",
+            "Clipped policy loss of the last update",
+            metrics.policy_loss.clone(),
+        );
+        r.register(
+            "pickfleet_learner_value_loss",
+            "Smooth-L1 value loss of the last update",
+            metrics.value_loss.clone(),
+        );
+        r.register(
+            "pickfleet_learner_entropy",
+            "Policy entropy of the last update",
+            metrics.entropy.clone(),
+        );
+        r.register(
+            "pickfleet_learner_policy_lag",
+            "Learner version minus the version a chunk was collected with",
+            metrics.policy_lag.clone(),
+        );
+        r.register(
+            "pickfleet_learner_weight_version",
+            "Newest weights version",
+            metrics.weight_version.clone(),
+        );
+        r.register(
+            "pickfleet_learner_broadcast_seconds",
+            "Time to publish one weights message",
+            metrics.broadcast_seconds.clone(),
+        );
+        r.register(
+            "pickfleet_learner_update_seconds",
+            "Time of one learner update",
+            metrics.update_seconds.clone(),
+        );
+        r.register(
+            "pickfleet_learner_actors_alive",
+            "Actors the transport reports alive",
+            metrics.actors_alive.clone(),
+        );
+        r.register(
+            "pickfleet_learner_checkpoints",
+            "Checkpoints written",
+            metrics.checkpoints.clone(),
+        );
+        metrics
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn families_render_under_their_documented_names() {
+        let mut registry = Registry::default();
+        let actor = ActorMetrics::register(&mut registry);
+        let learner = LearnerMetrics::register(&mut registry);
+        actor.env_steps.inc_by(3);
+        actor.step_seconds.observe(0.002);
+        learner.policy_loss.set(-0.25);
+        learner.policy_lag.observe(2.0);
+        let text = crate::render(&registry);
+        for needle in [
+            "pickfleet_actor_env_steps_total 3",
+            "pickfleet_actor_step_seconds_count 1",
+            "pickfleet_learner_policy_loss -0.25",
+            "pickfleet_learner_policy_lag_bucket",
+            "pickfleet_learner_updates_total 0",
+            "pickfleet_actor_transport_seconds_total",
+        ] {
+            assert!(text.contains(needle), "missing {needle} in\n{text}");
+        }
+    }
+}

@@ -1,0 +1,11 @@
+//! pickfleet-metrics: a [`prometheus_client`] registry per process and the HTTP server that exposes it as
+//! OpenMetrics text on `/metrics` ([`scrape`] reads it back). Metric families themselves are
+//! registered by the subsystem that owns them (actor, learner, transport) into the registry this
+//! module serves.
+
+mod families;
+pub mod scrape;
+mod server;
+
+pub use families::{ActorMetrics, FloatGauge, LearnerMetrics};
+pub use server::{MetricsServer, ServeError, render, serve, serve_configured};

@@ -1,0 +1,164 @@
+//! The CODs descriptor network (DESIGN §5): ResNet34-8s — a ResNet34 whose layer3 and layer4
+//! keep stride 1 with dilation 2 and 4 (output stride 8), a 1×1 conv (`descriptor`) to D
+//! descriptor channels and bilinear upsampling back to the input size. Its forward pass also
+//! returns the conv1 and layer1–4 features, which the picking policy reuses.
+
+use super::resnet::{Layer, LayerShape, Stem, scaled_channels};
+use super::seed::seeded;
+pub use pickfleet_config::{CodsNetSpec, InputMode};
+use tch::Tensor;
+use tch::nn::{self, ModuleT};
+
+/// Block counts of ResNet34's four layers.
+const RESNET34_BLOCKS: [usize; 4] = [3, 4, 6, 3];
+
+/// The outputs of one forward pass.
+#[derive(Debug)]
+pub struct CodsFeatures {
+    /// `[N, D, H, W]` descriptors at the input resolution.
+    pub descriptors: Tensor,
+    /// Stem output (after conv1, bn1, ReLU), stride 2.
+    pub conv1: Tensor,
+    /// layer1 output, stride 4.
+    pub layer1: Tensor,
+    /// layer2 output, stride 8.
+    pub layer2: Tensor,
+    /// layer3 output (dilation 2), stride 8.
+    pub layer3: Tensor,
+    /// layer4 output (dilation 4), stride 8.
+    pub layer4: Tensor,
+}
+
+/// ResNet34-8s with a descriptor head.
+#[derive(Debug)]
+pub struct CodsNet {
+    spec: CodsNetSpec,
+    stem: Stem,
+    layers: [Layer; 4],
+    descriptor: nn::Conv2D,
+    channels: [i64; 5],
+}
+
+impl CodsNet {
+    /// A network of `spec` in a new CPU var store, its weights drawn from `seed` ([`seeded`]:
+    /// the same seed gives the same weights, whatever other threads draw).
+    pub fn seeded(spec: CodsNetSpec, seed: u64) -> (nn::VarStore, Self) {
+        seeded(seed, || {
+            let vs = nn::VarStore::new(tch::Device::Cpu);
+            let net = Self::new(&vs.root(), spec);
+            (vs, net)
+        })
+    }
+
+    /// Builds the network's parameters under `path` (`conv1`, `bn1`, `layer1.0.conv1`, …,
+    /// `descriptor`).
+    pub fn new(path: &nn::Path, spec: CodsNetSpec) -> Self {
+        let stem_channels = scaled_channels(64, spec.width);
+        let stage = [64, 128, 256, 512].map(|c| scaled_channels(c, spec.width));
+        let shapes = [
+            LayerShape { stride: 1, first_dilation: 1, dilation: 1 },
+            LayerShape { stride: 2, first_dilation: 1, dilation: 1 },
+            LayerShape { stride: 1, first_dilation: 1, dilation: 2 },
+            LayerShape { stride: 1, first_dilation: 2, dilation: 4 },
+        ];
+        let inputs = [stem_channels, stage[0], stage[1], stage[2]];
+        let layers = std::array::from_fn(|i| {
+            Layer::new(
+                &(path / format!("layer{}", i + 1)),
+                inputs[i],
+                stage[i],
+                RESNET34_BLOCKS[i],
+                shapes[i],
+            )
+        });
+        let head = nn::ConvConfig { bias: true, ..Default::default() };
+        Self {
+            spec,
+            stem: Stem::new(path, spec.input.channels(), stem_channels),
+            layers,
+            descriptor: nn::conv2d(path / "descriptor", stage[3], spec.descriptor_dim, 1, head),
+            channels: [stem_channels, stage[0], stage[1], stage[2], stage[3]],
+        }
+    }
+
+    /// The shape this network was built with.
+    pub fn spec(&self) -> CodsNetSpec {
+        self.spec
+    }
+
+    /// Channels of the conv1, layer1, layer2, layer3 and layer4 features.
+    pub fn feature_channels(&self) -> [i64; 5] {
+        self.channels
+    }
+
+    /// Runs the network on `[N, C, H, W]` input; `train` selects batch statistics in batch norm.
+    pub fn forward_features(&self, xs: &Tensor, train: bool) -> CodsFeatures {
+        let size = xs.size();
+        let (height, width) = (size[2], size[3]);
+        let conv1 = xs.apply_t(&self.stem, train);
+        let pooled = conv1.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
+        let layer1 = pooled.apply_t(&self.layers[0], train);
+        let layer2 = layer1.apply_t(&self.layers[1], train);
+        let layer3 = layer2.apply_t(&self.layers[2], train);
+        let layer4 = layer3.apply_t(&self.layers[3], train);
+        let descriptors =
+            layer4.apply(&self.descriptor).upsample_bilinear2d([height, width], false, None, None);
+        CodsFeatures { descriptors, conv1, layer1, layer2, layer3, layer4 }
+    }
+}
+
+impl ModuleT for CodsNet {
+    /// Descriptors only, `[N, D, H, W]`.
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        self.forward_features(xs, train).descriptors
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    fn spec(input: InputMode, width: f64) -> CodsNetSpec {
+        CodsNetSpec { input, width, descriptor_dim: 8 }
+    }
+
+    #[test]
+    fn forward_shapes_follow_output_stride_8() {
+        let (_vs, net) = CodsNet::seeded(spec(InputMode::Rgbd, 0.125), 1);
+        let xs = seeded(1, || Tensor::randn([2, 4, 64, 48], (Kind::Float, Device::Cpu)));
+        let f = net.forward_features(&xs, false);
+        assert_eq!(f.descriptors.size(), vec![2, 8, 64, 48]);
+        assert_eq!(f.conv1.size(), vec![2, 8, 32, 24]);
+        assert_eq!(f.layer1.size(), vec![2, 8, 16, 12]);
+        assert_eq!(f.layer2.size(), vec![2, 16, 8, 6]);
+        assert_eq!(f.layer3.size(), vec![2, 32, 8, 6]);
+        assert_eq!(f.layer4.size(), vec![2, 64, 8, 6]);
+        assert_eq!(net.feature_channels(), [8, 8, 16, 32, 64]);
+    }
+
+    #[test]
+    fn parameter_names_follow_torchvision() {
+        let (vs, _net) = CodsNet::seeded(spec(InputMode::Depth, 1.0), 1);
+        let vars = vs.variables();
+        for name in [
+            "conv1.weight",
+            "bn1.running_mean",
+            "layer1.0.conv1.weight",
+            "layer2.0.downsample.0.weight",
+            "layer3.5.bn2.bias",
+            "layer4.2.conv2.weight",
+            "descriptor.weight",
+            "descriptor.bias",
+        ] {
+            assert!(vars.contains_key(name), "missing {name}");
+        }
+        assert_eq!(vars["conv1.weight"].size(), vec![64, 1, 7, 7]);
+        assert_eq!(vars["layer4.2.conv2.weight"].size(), vec![512, 512, 3, 3]);
+        // layer1 keeps 64 channels and stride 1: no projection.
+        assert!(!vars.contains_key("layer1.0.downsample.0.weight"));
+        // ResNet34 without its fc head (21,284,672), with a 1-channel conv1, plus the head.
+        let trainable: i64 = vs.trainable_variables().iter().map(|t| t.numel() as i64).sum();
+        assert_eq!(trainable, 21_284_672 - 64 * 2 * 49 + 512 * 8 + 8);
+    }
+}

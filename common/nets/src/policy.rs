@@ -1,0 +1,363 @@
+//! The picking policy network (DESIGN §5, after the reference `ResUNet4.py`): a frozen CODs
+//! ResNet34-8s stream (RGB-D, loaded from its weights file, SHA-256 recorded) and a trainable
+//! depth ResNet34-8s stream. At each of the five levels (conv1, layer1–4) the streams' features
+//! are concatenated and reduced by a 3×3 conv + BN + ReLU; a U-Net decoder turns them into
+//! action-map logits and a value head at the bottleneck gives V(s). The dilated levels
+//! (layer2–4) share one resolution, so the decoder merges them without upsampling.
+//!
+//! Batch norm of the trainable part always runs with its running statistics (`train = false`),
+//! in the actors and in the learner alike: the learner's log-probabilities then equal the
+//! actors' for the same weights, which the clipped ratio relies on.
+//!
+//! Parameters live in two var stores: `frozen` (the CODs stream, names as in its weights file)
+//! and `trainable` (`depth.*`, `merge.N.*`, `decoder.*`, `value.*`, `logits.*`) — only the
+//! latter is optimized, broadcast and checkpointed.
+
+use super::cods::{CodsFeatures, CodsNet, CodsNetSpec, InputMode};
+use super::policy_io::PolicyInput;
+use super::resnet::scaled_channels;
+use super::weights::{self, WeightsError};
+use pickfleet_config::PolicyVariant;
+use sha2::{Digest, Sha256};
+use std::path::Path;
+use tch::nn;
+use tch::{Device, Tensor};
+
+/// Channels of the five levels at full width (conv1, layer1–4 of ResNet34).
+const LEVEL_BASE: [i64; 5] = [64, 64, 128, 256, 512];
+
+/// Everything that fixes the policy's parameter shapes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PolicySpec {
+    pub variant: PolicyVariant,
+    /// Shape of the frozen CODs stream (must match its weights file).
+    pub cods: CodsNetSpec,
+    /// Width multiplier of the trainable depth stream.
+    pub depth_width: f64,
+    /// Width multiplier of the merge convs and the decoder.
+    pub decoder_width: f64,
+    /// Hidden units of the value MLP.
+    pub value_hidden: i64,
+    /// Action map `(height, width)` (the simulator's `action_size()`).
+    pub action_size: (i64, i64),
+}
+
+impl PolicySpec {
+    /// The policy a config describes; its action map is the simulator's
+    /// (`SimConfig::action_map`).
+    pub fn from_config(config: &pickfleet_config::Config) -> Self {
+        let (h, w) = config.sim.action_map();
+        let action_size = (h as i64, w as i64);
+        Self {
+            variant: config.policy.variant,
+            cods: config.cods.net.spec(),
+            depth_width: config.policy.depth_width,
+            decoder_width: config.policy.decoder_width,
+            value_hidden: config.policy.value_hidden,
+            action_size,
+        }
+    }
+}
+
+/// Why a policy could not be built or given weights.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// The CODs weights file does not fit the CODs stream (or cannot be read).
+    #[error("CODs stream: {0}")]
+    CodsWeights(WeightsError),
+    /// The CODs weights file cannot be hashed.
+    #[error("cannot read CODs weights file {path}: {reason}")]
+    CodsRead { path: std::path::PathBuf, reason: String },
+    /// A weights file or message does not fit the trainable part.
+    #[error("trainable weights: {0}")]
+    Weights(WeightsError),
+    /// A weights message does not fit the trainable part.
+    #[error("weights message: {0}")]
+    WeightsMessage(String),
+}
+
+/// 3×3 conv (no bias) + batch norm + ReLU.
+#[derive(Debug)]
+struct ConvBnRelu {
+    conv: nn::Conv2D,
+    bn: nn::BatchNorm,
+}
+
+impl ConvBnRelu {
+    fn new(path: &nn::Path, c_in: i64, c_out: i64) -> Self {
+        let config = nn::ConvConfig { padding: 1, bias: false, ..Default::default() };
+        Self {
+            conv: nn::conv2d(path / "conv", c_in, c_out, 3, config),
+            bn: nn::batch_norm2d(path / "bn", c_out, Default::default()),
+        }
+    }
+
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        xs.apply(&self.conv).apply_t(&self.bn, false).relu()
+    }
+}
+
+/// The U-Net "double conv": two [`ConvBnRelu`].
+#[derive(Debug)]
+struct DoubleConv(ConvBnRelu, ConvBnRelu);
+
+impl DoubleConv {
+    fn new(path: &nn::Path, c_in: i64, c_out: i64) -> Self {
+        Self(
+            ConvBnRelu::new(&(path / "0"), c_in, c_out),
+            ConvBnRelu::new(&(path / "1"), c_out, c_out),
+        )
+    }
+
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        self.1.forward(&self.0.forward(xs))
+    }
+}
+
+/// The value head: conv, global average pool, two-layer MLP.
+#[derive(Debug)]
+struct ValueHead {
+    conv: ConvBnRelu,
+    fc1: nn::Linear,
+    fc2: nn::Linear,
+}
+
+impl ValueHead {
+    fn new(path: &nn::Path, c_in: i64, hidden: i64) -> Self {
+        Self {
+            conv: ConvBnRelu::new(&(path / "conv"), c_in, hidden),
+            fc1: nn::linear(path / "fc1", hidden, hidden, Default::default()),
+            fc2: nn::linear(path / "fc2", hidden, 1, Default::default()),
+        }
+    }
+
+    fn forward(&self, bottleneck: &Tensor) -> Tensor {
+        let pooled = self.conv.forward(bottleneck).adaptive_avg_pool2d([1, 1]).flatten(1, -1);
+        pooled.apply(&self.fc1).relu().apply(&self.fc2).squeeze_dim(1)
+    }
+}
+
+/// The policy's outputs for a batch.
+#[derive(Debug)]
+pub struct PolicyOutput {
+    /// `[N, h·w]` unmasked logits over the action map, row-major (index = y·w + x).
+    pub logits: Tensor,
+    /// `[N]` value estimates.
+    pub value: Tensor,
+}
+
+/// The frozen CODs stream's five levels (conv1, layer1–4) for a batch, computed without a
+/// graph. The learner computes them once per update and reuses them in every epoch.
+#[derive(Debug)]
+pub struct CodsLevels(pub [Tensor; 5]);
+
+impl CodsLevels {
+    fn of(features: &CodsFeatures) -> Self {
+        let f = features;
+        Self([&f.conv1, &f.layer1, &f.layer2, &f.layer3, &f.layer4].map(Tensor::shallow_clone))
+    }
+
+    /// The rows `index` (`[k]` int64) of every level.
+    pub fn select(&self, index: &Tensor) -> Self {
+        Self(std::array::from_fn(|i| self.0[i].index_select(0, index)))
+    }
+
+    /// `parts` stacked along the batch dimension.
+    pub fn cat(parts: &[CodsLevels]) -> Self {
+        Self(std::array::from_fn(|i| {
+            Tensor::cat(&parts.iter().map(|p| p.0[i].shallow_clone()).collect::<Vec<_>>(), 0)
+        }))
+    }
+}
+
+/// The two-stream picking policy.
+#[derive(Debug)]
+pub struct PolicyNet {
+    spec: PolicySpec,
+    frozen: nn::VarStore,
+    trainable: nn::VarStore,
+    cods: Option<CodsNet>,
+    cods_hash: String,
+    depth: Option<CodsNet>,
+    merges: Vec<ConvBnRelu>,
+    up: [DoubleConv; 4],
+    logits: nn::Conv2D,
+    value: ValueHead,
+}
+
+/// SHA-256 of a file, as lowercase hex.
+pub fn file_sha256(path: &Path) -> Result<String, PolicyError> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| PolicyError::CodsRead { path: path.to_path_buf(), reason: e.to_string() })?;
+    let digest = Sha256::digest(&bytes);
+    Ok(digest.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+impl PolicyNet {
+    /// Builds the network on `device`. The CODs stream (for variants that have it) is loaded
+    /// from `cods_weights` and frozen; the trainable part starts from torch's initialisation,
+    /// drawn from `seed` (the same seed gives the same weights).
+    pub fn new(
+        spec: PolicySpec,
+        cods_weights: &Path,
+        device: Device,
+        seed: u64,
+    ) -> Result<Self, PolicyError> {
+        super::seed::seeded(seed, || Self::build(spec, cods_weights, device))
+    }
+
+    fn build(spec: PolicySpec, cods_weights: &Path, device: Device) -> Result<Self, PolicyError> {
+        let mut frozen = nn::VarStore::new(device);
+        let (cods, cods_hash) = if spec.variant.has_cods() {
+            let net = CodsNet::new(&frozen.root(), spec.cods);
+            weights::load_var_store(&mut frozen, cods_weights).map_err(PolicyError::CodsWeights)?;
+            frozen.freeze();
+            (Some(net), file_sha256(cods_weights)?)
+        } else {
+            (None, String::new())
+        };
+        let trainable = nn::VarStore::new(device);
+        let root = trainable.root();
+        let depth_spec =
+            CodsNetSpec { input: InputMode::Depth, width: spec.depth_width, descriptor_dim: 1 };
+        let depth = spec.variant.has_depth().then(|| CodsNet::new(&(&root / "depth"), depth_spec));
+        let stream_channels = |net: &Option<CodsNet>| net.as_ref().map(|n| n.feature_channels());
+        let (cods_ch, depth_ch) = (stream_channels(&cods), stream_channels(&depth));
+        let level: [i64; 5] = LEVEL_BASE.map(|c| scaled_channels(c, spec.decoder_width));
+        let merges = (0..5)
+            .map(|i| {
+                let c_in = cods_ch.map_or(0, |c| c[i]) + depth_ch.map_or(0, |c| c[i]);
+                ConvBnRelu::new(&(&root / "merge" / i), c_in, level[i])
+            })
+            .collect();
+        let dec = &root / "decoder";
+        let up = [
+            DoubleConv::new(&(&dec / "up3"), level[4] + level[3], level[3]),
+            DoubleConv::new(&(&dec / "up2"), level[3] + level[2], level[2]),
+            DoubleConv::new(&(&dec / "up1"), level[2] + level[1], level[1]),
+            DoubleConv::new(&(&dec / "up0"), level[1] + level[0], level[0]),
+        ];
+        let logits = nn::conv2d(&root / "logits", level[0], 1, 1, Default::default());
+        let value = ValueHead::new(&(&root / "value"), level[4], spec.value_hidden);
+        Ok(Self { spec, frozen, trainable, cods, cods_hash, depth, merges, up, logits, value })
+    }
+
+    /// The shape this network was built with.
+    pub fn spec(&self) -> PolicySpec {
+        self.spec
+    }
+
+    /// SHA-256 of the CODs weights file (empty for `depth_only`).
+    pub fn cods_hash(&self) -> &str {
+        &self.cods_hash
+    }
+
+    /// The var store of the trainable part (what the optimizer, the broadcast and checkpoints
+    /// cover).
+    pub fn trainable(&self) -> &nn::VarStore {
+        &self.trainable
+    }
+
+    /// Mutable access to the trainable var store (loading weights).
+    pub fn trainable_mut(&mut self) -> &mut nn::VarStore {
+        &mut self.trainable
+    }
+
+    /// The var store of the frozen CODs stream (empty for `depth_only`).
+    pub fn frozen(&self) -> &nn::VarStore {
+        &self.frozen
+    }
+
+    /// Number of trainable parameters (batch-norm statistics excluded).
+    pub fn trainable_parameters(&self) -> i64 {
+        count(&self.trainable.trainable_variables())
+    }
+
+    /// Number of frozen parameters of the CODs stream (batch-norm statistics excluded).
+    pub fn frozen_parameters(&self) -> i64 {
+        let vars = self.frozen.variables();
+        count(
+            &vars
+                .iter()
+                .filter(|(name, _)| !name.contains("running_") && !name.contains("num_batches"))
+                .map(|(_, t)| t.shallow_clone())
+                .collect::<Vec<_>>(),
+        )
+    }
+
+    /// One line with the variant and the parameter counts.
+    pub fn describe(&self) -> String {
+        format!(
+            "policy {}: {} trainable parameters, {} frozen (CODs stream{})",
+            self.spec.variant.name(),
+            self.trainable_parameters(),
+            self.frozen_parameters(),
+            if self.cods_hash.is_empty() {
+                String::new()
+            } else {
+                format!(", sha256 {}", &self.cods_hash[..12])
+            }
+        )
+    }
+
+    /// Logits and values for a batch. Gradients flow into the trainable part only; the CODs
+    /// stream runs without building a graph.
+    pub fn forward(&self, input: &PolicyInput) -> PolicyOutput {
+        let cods = self.cods_levels(input);
+        self.forward_with(input, cods.as_ref())
+    }
+
+    /// The frozen CODs stream's levels for `input` (no graph); `None` without a CODs stream.
+    pub fn cods_levels(&self, input: &PolicyInput) -> Option<CodsLevels> {
+        self.cods.as_ref().map(|net| {
+            let xs = input.for_mode(self.spec.cods.input);
+            CodsLevels::of(&tch::no_grad(|| net.forward_features(&xs, false)))
+        })
+    }
+
+    /// Like [`Self::forward`], with the CODs levels of `input` computed before (by
+    /// [`Self::cods_levels`]; `None` for the `depth_only` variant).
+    pub fn forward_with(&self, input: &PolicyInput, cods: Option<&CodsLevels>) -> PolicyOutput {
+        let depth = self.depth.as_ref().map(|net| {
+            CodsLevels::of(&net.forward_features(&input.for_mode(InputMode::Depth), false))
+        });
+        let (c, d) = (cods.map(|l| &l.0), depth.as_ref().map(|l| &l.0));
+        let merged: Vec<Tensor> = (0..5)
+            .map(|i| {
+                let parts: Vec<Tensor> =
+                    c.iter().chain(d.iter()).map(|l| l[i].shallow_clone()).collect();
+                self.merges[i].forward(&Tensor::cat(&parts, 1))
+            })
+            .collect();
+        let value = self.value.forward(&merged[4]);
+        // Dilated levels 4, 3, 2 share one resolution: merge without upsampling.
+        let mut x = self.up[0].forward(&Tensor::cat(&[&merged[4], &merged[3]], 1));
+        x = self.up[1].forward(&Tensor::cat(&[&x, &merged[2]], 1));
+        for (i, block) in [(1, &self.up[2]), (0, &self.up[3])] {
+            let size = merged[i].size();
+            let up = x.upsample_bilinear2d([size[2], size[3]], false, None, None);
+            x = block.forward(&Tensor::cat(&[&up, &merged[i]], 1));
+        }
+        let mut logits = x.apply(&self.logits);
+        let (h, w) = self.spec.action_size;
+        let size = logits.size();
+        if size[2] != h || size[3] != w {
+            logits = logits.upsample_bilinear2d([h, w], false, None, None);
+        }
+        PolicyOutput { logits: logits.flatten(1, -1), value }
+    }
+
+    /// Saves the trainable part to a safetensors file.
+    pub fn save_trainable(&self, path: &Path) -> Result<(), PolicyError> {
+        weights::save_var_store(&self.trainable, path).map_err(PolicyError::Weights)
+    }
+
+    /// Loads the trainable part from a safetensors file (names and shapes checked).
+    pub fn load_trainable(&mut self, path: &Path) -> Result<(), PolicyError> {
+        weights::load_var_store(&mut self.trainable, path).map_err(PolicyError::Weights)
+    }
+}
+
+fn count(tensors: &[Tensor]) -> i64 {
+    tensors.iter().map(|t| t.numel() as i64).sum()
+}

@@ -1,0 +1,150 @@
+//! What goes into and comes out of the picking policy: observations → a normalized RGB-D batch
+//! and a valid mask; logits → the masked categorical over valid pixels (log-probabilities,
+//! entropy, sampled or greedy actions).
+//!
+//! Inputs are normalized by [`crate::input`], the function CODs training uses too.
+
+use super::policy::PolicyNet;
+use crate::InputMode;
+use tch::{Device, Kind, Tensor};
+
+/// Logit given to invalid pixels: finite, so `p · log p` stays 0 rather than NaN.
+const MASKED_LOGIT: f64 = -1e9;
+
+/// One observation, borrowed (from the simulator or from a trajectory chunk).
+#[derive(Debug, Clone, Copy)]
+pub struct PickObs<'a> {
+    pub width: usize,
+    pub height: usize,
+    /// `[H × W × 3]` RGB bytes.
+    pub rgb: &'a [u8],
+    /// `[H × W]` depth in metres (0 = no hit).
+    pub depth: &'a [f32],
+    /// `[h × w]` valid-action mask of the action map, row-major.
+    pub valid: &'a [bool],
+}
+
+/// A batch ready for [`PolicyNet::forward`].
+#[derive(Debug)]
+pub struct PolicyInput {
+    /// `[N, 4, H, W]` normalized R, G, B, depth.
+    pub rgbd: Tensor,
+    /// `[N, h·w]` bool valid mask; a row with no valid pixel is all true (the policy must still
+    /// return a distribution; the simulator ends such episodes).
+    pub valid: Tensor,
+}
+
+impl PolicyInput {
+    /// Normalizes and stacks `obs` (all of one size) onto `device`.
+    pub fn from_obs(obs: &[PickObs<'_>], device: Device) -> Self {
+        let (h, w) = (obs[0].height, obs[0].width);
+        let pixels = h * w;
+        let mut data = Vec::with_capacity(obs.len() * 4 * pixels);
+        let mut valid = Vec::with_capacity(obs.len() * obs[0].valid.len());
+        for o in obs {
+            assert_eq!((o.height, o.width), (h, w), "observations of one batch differ in size");
+            crate::input::normalized_rgbd(o.rgb, o.depth, &mut data);
+            if o.valid.iter().any(|v| *v) {
+                valid.extend_from_slice(o.valid);
+            } else {
+                valid.extend(std::iter::repeat_n(true, o.valid.len()));
+            }
+        }
+        let n = obs.len() as i64;
+        let rgbd = Tensor::from_slice(&data).reshape([n, 4, h as i64, w as i64]).to_device(device);
+        let valid = Tensor::from_slice(&valid).reshape([n, -1]).to_device(device);
+        Self { rgbd, valid }
+    }
+
+    /// The channels a stream of input `mode` sees.
+    pub fn for_mode(&self, mode: InputMode) -> Tensor {
+        match mode {
+            InputMode::Rgbd => self.rgbd.shallow_clone(),
+            InputMode::Rgb => self.rgbd.narrow(1, 0, 3),
+            InputMode::Depth => self.rgbd.narrow(1, 3, 1),
+        }
+    }
+}
+
+/// `[N, A]` log-probabilities of the categorical over valid pixels (invalid ones ≈ −1e9).
+pub fn masked_log_probs(logits: &Tensor, valid: &Tensor) -> Tensor {
+    logits.masked_fill(&valid.logical_not(), MASKED_LOGIT).log_softmax(-1, Kind::Float)
+}
+
+/// `[N]` entropy of the masked categorical (invalid pixels contribute 0).
+pub fn masked_entropy(log_probs: &Tensor, valid: &Tensor) -> Tensor {
+    let p_log_p = (log_probs.exp() * log_probs).masked_fill(&valid.logical_not(), 0.0);
+    -p_log_p.sum_dim_intlist(-1, false, Kind::Float)
+}
+
+/// Index drawn from `probs` (summing to about 1) by inverse CDF at `u` ∈ [0, 1). Zero-probability
+/// entries are never drawn; rounding at the top end falls back to the last positive entry.
+pub fn sample_index(probs: &[f32], u: f64) -> usize {
+    let mut acc = 0.0f64;
+    let mut last_positive = 0;
+    for (i, &p) in probs.iter().enumerate() {
+        if p > 0.0 {
+            acc += f64::from(p);
+            last_positive = i;
+            if u < acc {
+                return i;
+            }
+        }
+    }
+    last_positive
+}
+
+/// One chosen action.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    /// Column of the action map.
+    pub x: u32,
+    /// Row of the action map.
+    pub y: u32,
+    /// Log-probability of the action under the policy that chose it.
+    pub log_prob: f32,
+    /// V(s) of the observation.
+    pub value: f32,
+}
+
+impl PolicyNet {
+    /// Chooses one action per observation under no-grad: sampled by inverse CDF at `uniforms[i]`
+    /// (so the caller's seeded RNG makes it reproducible), or the most likely valid pixel when
+    /// `greedy`. Also returns the `[N, A]` probabilities (for heatmaps).
+    pub fn act(
+        &self,
+        obs: &[PickObs<'_>],
+        greedy: bool,
+        uniforms: &[f64],
+    ) -> (Vec<Decision>, Tensor) {
+        assert_eq!(obs.len(), uniforms.len(), "one uniform per observation");
+        tch::no_grad(|| {
+            let device = self.trainable().device();
+            let input = PolicyInput::from_obs(obs, device);
+            let out = self.forward(&input);
+            let log_probs = masked_log_probs(&out.logits, &input.valid).to_device(Device::Cpu);
+            let probs = log_probs.exp();
+            let values =
+                Vec::<f32>::try_from(out.value.to_device(Device::Cpu)).expect("f32 values");
+            let map_w = self.spec().action_size.1 as usize;
+            let decisions = (0..obs.len())
+                .map(|i| {
+                    let row = log_probs.get(i as i64);
+                    let index = if greedy {
+                        row.argmax(0, false).int64_value(&[]) as usize
+                    } else {
+                        let p = Vec::<f32>::try_from(probs.get(i as i64)).expect("f32 probs");
+                        sample_index(&p, uniforms[i])
+                    };
+                    Decision {
+                        x: (index % map_w) as u32,
+                        y: (index / map_w) as u32,
+                        log_prob: row.double_value(&[index as i64]) as f32,
+                        value: values[i],
+                    }
+                })
+                .collect();
+            (decisions, probs)
+        })
+    }
+}

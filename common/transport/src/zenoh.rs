@@ -1,0 +1,480 @@
+//! The `zenoh` backend: across machines, peer-to-peer or through a `zenohd` router.
+//!
+//! Keys under `{transport.zenoh.key_prefix}/`: `traj/{actor}` (one publisher per actor, the
+//! learner subscribes to `traj/*` through a bounded FIFO: when it is full zenoh stops reading,
+//! TCP pushes back and `CongestionControl::Block` makes the sender wait — nothing is dropped),
+//! `weights` (the learner's publisher, and a queryable on the same key answering with the newest
+//! frame: a late joiner queries it, then follows the publications; the actor keeps only the
+//! newest publication and the newest reply) and `alive/actor/{id}` (a liveliness token per actor,
+//! seen by the learner as joins and — when the session ends or the process dies — leaves).
+//!
+//! zenoh runs callbacks on its own receive threads, shared by every session of a process; a
+//! callback that blocks stops every link of the process from being read. So callbacks here only
+//! hand data over: the queryable passes queries to a replier thread (a reply of 64 MB blocks
+//! until the querier has read it), and an actor's weights — publications and query replies —
+//! land in an inbox the actor's thread sleeps on. An actor's query outlives one
+//! `recv_weights_with` call (its timeout is `send_timeout_ms`), so a short poll does not
+//! abandon a large reply in flight and ask again.
+//!
+//! The learner listens on `listen` and connects to those `connect` endpoints it does not listen
+//! on itself; actors only connect (router mode: both listen). zenoh runs its own multi-thread
+//! tokio runtime; this module uses its blocking API.
+
+use super::{
+    ActorTransport, LearnerTransport, PeerEvent, TransportError, TransportMetrics, check_size,
+};
+use crate::wire::{Kind, Message, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView};
+use pickfleet_config::{TransportConfig, ZenohMode};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, mpsc};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::bytes::ZBytes;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::query::{Query, Queryable};
+use zenoh::sample::{Sample, SampleKind};
+
+const BACKEND: &str = "zenoh";
+/// Batches zenoh may queue per link on the data priority (its maximum).
+const TX_DATA_BATCHES: usize = 16;
+/// How often an actor without any weights asks the learner's queryable again.
+const WEIGHTS_REQUERY: Duration = Duration::from_millis(250);
+
+fn err(operation: impl Into<String>, reason: impl std::fmt::Display) -> TransportError {
+    TransportError::Backend {
+        backend: BACKEND,
+        operation: operation.into(),
+        reason: reason.to_string(),
+    }
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+/// Opens a session; `listen` are the endpoints this side listens on.
+fn open_session(
+    config: &TransportConfig,
+    listen: &[String],
+    connect: &[String],
+) -> Result<zenoh::Session, TransportError> {
+    let z = &config.zenoh;
+    let mode = match z.mode {
+        ZenohMode::Peer => "peer",
+        ZenohMode::Client => "client",
+        ZenohMode::Router => "router",
+    };
+    let mut zc = zenoh::Config::default();
+    let settings = [
+        ("mode", format!("{mode:?}")),
+        ("scouting/multicast/enabled", z.multicast_scouting.to_string()),
+        ("transport/link/rx/buffer_size", z.rx_buffer_size.to_string()),
+        // Batches (64 KiB each) queued per link for data: zenoh's default of 2 stalls a sender of
+        // 1.8 MB chunks every 128 KiB; 16 is zenoh's maximum.
+        ("transport/link/tx/queue/size/data", TX_DATA_BATCHES.to_string()),
+        ("listen/endpoints", json_list(listen)),
+        ("connect/endpoints", json_list(connect)),
+        // A blocked sender waits as long as a send may block, instead of zenoh's 5 s after
+        // which it closes the session.
+        (
+            "transport/link/tx/queue/congestion_control/block/wait_before_close",
+            (config.send_timeout_ms.saturating_mul(1000)).to_string(),
+        ),
+    ];
+    for (key, value) in settings {
+        zc.insert_json5(key, &value).map_err(|e| err(format!("setting {key} = {value}"), e))?;
+    }
+    zenoh::open(zc).wait().map_err(|e| err("opening the session", e))
+}
+
+fn key(config: &TransportConfig, suffix: &str) -> String {
+    format!("{}/{suffix}", config.zenoh.key_prefix)
+}
+
+/// The learner's end.
+pub struct ZenohLearner {
+    config: TransportConfig,
+    session: zenoh::Session,
+    trajectories: Subscriber<FifoChannelHandler<Sample>>,
+    weights: Publisher<'static>,
+    latest_weights: Arc<Mutex<Option<ZBytes>>>,
+    _weights_queryable: Queryable<()>,
+    actors: Subscriber<FifoChannelHandler<Sample>>,
+    metrics: TransportMetrics,
+}
+
+impl std::fmt::Debug for ZenohLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohLearner").field("zid", &self.session.zid()).finish()
+    }
+}
+
+impl ZenohLearner {
+    pub fn open(
+        config: &TransportConfig,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
+        let z = &config.zenoh;
+        let connect: Vec<String> =
+            z.connect.iter().filter(|e| !z.listen.contains(e)).cloned().collect();
+        let session = open_session(config, &z.listen, &connect)?;
+        let trajectories = session
+            .declare_subscriber(key(config, "traj/*"))
+            .with(FifoChannel::new(config.trajectory_queue * config.max_actors))
+            .wait()
+            .map_err(|e| err("declaring the trajectory subscriber", e))?;
+        let weights = session
+            .declare_publisher(key(config, "weights"))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| err("declaring the weights publisher", e))?;
+        let latest_weights: Arc<Mutex<Option<ZBytes>>> = Arc::new(Mutex::new(None));
+        let (query_tx, query_rx) = mpsc::channel::<Query>();
+        spawn_weights_replier(
+            query_rx,
+            Arc::clone(&latest_weights),
+            key(config, "weights"),
+            metrics.clone(),
+        )?;
+        let weights_queryable = session
+            .declare_queryable(key(config, "weights"))
+            .callback(move |query| {
+                // Never blocks: the replier thread answers.
+                let _ = query_tx.send(query);
+            })
+            .wait()
+            .map_err(|e| err("declaring the weights queryable", e))?;
+        let actors = session
+            .liveliness()
+            .declare_subscriber(key(config, "alive/actor/*"))
+            .history(true)
+            .with(FifoChannel::new(1024))
+            .wait()
+            .map_err(|e| err("declaring the liveliness subscriber", e))?;
+        Ok(Self {
+            config: config.clone(),
+            session,
+            trajectories,
+            weights,
+            latest_weights,
+            _weights_queryable: weights_queryable,
+            actors,
+            metrics,
+        })
+    }
+}
+
+/// Answers weights queries with the newest frame, on a thread of its own (a reply blocks while
+/// the querier's link is congested). Ends when the queryable, and with it the sender, is gone.
+fn spawn_weights_replier(
+    queries: mpsc::Receiver<Query>,
+    latest: Arc<Mutex<Option<ZBytes>>>,
+    weights_key: String,
+    metrics: TransportMetrics,
+) -> Result<(), TransportError> {
+    std::thread::Builder::new()
+        .name("zenoh-weights-replier".into())
+        .spawn(move || {
+            for query in queries {
+                let newest = latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                // No weights yet: dropping the query answers it with no replies.
+                if let Some(bytes) = newest {
+                    let len = bytes.len();
+                    match query.reply(&weights_key, bytes).wait() {
+                        Ok(()) => metrics.sent(Kind::Weights, len),
+                        Err(e) => tracing::warn!("zenoh: answering a weights query failed: {e}"),
+                    }
+                }
+            }
+        })
+        .map(|_| ())
+        .map_err(|e| err("starting the weights replier thread", e))
+}
+
+impl LearnerTransport for ZenohLearner {
+    fn recv_trajectory_with(
+        &mut self,
+        timeout: Duration,
+        f: &mut dyn FnMut(&TrajectoryView<'_>),
+    ) -> Result<bool, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Some(sample) = self
+                .trajectories
+                .recv_timeout(left)
+                .map_err(|e| err("receiving trajectories", e))?
+            else {
+                return Ok(false);
+            };
+            let bytes = sample.payload().to_bytes();
+            if super::deliver_trajectory(&bytes, &self.metrics, f) {
+                return Ok(true);
+            }
+        }
+    }
+
+    fn publish_weights(&mut self, weights: &WeightsBuffer) -> Result<(), TransportError> {
+        let frame = Message::Weights(weights).encode()?;
+        check_size(Kind::Weights, frame.len(), &self.config)?;
+        let len = frame.len();
+        let bytes = ZBytes::from(frame);
+        *self.latest_weights.lock().unwrap_or_else(|p| p.into_inner()) = Some(bytes.clone());
+        self.weights.put(bytes).wait().map_err(|e| err("publishing weights", e))?;
+        self.metrics.sent(Kind::Weights, len);
+        Ok(())
+    }
+
+    fn poll_peers(&mut self) -> Result<Vec<PeerEvent>, TransportError> {
+        let mut events = Vec::new();
+        while let Some(sample) = self.actors.try_recv().map_err(|e| err("reading liveliness", e))? {
+            let Some(id) =
+                sample.key_expr().as_str().rsplit('/').next().and_then(|s| s.parse().ok())
+            else {
+                continue;
+            };
+            events.push(match sample.kind() {
+                SampleKind::Put => PeerEvent::Joined(id),
+                SampleKind::Delete => PeerEvent::Left(id),
+            });
+        }
+        Ok(events)
+    }
+}
+
+/// What zenoh's callbacks hand an actor: the newest publication and the newest query reply
+/// (kept apart, a reply may be older than a publication), and whether a query is in flight.
+#[derive(Default)]
+struct Inbox {
+    published: Option<ZBytes>,
+    queried: Option<ZBytes>,
+    query_in_flight: bool,
+}
+
+/// The [`Inbox`] and the condition variable the actor's thread sleeps on.
+#[derive(Default)]
+struct WeightsInbox {
+    inbox: Mutex<Inbox>,
+    arrived: Condvar,
+}
+
+impl WeightsInbox {
+    fn lock(&self) -> MutexGuard<'_, Inbox> {
+        self.inbox.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn update(&self, change: impl FnOnce(&mut Inbox)) {
+        change(&mut self.lock());
+        self.arrived.notify_all();
+    }
+}
+
+/// Marks the query done when zenoh drops the reply callback (final reply or timeout).
+struct QueryDone(Arc<WeightsInbox>);
+
+impl Drop for QueryDone {
+    fn drop(&mut self) {
+        self.0.update(|inbox| inbox.query_in_flight = false);
+    }
+}
+
+/// An actor's end.
+pub struct ZenohActor {
+    config: TransportConfig,
+    actor_id: u32,
+    session: zenoh::Session,
+    trajectories: Publisher<'static>,
+    _weights: Subscriber<()>,
+    inbox: Arc<WeightsInbox>,
+    /// True once any weights arrived (no more queries needed).
+    have_weights: bool,
+    last_query: Option<Instant>,
+    _token: LivelinessToken,
+    metrics: TransportMetrics,
+}
+
+impl std::fmt::Debug for ZenohActor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohActor").field("actor_id", &self.actor_id).finish()
+    }
+}
+
+impl ZenohActor {
+    pub fn open(
+        config: &TransportConfig,
+        actor_id: u32,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
+        let z = &config.zenoh;
+        let listen = if z.mode == ZenohMode::Router { z.listen.clone() } else { Vec::new() };
+        let session = open_session(config, &listen, &z.connect)?;
+        let trajectories = session
+            .declare_publisher(key(config, &format!("traj/{actor_id}")))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| err("declaring the trajectory publisher", e))?;
+        let inbox = Arc::new(WeightsInbox::default());
+        let to_inbox = Arc::clone(&inbox);
+        let weights = session
+            .declare_subscriber(key(config, "weights"))
+            .callback(move |sample| {
+                let frame = sample.payload().clone();
+                to_inbox.update(|inbox| inbox.published = Some(frame));
+            })
+            .wait()
+            .map_err(|e| err("declaring the weights subscriber", e))?;
+        let token = session
+            .liveliness()
+            .declare_token(key(config, &format!("alive/actor/{actor_id}")))
+            .wait()
+            .map_err(|e| err("declaring the liveliness token", e))?;
+        Ok(Self {
+            config: config.clone(),
+            actor_id,
+            session,
+            trajectories,
+            _weights: weights,
+            inbox,
+            have_weights: false,
+            last_query: None,
+            _token: token,
+            metrics,
+        })
+    }
+
+    /// Frames put before the learner's subscription reaches us would be lost: wait (bounded).
+    fn wait_for_learner(&self) -> Result<(), TransportError> {
+        let timeout = Duration::from_millis(self.config.send_timeout_ms);
+        let deadline = Instant::now() + timeout;
+        loop {
+            let status = self
+                .trajectories
+                .matching_status()
+                .wait()
+                .map_err(|e| err("matching status", e))?;
+            if status.matching() {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                return Err(TransportError::SendTimeout { kind: "trajectory", timeout });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn put(&mut self, frame: Vec<u8>) -> Result<(), TransportError> {
+        check_size(Kind::Trajectory, frame.len(), &self.config)?;
+        self.wait_for_learner()?;
+        let len = frame.len();
+        self.trajectories
+            .put(ZBytes::from(frame))
+            .wait()
+            .map_err(|e| err("sending a trajectory", e))?;
+        self.metrics.sent(Kind::Trajectory, len);
+        Ok(())
+    }
+
+    /// Asks the learner's queryable for the newest weights (late joiner). The reply lands in
+    /// the inbox; the query stays open up to `send_timeout_ms`, across receive calls.
+    fn start_query(&mut self) -> Result<(), TransportError> {
+        self.last_query = Some(Instant::now());
+        self.inbox.update(|inbox| inbox.query_in_flight = true);
+        let done = QueryDone(Arc::clone(&self.inbox));
+        let started = self
+            .session
+            .get(key(&self.config, "weights"))
+            .timeout(Duration::from_millis(self.config.send_timeout_ms))
+            .callback(move |reply| {
+                if let Ok(sample) = reply.result() {
+                    let frame = sample.payload().clone();
+                    done.0.update(|inbox| inbox.queried = Some(frame));
+                }
+            })
+            .wait();
+        if let Err(e) = started {
+            self.inbox.update(|inbox| inbox.query_in_flight = false);
+            return Err(err("querying weights", e));
+        }
+        Ok(())
+    }
+
+    /// Decodes what the inbox held (the reply first, it may be the older); hands every frame
+    /// newer than the last one handed over to `f`. Returns the newest version handed over.
+    fn deliver(
+        &mut self,
+        frames: [Option<ZBytes>; 2],
+        newer_than: Option<u64>,
+        f: &mut dyn FnMut(&WeightsView<'_>),
+    ) -> Option<u64> {
+        let mut delivered = None;
+        for frame in frames.into_iter().flatten() {
+            let bytes = frame.to_bytes();
+            let floor = delivered.or(newer_than);
+            if let Some(v) = super::deliver_weights(&bytes, floor, &self.metrics, f) {
+                delivered = Some(v);
+                self.have_weights = true;
+            }
+        }
+        delivered
+    }
+}
+
+impl ActorTransport for ZenohActor {
+    fn actor_id(&self) -> u32 {
+        self.actor_id
+    }
+
+    fn send_trajectory(&mut self, chunk: &TrajectoryChunk) -> Result<(), TransportError> {
+        let frame = Message::Trajectory(chunk).encode()?;
+        self.put(frame)
+    }
+
+    fn send_frame(&mut self, frame: &[u8]) -> Result<(), TransportError> {
+        self.put(frame.to_vec())
+    }
+
+    fn recv_weights_with(
+        &mut self,
+        newer_than: Option<u64>,
+        timeout: Duration,
+        f: &mut dyn FnMut(&WeightsView<'_>),
+    ) -> Result<Option<u64>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let (frames, querying) = {
+                let mut inbox = self.inbox.lock();
+                ([inbox.queried.take(), inbox.published.take()], inbox.query_in_flight)
+            };
+            if frames.iter().any(Option::is_some) {
+                if let Some(v) = self.deliver(frames, newer_than, f) {
+                    return Ok(Some(v));
+                }
+                continue;
+            }
+            let requery_in = self
+                .last_query
+                .map_or(Duration::ZERO, |t| WEIGHTS_REQUERY.saturating_sub(t.elapsed()));
+            let may_query = !self.have_weights && !querying;
+            if may_query && requery_in.is_zero() {
+                self.start_query()?;
+                continue;
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            let wait = if may_query { left.min(requery_in) } else { left };
+            let inbox = self.inbox.lock();
+            // Nothing changed since it was looked at (else a wake-up was missed): sleep.
+            if inbox.published.is_none()
+                && inbox.queried.is_none()
+                && inbox.query_in_flight == querying
+            {
+                let _ = self.inbox.arrived.wait_timeout(inbox, wait);
+            }
+        }
+    }
+}

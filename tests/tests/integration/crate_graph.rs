@@ -1,0 +1,148 @@
+//! The workspace's dependency rules (DESIGN §2), read from `cargo metadata`: every edge between
+//! pickfleet crates must be one the table allows, torch (`tch`, `torch-sys`) may not reach
+//! config, transport, metrics or sim, and rapier (`rapier3d`, `parry3d`) may not reach config or
+//! transport — directly or through another pickfleet crate. Every kind of dependency counts
+//! (normal, build, dev). Other external crates are free.
+
+use pickfleet_tests::repo_root;
+use std::collections::{BTreeMap, BTreeSet};
+use std::process::Command;
+
+/// Which pickfleet crates each pickfleet crate may depend on.
+const ALLOWED: &[(&str, &[&str])] = &[
+    ("pickfleet-config", &[]),
+    ("pickfleet-metrics", &["pickfleet-config"]),
+    ("pickfleet-transport", &["pickfleet-config", "pickfleet-metrics"]),
+    ("pickfleet-nets", &["pickfleet-config"]),
+    ("pickfleet-sim", &["pickfleet-config"]),
+    (
+        "pickfleet-actor",
+        &[
+            "pickfleet-config",
+            "pickfleet-sim",
+            "pickfleet-transport",
+            "pickfleet-nets",
+            "pickfleet-metrics",
+        ],
+    ),
+    (
+        "pickfleet-learner",
+        &["pickfleet-transport", "pickfleet-nets", "pickfleet-metrics", "pickfleet-config"],
+    ),
+    ("pickfleet-cods", &["pickfleet-config", "pickfleet-sim", "pickfleet-nets"]),
+    ("pickfleet", &["*"]),
+    ("pickfleet-tests", &["*"]),
+];
+
+/// External crates that may not reach a pickfleet crate, and the crates they are kept from.
+const KEPT_OUT: &[(&str, &[&str])] = &[
+    ("tch", &["pickfleet-config", "pickfleet-transport", "pickfleet-metrics", "pickfleet-sim"]),
+    (
+        "torch-sys",
+        &["pickfleet-config", "pickfleet-transport", "pickfleet-metrics", "pickfleet-sim"],
+    ),
+    ("rapier3d", &["pickfleet-config", "pickfleet-transport"]),
+    ("parry3d", &["pickfleet-config", "pickfleet-transport"]),
+];
+
+/// Each workspace crate's declared dependencies (names), from `cargo metadata --no-deps`.
+fn declared() -> BTreeMap<String, BTreeSet<String>> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args(["metadata", "--format-version", "1", "--no-deps", "--offline"])
+        .current_dir(repo_root())
+        .output()
+        .expect("run cargo metadata");
+    assert!(out.status.success(), "cargo metadata: {}", String::from_utf8_lossy(&out.stderr));
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata JSON");
+    meta["packages"]
+        .as_array()
+        .expect("packages")
+        .iter()
+        .map(|p| {
+            let deps = p["dependencies"]
+                .as_array()
+                .expect("dependencies")
+                .iter()
+                .map(|d| d["name"].as_str().expect("name").to_string())
+                .collect();
+            (p["name"].as_str().expect("name").to_string(), deps)
+        })
+        .collect()
+}
+
+/// The edges `graph` has that [`ALLOWED`] does not, and the [`KEPT_OUT`] crates that reach a
+/// crate they are kept from (with the path that brings them).
+fn violations(graph: &BTreeMap<String, BTreeSet<String>>) -> Vec<String> {
+    let allowed: BTreeMap<&str, &[&str]> = ALLOWED.iter().copied().collect();
+    let mut found = Vec::new();
+    for (krate, deps) in graph {
+        let Some(rule) = allowed.get(krate.as_str()) else {
+            found.push(format!("{krate} is not in the table of DESIGN §2 (add its row here)"));
+            continue;
+        };
+        for dep in deps.iter().filter(|d| graph.contains_key(*d)) {
+            if !rule.contains(&"*") && !rule.contains(&dep.as_str()) {
+                found.push(format!("{krate} → {dep} is not allowed"));
+            }
+        }
+    }
+    for (external, guarded) in KEPT_OUT {
+        for krate in guarded.iter().copied() {
+            if let Some(path) = path_to(graph, krate, external) {
+                found.push(format!("{external} reaches {krate}: {}", path.join(" → ")));
+            }
+        }
+    }
+    found
+}
+
+/// A dependency path from `from` to `target` through workspace crates, if there is one.
+fn path_to(
+    graph: &BTreeMap<String, BTreeSet<String>>,
+    from: &str,
+    target: &str,
+) -> Option<Vec<String>> {
+    let mut stack = vec![vec![from.to_string()]];
+    let mut seen = BTreeSet::new();
+    while let Some(path) = stack.pop() {
+        let last = path.last().expect("non-empty").clone();
+        let Some(deps) = graph.get(&last) else { continue };
+        if deps.contains(target) {
+            let mut path = path;
+            path.push(target.to_string());
+            return Some(path);
+        }
+        for dep in deps.iter().filter(|d| graph.contains_key(*d) && seen.insert((*d).clone())) {
+            let mut next = path.clone();
+            next.push(dep.clone());
+            stack.push(next);
+        }
+    }
+    None
+}
+
+#[test]
+fn the_crate_graph_follows_the_design_table() {
+    let graph = declared();
+    assert!(graph.len() >= ALLOWED.len(), "workspace crates: {:?}", graph.keys());
+    let found = violations(&graph);
+    assert!(found.is_empty(), "dependency rules broken:\n{}", found.join("\n"));
+}
+
+#[test]
+fn a_forbidden_edge_is_caught() {
+    let mut graph = declared();
+    graph.get_mut("pickfleet-learner").expect("learner").insert("pickfleet-sim".into());
+    graph.get_mut("pickfleet-transport").expect("transport").insert("pickfleet-nets".into());
+    let found = violations(&graph);
+    assert!(
+        found.iter().any(|f| f == "pickfleet-learner → pickfleet-sim is not allowed"),
+        "{found:?}"
+    );
+    assert!(
+        found.iter().any(|f| f
+            .starts_with("tch reaches pickfleet-transport: pickfleet-transport → pickfleet-nets")),
+        "{found:?}"
+    );
+}
