@@ -11,3 +11,11 @@ export VIRTUAL_ENV="$venv"
 export PATH="$venv/bin:$PATH"
 export LIBTORCH_USE_PYTORCH=1
 unset LIBTORCH LIBTORCH_LIB LIBTORCH_INCLUDE
+
+# The one build both README commands use: every target of the workspace, so `run.sh` after
+# `test.sh` (or the other way round, or either twice) finds everything built with the same
+# features and compiles nothing. (Building only `-p pickfleet --bins` unified features
+# differently and rebuilt the torch crates.)
+pickfleet_build() {
+  (cd "$pickfleet_root" && cargo build --release --locked --workspace --all-targets "$@")
+}

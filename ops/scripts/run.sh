@@ -5,7 +5,7 @@
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 cd "$pickfleet_root"
-cargo build --release --locked -p pickfleet --bins >&2
+pickfleet_build >&2
 if [ "$#" -eq 0 ]; then
   # The main job: a fleet of one learner and `fleet.actors` actor processes on shared memory,
   # continuing from its newest checkpoint when there is one. Ctrl-C checkpoints and stops it.

@@ -23,6 +23,6 @@ if [ "${#need[@]}" -gt 0 ]; then
 fi
 # Every target of the workspace in one build (the `pickfleet` binary the end-to-end tests start
 # among them), so `cargo test` below finds everything built with the same features.
-cargo build --release --locked --workspace --all-targets
+pickfleet_build
 if [ "$#" -eq 0 ]; then set -- --workspace; fi
 cargo test --release --locked "$@"
