@@ -1,12 +1,13 @@
 //! The environment (DESIGN §4): `reset(seed)` drops the objects and renders the top camera;
 //! `step(pixel)` turns an action-map pixel into a grasp, plans the UR5 approach, tries the
 //! suction cup, removes a held object, re-settles, and scores the step with the paper's reward
-//! table and terminal rules.
+//! table and terminal rules. [`Env::predict`] is what a step at a cell would report, computed
+//! without moving anything; `step` acts on that same prediction, so the two cannot drift.
 
 use crate::arm::{Approach, Arm};
 use crate::config::SimConfig;
 use crate::grasp::{self, Grasp};
-use crate::metrics::EpisodeStats;
+use crate::metrics::{EndCause, EpisodeStats};
 use crate::objects::{ObjectModel, ObjectSet};
 use crate::render::camera::{self, CameraPose, Intrinsics};
 use crate::render::raster::Buffers;
@@ -56,6 +57,8 @@ pub struct StepInfo {
     pub objects_left: usize,
     /// Objects lost (left the basket) since the reset, including during the drop.
     pub objects_lost: usize,
+    /// Objects that left the basket in this step (pushed out by the re-settle).
+    pub lost_this_step: usize,
     /// Actions taken in this episode, this one included.
     pub actions: usize,
     /// Instance name of the picked object.
@@ -66,6 +69,52 @@ pub struct StepInfo {
     pub settle_steps: usize,
     /// The episode ended with every object picked.
     pub completed: bool,
+}
+
+/// What [`Env::step`] would report for a cell of the current scene ([`Env::predict`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Prediction {
+    /// The cell's pixel shows no surface: a failed pick, nothing moves.
+    NoSurface,
+    /// No IK solution within the joint limits on the approach (ends the episode).
+    IkFailure(Grasp),
+    /// The arm or cup would touch the basket or the table (ends the episode).
+    Collision(Grasp),
+    /// The approach is clear but the seven rays do not all see one object: a failed pick,
+    /// nothing moves.
+    Miss(Grasp),
+    /// The approach is clear and the cup holds `object` (its position in
+    /// [`Scene::objects`](crate::scene::Scene::objects)): it is picked and the rest re-settle.
+    Hold {
+        /// The grasp.
+        grasp: Grasp,
+        /// The held object's position in the scene's object list.
+        object: usize,
+    },
+}
+
+impl Prediction {
+    /// The grasp, when the pixel shows a surface.
+    pub fn grasp(&self) -> Option<&Grasp> {
+        match self {
+            Prediction::NoSurface => None,
+            Prediction::IkFailure(g) | Prediction::Collision(g) | Prediction::Miss(g) => Some(g),
+            Prediction::Hold { grasp, .. } => Some(grasp),
+        }
+    }
+
+    /// The object the cup would hold.
+    pub fn held(&self) -> Option<usize> {
+        match self {
+            Prediction::Hold { object, .. } => Some(*object),
+            _ => None,
+        }
+    }
+
+    /// An IK failure or a collision: the step would end the episode.
+    pub fn is_unsafe(&self) -> bool {
+        matches!(self, Prediction::IkFailure(_) | Prediction::Collision(_))
+    }
 }
 
 /// One step's result.
@@ -111,6 +160,7 @@ pub struct Env {
     done: bool,
     timings: StepTimings,
     split: Split,
+    lost_in_drop: usize,
 }
 
 impl std::fmt::Debug for Env {
@@ -145,6 +195,7 @@ impl Env {
             done: true,
             timings: StepTimings::default(),
             split,
+            lost_in_drop: 0,
         };
         env.render_empty();
         env.render_obs();
@@ -161,6 +212,17 @@ impl Env {
         let mut rng = SimRng::new(seed);
         let models: Vec<Arc<ObjectModel>> =
             (0..num_objects).map(|_| self.objects[rng.below(self.objects.len())].clone()).collect();
+        self.start(models, rng)
+    }
+
+    /// Starts an episode with exactly `models` dropped, in that order (any models, not only the
+    /// split's: pickability checks drop one instance alone). The seed fixes textures, camera
+    /// jitter and drop poses.
+    pub fn reset_with_models(&mut self, seed: u64, models: &[Arc<ObjectModel>]) -> Obs {
+        self.start(models.to_vec(), SimRng::new(seed))
+    }
+
+    fn start(&mut self, models: Vec<Arc<ObjectModel>>, mut rng: SimRng) -> Obs {
         self.scene = Scene::new(&self.config);
         if self.config.texture.randomize {
             self.scene.table_texture = Texture::random(&mut rng);
@@ -168,12 +230,17 @@ impl Env {
         }
         self.camera = camera::top_camera(&self.config.camera, Some(&mut rng));
         self.scene.drop_objects(&models, &mut rng);
+        self.lost_in_drop = self.scene.lost;
         self.stats = EpisodeStats {
             objects_start: self.scene.objects.len(),
             lost: self.scene.lost,
+            lost_in_drop: self.scene.lost,
             ..EpisodeStats::default()
         };
         self.done = self.scene.objects.is_empty();
+        if self.done {
+            self.stats.end = Some(EndCause::EmptyAfterDrop);
+        }
         self.render_empty();
         self.render_obs();
         self.obs.clone()
@@ -181,30 +248,21 @@ impl Env {
 
     /// Takes one action. An out-of-range pixel, or a step after the end, is an error.
     pub fn step(&mut self, action: Pixel) -> Result<Step, SimError> {
-        let (width, height) = self.action_size();
-        if action.x >= width || action.y >= height {
-            return Err(SimError::PixelOutOfRange { x: action.x, y: action.y, width, height });
-        }
+        self.check_pixel(action)?;
         if self.done {
             return Err(SimError::EpisodeOver);
         }
-        self.timings = StepTimings::default();
+        let (prediction, timings) = self.predict_timed(action);
+        self.timings = timings;
         self.stats.attempts += 1;
-        let mut info = StepInfo::default();
-        let started = Instant::now();
-        let (ix, iy) = grasp::image_pixel(action.x, action.y, self.config.camera.action_stride);
-        let target = grasp::grasp_at(
-            &self.obs.depth,
-            &self.intrinsics,
-            &self.camera,
-            ix,
-            iy,
-            &self.config.grasp,
-        );
-        self.timings.grasp = started.elapsed();
-        if let Some(g) = target {
-            info.grasp = Some((g.point.to_array(), g.normal.to_array()));
-            self.try_pick(&g, &mut info);
+        let mut info = StepInfo {
+            grasp: prediction.grasp().map(|g| (g.point.to_array(), g.normal.to_array())),
+            ik_failure: matches!(prediction, Prediction::IkFailure(_)),
+            collision: matches!(prediction, Prediction::Collision(_)),
+            ..StepInfo::default()
+        };
+        if let Prediction::Hold { object, .. } = prediction {
+            self.pick(object, &mut info);
         }
         let c = &self.config.reward;
         let mut reward = if info.picked { c.pick_success } else { c.pick_failure };
@@ -213,6 +271,7 @@ impl Env {
         }
         info.objects_left = self.scene.objects.len();
         self.stats.lost = self.scene.lost;
+        self.stats.lost_in_picking = self.scene.lost - self.lost_in_drop;
         info.objects_lost = self.scene.lost;
         info.actions = self.stats.attempts;
         let budget = (self.stats.objects_start as f32 * c.max_actions_per_object).ceil() as usize;
@@ -226,35 +285,69 @@ impl Env {
         self.stats.collisions += usize::from(info.collision);
         self.stats.episode_return += reward;
         self.stats.completed = info.completed;
+        if self.done {
+            self.stats.end = Some(EndCause::of(&self.stats, info.ik_failure, info.collision));
+        }
         let render_start = Instant::now();
         self.render_obs();
         self.timings.render = render_start.elapsed();
         Ok(Step { obs: self.obs.clone(), reward, done: self.done, info })
     }
 
-    /// Approach, suction, removal and re-settle for one grasp.
-    fn try_pick(&mut self, g: &Grasp, info: &mut StepInfo) {
+    /// What [`Env::step`] would report for `action` in the current scene, without moving
+    /// anything: the grasp of the cell, the arm's approach (IK and collision checks) and the
+    /// seven suction rays. `step` acts on this same prediction. Answers after the episode's end
+    /// too (the scene stays as it was); an out-of-range pixel is an error.
+    pub fn predict(&self, action: Pixel) -> Result<Prediction, SimError> {
+        self.check_pixel(action)?;
+        Ok(self.predict_timed(action).0)
+    }
+
+    fn check_pixel(&self, action: Pixel) -> Result<(), SimError> {
+        let (width, height) = self.action_size();
+        if action.x >= width || action.y >= height {
+            return Err(SimError::PixelOutOfRange { x: action.x, y: action.y, width, height });
+        }
+        Ok(())
+    }
+
+    /// The prediction for an in-range pixel and the time its stages took.
+    fn predict_timed(&self, action: Pixel) -> (Prediction, StepTimings) {
+        let mut timings = StepTimings::default();
+        let started = Instant::now();
+        let target = self.grasp_for(action);
+        timings.grasp = started.elapsed();
+        let Some(g) = target else {
+            return (Prediction::NoSurface, timings);
+        };
         let arm_start = Instant::now();
         let approach = self.arm.approach(g.point, g.normal);
-        self.timings.arm = arm_start.elapsed();
-        match approach {
-            Approach::IkFailure => info.ik_failure = true,
-            Approach::Collision => info.collision = true,
+        timings.arm = arm_start.elapsed();
+        let prediction = match approach {
+            Approach::IkFailure => Prediction::IkFailure(g),
+            Approach::Collision => Prediction::Collision(g),
             Approach::Clear(_) => {
                 let suction_start = Instant::now();
                 let result = suction::attempt(&self.scene, g.point, g.normal, &self.config.suction);
-                self.timings.grasp += suction_start.elapsed();
-                if let Some(held) = result.held {
-                    let settle_start = Instant::now();
-                    let object = self.scene.remove_object(held);
-                    info.picked = true;
-                    info.picked_object = Some(object.model.name.clone());
-                    info.settle_steps = self.scene.settle(self.config.physics.max_settle_steps);
-                    self.scene.remove_lost();
-                    self.timings.settle = settle_start.elapsed();
+                timings.grasp += suction_start.elapsed();
+                match result.held {
+                    Some(object) => Prediction::Hold { grasp: g, object },
+                    None => Prediction::Miss(g),
                 }
             }
-        }
+        };
+        (prediction, timings)
+    }
+
+    /// Removal of a held object and the re-settle.
+    fn pick(&mut self, held: usize, info: &mut StepInfo) {
+        let settle_start = Instant::now();
+        let object = self.scene.remove_object(held);
+        info.picked = true;
+        info.picked_object = Some(object.model.name.clone());
+        info.settle_steps = self.scene.settle(self.config.physics.max_settle_steps);
+        info.lost_this_step = self.scene.remove_lost();
+        self.timings.settle = settle_start.elapsed();
     }
 
     /// The current observation.
@@ -266,6 +359,11 @@ impl Env {
     pub fn action_size(&self) -> (usize, usize) {
         let s = self.config.camera.action_stride;
         (self.intrinsics.width / s, self.intrinsics.height / s)
+    }
+
+    /// The configuration this environment runs.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
     }
 
     /// Whether the episode is over.

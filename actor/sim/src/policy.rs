@@ -72,6 +72,12 @@ pub trait Policy {
             .map(|(env, rng)| self.act(env.observation(), env, rng))
             .collect()
     }
+
+    /// Called by [`evaluate`] when an episode has ended, with the environment as it ended
+    /// (policies that keep per-episode diagnostics close them here). The default does nothing.
+    fn end_episode(&mut self, env: &Env) {
+        let _ = env;
+    }
 }
 
 /// A uniformly random valid cell.
@@ -161,6 +167,7 @@ pub fn evaluate(
                 .map_err(|source| EvalError::Policy { policy: policy.name(), source })?;
             env.step(decision.pixel)?;
         }
+        policy.end_episode(&env);
         on_episode(e, env.episode_stats());
         episodes.push(env.episode_stats().clone());
     }

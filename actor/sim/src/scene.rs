@@ -59,6 +59,39 @@ impl std::fmt::Debug for Scene {
     }
 }
 
+impl Clone for Scene {
+    /// A copy that steps on exactly as the original would (the oracle's look-ahead settles a
+    /// copy): bodies, colliders, islands, broad and narrow phase (contacts and their warm-start
+    /// impulses) are copied; only rapier's per-step workspaces start empty.
+    fn clone(&self) -> Self {
+        let w = &self.world;
+        let world = PhysicsWorld {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            physics_pipeline: PhysicsPipeline::new(),
+            collision_pipeline: CollisionPipeline::new(),
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ccd_solver: w.ccd_solver.clone(),
+        };
+        Self {
+            world,
+            config: self.config.clone(),
+            objects: self.objects.clone(),
+            statics: self.statics.clone(),
+            table_texture: self.table_texture,
+            basket_texture: self.basket_texture,
+            lost: self.lost,
+        }
+    }
+}
+
 /// The static boxes of the basket and table for `config`.
 pub fn static_boxes(config: &SimConfig) -> Vec<StaticBox> {
     let b = &config.basket;
