@@ -31,6 +31,8 @@ pub mod image;
 pub mod mesh;
 pub mod metrics;
 pub mod objects;
+pub mod oracle;
+pub mod pickability;
 pub mod policy;
 pub mod render;
 pub mod rng;
@@ -38,7 +40,8 @@ pub mod scene;
 pub mod suction;
 
 pub use config::SimConfig;
-pub use env::{Env, Obs, Pixel, Step, StepInfo};
+pub use env::{Env, Obs, Pixel, Prediction, Step, StepInfo};
+pub use oracle::{Oracle, OracleConfig, OracleDiagnostics, evaluate_oracle};
 pub use policy::{Decision, EvalSpec, Policy, evaluate};
 pub use rng::SimRng;
 

@@ -1,0 +1,34 @@
+//! Drops `objects` objects from `split` for `episodes` seeds and counts the objects that left the
+//! basket during the drop, with the drop's wall time. Usage: `cargo run --release -p
+//! pickfleet-sim --example drop_losses -- [--split test] [--objects 30] [--episodes 50]`.
+
+use pickfleet_sim::{Env, SimConfig, Split};
+use std::time::Instant;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let value = |key: &str| args.iter().position(|a| a == key).and_then(|i| args.get(i + 1));
+    let split: Split = value("--split").map_or(Ok(Split::Test), |s| s.parse())?;
+    let objects: usize = value("--objects").map_or(Ok(30), |s| s.parse())?;
+    let episodes: u64 = value("--episodes").map_or(Ok(50), |s| s.parse())?;
+    let mut env = Env::new(&SimConfig::default(), split)?;
+    let (mut lost, mut worst) = (0usize, 0usize);
+    let mut reset_ms = Vec::new();
+    for seed in 0..episodes {
+        let started = Instant::now();
+        env.reset_with(seed, objects);
+        reset_ms.push(started.elapsed().as_secs_f64() * 1e3);
+        let l = env.episode_stats().lost_in_drop;
+        lost += l;
+        worst = worst.max(l);
+    }
+    reset_ms.sort_by(f64::total_cmp);
+    let dropped = objects * episodes as usize;
+    println!(
+        "{{\"split\":\"{split}\",\"objects\":{objects},\"episodes\":{episodes},\"dropped\":{dropped},\
+         \"lost_in_drop\":{lost},\"lost_share\":{:.4},\"worst_episode\":{worst},\"reset_ms_median\":{:.1}}}",
+        lost as f64 / dropped.max(1) as f64,
+        reset_ms.get(reset_ms.len() / 2).copied().unwrap_or(0.0)
+    );
+    Ok(())
+}

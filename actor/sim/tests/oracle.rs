@@ -1,0 +1,116 @@
+//! The oracle and `Env::predict`: the prediction for a cell is what `Env::step` then reports
+//! (over whole episodes, for the oracle's cells and for random ones), a copied scene settles as
+//! the original, and an oracle evaluation is deterministic and explains its incomplete episodes.
+
+use pickfleet_sim::policy::Policy;
+use pickfleet_sim::{
+    Env, EvalSpec, Oracle, OracleConfig, Pixel, Prediction, SimConfig, SimRng, Split,
+    evaluate_oracle, heuristics,
+};
+
+/// Steps `env` at `cell` and checks the step against the prediction made just before.
+fn step_as_predicted(env: &mut Env, cell: Pixel) -> Prediction {
+    let prediction = env.predict(cell).unwrap();
+    let name = prediction.held().map(|i| env.scene().objects[i].model.name.clone());
+    let left = env.scene().objects.len();
+    let step = env.step(cell).unwrap();
+    let i = &step.info;
+    assert_eq!(i.ik_failure, matches!(prediction, Prediction::IkFailure(_)), "{prediction:?}");
+    assert_eq!(i.collision, matches!(prediction, Prediction::Collision(_)), "{prediction:?}");
+    assert_eq!(i.picked, prediction.held().is_some(), "{prediction:?} {i:?}");
+    assert_eq!(i.picked_object, name);
+    assert_eq!(i.grasp, prediction.grasp().map(|g| (g.point.to_array(), g.normal.to_array())));
+    assert_eq!(i.objects_left + usize::from(i.picked) + i.lost_this_step, left);
+    prediction
+}
+
+#[test]
+fn the_oracles_prediction_is_what_the_step_reports_over_whole_episodes() {
+    let config = SimConfig::default();
+    let mut env = Env::new(&config, Split::Test).unwrap();
+    let mut oracle = Oracle::new(OracleConfig::default());
+    let (mut picks, mut steps) = (0, 0);
+    for seed in 0..3 {
+        env.reset_with(seed, 12);
+        let mut rng = SimRng::new(seed);
+        while !env.is_done() {
+            let cell = oracle.act(env.observation(), &env, &mut rng).unwrap().pixel;
+            let prediction = step_as_predicted(&mut env, cell);
+            assert!(!prediction.is_unsafe(), "the oracle took an unsafe cell: {prediction:?}");
+            picks += usize::from(prediction.held().is_some());
+            steps += 1;
+        }
+        oracle.end_episode(&env);
+    }
+    assert!(picks >= 30, "the oracle picks most of 36 objects: {picks} in {steps} steps");
+    assert_eq!(oracle.diagnostics().episodes, 3);
+}
+
+#[test]
+fn random_cells_are_predicted_too_ik_failures_and_collisions_included() {
+    let mut config = SimConfig::default();
+    config.camera.resolution = 64;
+    let mut env = Env::new(&config, Split::Train).unwrap();
+    let (w, h) = env.action_size();
+    let (mut unsafe_steps, mut picks) = (0, 0);
+    for seed in 0..40 {
+        env.reset_with(seed, 8);
+        let mut rng = SimRng::new(seed);
+        while !env.is_done() {
+            // Half valid cells, half anywhere (walls, table, out of reach).
+            let cell = if rng.unit() < 0.5 {
+                heuristics::random_valid(env.observation(), &mut rng)
+            } else {
+                Pixel { x: rng.below(w), y: rng.below(h) }
+            };
+            let prediction = step_as_predicted(&mut env, cell);
+            unsafe_steps += usize::from(prediction.is_unsafe());
+            picks += usize::from(prediction.held().is_some());
+        }
+    }
+    assert!(unsafe_steps > 0 && picks > 0, "unsafe {unsafe_steps}, picks {picks}");
+    assert!(env.predict(Pixel { x: w, y: 0 }).is_err());
+}
+
+#[test]
+fn a_copied_scene_settles_exactly_as_the_original() {
+    let mut env = Env::new(&SimConfig::default(), Split::Train).unwrap();
+    env.reset_with(4, 20);
+    let mut copy = env.scene().clone();
+    let scene = env.scene_mut();
+    scene.remove_object(3);
+    copy.remove_object(3);
+    assert_eq!(scene.settle(150), copy.settle(150));
+    assert_eq!(scene.objects.len(), copy.objects.len());
+    for i in 0..scene.objects.len() {
+        let (a, b) = (scene.pose(i), copy.pose(i));
+        assert_eq!(
+            a.translation.to_array().map(f32::to_bits),
+            b.translation.to_array().map(f32::to_bits)
+        );
+        assert_eq!(
+            a.rotation.to_array().map(f32::to_bits),
+            b.rotation.to_array().map(f32::to_bits)
+        );
+    }
+}
+
+#[test]
+fn an_oracle_evaluation_is_deterministic_and_accounts_for_every_episode() {
+    let config = SimConfig::default();
+    let spec = EvalSpec { split: Split::Novel, objects: 10, episodes: 4, seed: 11 };
+    let (m, d) = evaluate_oracle(&config, &spec, OracleConfig::default(), |_, _| {}).unwrap();
+    let (m2, d2) = evaluate_oracle(&config, &spec, OracleConfig::default(), |_, _| {}).unwrap();
+    assert_eq!((&m, &d), (&m2, &d2));
+    assert_eq!(d.episodes, 4);
+    let c = &d.incomplete;
+    let incomplete = c.object_lost
+        + c.no_safe_picking_cell
+        + c.budget_spent
+        + c.collision
+        + c.ik_failure
+        + c.empty_after_drop;
+    assert_eq!(incomplete + m.end_causes.completed, 4, "{m:?} {d:?}");
+    assert_eq!(m.collisions + m.ik_failures, 0, "the oracle never takes an unsafe cell");
+    assert!(d.steps_without_safe_cell >= c.no_safe_picking_cell);
+}
