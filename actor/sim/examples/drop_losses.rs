@@ -12,7 +12,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let objects: usize = value("--objects").map_or(Ok(30), |s| s.parse())?;
     let episodes: u64 = value("--episodes").map_or(Ok(50), |s| s.parse())?;
     let mut env = Env::new(&SimConfig::default(), split)?;
-    let (mut lost, mut worst) = (0usize, 0usize);
+    let (mut lost, mut worst, mut above_rim) = (0usize, 0usize, 0usize);
+    let rim = SimConfig::default().basket.wall_height_m;
     let mut reset_ms = Vec::new();
     for seed in 0..episodes {
         let started = Instant::now();
@@ -21,12 +22,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let l = env.episode_stats().lost_in_drop;
         lost += l;
         worst = worst.max(l);
+        let scene = env.scene();
+        above_rim +=
+            (0..scene.objects.len()).filter(|&i| scene.pose(i).translation.z > rim).count();
     }
     reset_ms.sort_by(f64::total_cmp);
     let dropped = objects * episodes as usize;
     println!(
         "{{\"split\":\"{split}\",\"objects\":{objects},\"episodes\":{episodes},\"dropped\":{dropped},\
-         \"lost_in_drop\":{lost},\"lost_share\":{:.4},\"worst_episode\":{worst},\"reset_ms_median\":{:.1}}}",
+         \"lost_in_drop\":{lost},\"lost_share\":{:.4},\"worst_episode\":{worst},\"centres_above_rim\":{above_rim},\"reset_ms_median\":{:.1}}}",
         lost as f64 / dropped.max(1) as f64,
         reset_ms.get(reset_ms.len() / 2).copied().unwrap_or(0.0)
     );

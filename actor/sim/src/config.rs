@@ -145,7 +145,8 @@ pub struct PhysicsConfig {
     pub max_drop_steps: usize,
     /// Most physics steps of the re-settle after a pick. Default 150.
     pub max_settle_steps: usize,
-    /// Height above the basket rim of the lowest dropped object, in metres. Default 0.05.
+    /// Height of a dropped object's lowest point above the pile (or the basket floor) beneath
+    /// it, in metres; objects are dropped one at a time. Default 0.05.
     pub drop_height_m: f32,
     /// Friction coefficient of all surfaces. Default 0.6.
     pub friction: f32,

@@ -1,6 +1,12 @@
 //! The scene: table, basket and the objects in it, simulated by rapier. Objects are dropped from
 //! random poses above the basket and the world is stepped until all are at rest (DESIGN §4
 //! thresholds, with a step cap); objects that end outside the basket are removed and counted.
+//!
+//! The drop lets one object fall at a time from `drop_height_m` above the pile beneath it, so
+//! it lands with little energy: dropped five at a time in a column above the whole pile (up to
+//! 60 cm), the objects hit the pile at ~3 m/s and 3 % of them bounced over the walls at 30
+//! objects. What still leaves the basket is physical (a bin filled above its rim, where a
+//! landing object pushes another over the edge) and is counted.
 
 use crate::arm::collision::StaticBox;
 use crate::config::SimConfig;
@@ -14,9 +20,6 @@ use std::sync::Arc;
 
 /// Seconds a body must be slow before rapier puts it to sleep.
 const SLEEP_AFTER_S: f32 = 0.3;
-
-/// Objects dropped together before the pile settles.
-const DROP_BATCH: usize = 5;
 
 /// Height of the table top (world z), metres.
 pub const TABLE_Z: f32 = 0.0;
@@ -158,40 +161,48 @@ impl Scene {
         index
     }
 
-    /// Drops `models` from random poses above the basket, one above the other, and settles;
-    /// returns the physics steps taken.
+    /// Drops `models` one at a time, each from a random pose whose lowest point is
+    /// `drop_height_m` above the pile (or the basket floor) beneath it, settling after each (at
+    /// most `max_drop_steps` in all, shared evenly with the unused rest carried on to the
+    /// end); returns the physics steps taken.
     pub fn drop_objects(&mut self, models: &[Arc<ObjectModel>], rng: &mut SimRng) -> usize {
         let b = self.config.basket.clone();
+        let budget = self.config.physics.max_drop_steps;
+        let per_object = (budget / models.len().max(1)).max(1);
         let mut steps = 0;
-        // In batches, each above the pile so far and settled before the next: a whole column
-        // of 30 objects would topple over the walls.
-        let batches = models.chunks(DROP_BATCH).count().max(1);
-        let per_batch = (self.config.physics.max_drop_steps / batches).max(1);
-        for batch in models.chunks(DROP_BATCH) {
-            let pile_top = (0..self.objects.len())
-                .map(|i| self.pose(i).translation.z + self.objects[i].model.radius)
-                .fold(b.wall_height_m, f32::max);
-            let mut z = pile_top + self.config.physics.drop_height_m;
-            for model in batch {
-                let r = model.radius;
-                let margin_x = (b.inner_x_m / 2.0 - r).max(0.0) * 0.8;
-                let margin_y = (b.inner_y_m / 2.0 - r).max(0.0) * 0.8;
-                z += r;
-                let position =
-                    Vec3::new(rng.range(-margin_x, margin_x), rng.range(-margin_y, margin_y), z);
-                z += r + 0.005;
-                let texture = if self.config.texture.randomize {
-                    Texture::random(rng)
-                } else {
-                    Texture::solid(Vec3::new(0.8, 0.3, 0.2))
-                };
-                let pose = Pose::from_parts(position, random_rotation(rng));
-                self.add_object(model.clone(), pose, texture);
-            }
-            steps += self.settle(per_batch);
+        for (k, model) in models.iter().enumerate() {
+            let r = model.radius;
+            let margin_x = (b.inner_x_m / 2.0 - r).max(0.0) * 0.8;
+            let margin_y = (b.inner_y_m / 2.0 - r).max(0.0) * 0.8;
+            let (x, y) = (rng.range(-margin_x, margin_x), rng.range(-margin_y, margin_y));
+            let z = self.pile_top_under(x, y, r) + self.config.physics.drop_height_m + r;
+            let texture = if self.config.texture.randomize {
+                Texture::random(rng)
+            } else {
+                Texture::solid(Vec3::new(0.8, 0.3, 0.2))
+            };
+            let pose = Pose::from_parts(Vec3::new(x, y, z), random_rotation(rng));
+            self.add_object(model.clone(), pose, texture);
+            // Every object gets its share; the last one also what the others left unused.
+            let cap = if k + 1 == models.len() { budget - steps } else { per_object };
+            steps += self.settle(cap.min(budget - steps));
         }
         self.remove_lost();
         steps
+    }
+
+    /// The highest point of the pile within `radius` (horizontally) of (x, y), from the objects'
+    /// bounding spheres; the basket floor where nothing is near.
+    fn pile_top_under(&self, x: f32, y: f32, radius: f32) -> f32 {
+        let floor = self.config.basket.wall_thickness_m;
+        (0..self.objects.len())
+            .filter_map(|i| {
+                let p = self.pose(i).translation;
+                let reach = radius + self.objects[i].model.radius;
+                ((p.x - x).powi(2) + (p.y - y).powi(2) < reach * reach)
+                    .then(|| p.z + self.objects[i].model.radius)
+            })
+            .fold(floor, f32::max)
     }
 
     /// Steps until every object is slower than the settle thresholds (or `max_steps`); returns
