@@ -5,8 +5,10 @@
 //! The drop lets one object fall at a time from `drop_height_m` above the pile beneath it, so
 //! it lands with little energy: dropped five at a time in a column above the whole pile (up to
 //! 60 cm), the objects hit the pile at ~3 m/s and 3 % of them bounced over the walls at 30
-//! objects. What still leaves the basket is physical (a bin filled above its rim, where a
-//! landing object pushes another over the edge) and is counted.
+//! objects. Thirty objects fill the basket above its rim, so a landing object still pushes one
+//! over the edge now and then (~1.5 %): such an object is dropped again, as a person filling a
+//! bin puts it back ([`Scene::redropped`] counts them). What leaves the basket after that, in
+//! the drop or while picking, is removed and counted.
 
 use crate::arm::collision::StaticBox;
 use crate::config::SimConfig;
@@ -20,6 +22,9 @@ use std::sync::Arc;
 
 /// Seconds a body must be slow before rapier puts it to sleep.
 const SLEEP_AFTER_S: f32 = 0.3;
+
+/// Times an object that landed outside the basket during the drop is dropped again.
+pub const DROP_RETRIES: usize = 3;
 
 /// Height of the table top (world z), metres.
 pub const TABLE_Z: f32 = 0.0;
@@ -51,6 +56,8 @@ pub struct Scene {
     pub basket_texture: Texture,
     /// Objects removed because they left the basket, since the drop.
     pub lost: usize,
+    /// Drops repeated because the object landed outside the basket.
+    pub redropped: usize,
 }
 
 impl std::fmt::Debug for Scene {
@@ -91,6 +98,7 @@ impl Clone for Scene {
             table_texture: self.table_texture,
             basket_texture: self.basket_texture,
             lost: self.lost,
+            redropped: self.redropped,
         }
     }
 }
@@ -141,6 +149,7 @@ impl Scene {
             table_texture: Texture::solid(Vec3::new(0.55, 0.45, 0.35)),
             basket_texture: Texture::solid(Vec3::new(0.3, 0.35, 0.4)),
             lost: 0,
+            redropped: 0,
         }
     }
 
@@ -164,31 +173,53 @@ impl Scene {
     /// Drops `models` one at a time, each from a random pose whose lowest point is
     /// `drop_height_m` above the pile (or the basket floor) beneath it, settling after each (at
     /// most `max_drop_steps` in all, shared evenly with the unused rest carried on to the
-    /// end); returns the physics steps taken.
+    /// end). An object that lands outside the basket is dropped again from a new pose, up to
+    /// [`DROP_RETRIES`] times (counted in [`Scene::redropped`]): the bin is filled as a person
+    /// fills one. Returns the physics steps taken.
     pub fn drop_objects(&mut self, models: &[Arc<ObjectModel>], rng: &mut SimRng) -> usize {
-        let b = self.config.basket.clone();
         let budget = self.config.physics.max_drop_steps;
         let per_object = (budget / models.len().max(1)).max(1);
         let mut steps = 0;
         for (k, model) in models.iter().enumerate() {
-            let r = model.radius;
-            let margin_x = (b.inner_x_m / 2.0 - r).max(0.0) * 0.8;
-            let margin_y = (b.inner_y_m / 2.0 - r).max(0.0) * 0.8;
-            let (x, y) = (rng.range(-margin_x, margin_x), rng.range(-margin_y, margin_y));
-            let z = self.pile_top_under(x, y, r) + self.config.physics.drop_height_m + r;
             let texture = if self.config.texture.randomize {
                 Texture::random(rng)
             } else {
                 Texture::solid(Vec3::new(0.8, 0.3, 0.2))
             };
-            let pose = Pose::from_parts(Vec3::new(x, y, z), random_rotation(rng));
+            let pose = self.drop_pose(model.radius, rng);
             self.add_object(model.clone(), pose, texture);
             // Every object gets its share; the last one also what the others left unused.
             let cap = if k + 1 == models.len() { budget - steps } else { per_object };
             steps += self.settle(cap.min(budget - steps));
+            for _ in 0..DROP_RETRIES {
+                let outside = self.outside_basket();
+                if outside.is_empty() || steps >= budget {
+                    break;
+                }
+                for i in outside {
+                    let pose = self.drop_pose(self.objects[i].model.radius, rng);
+                    let body = &mut self.world.bodies[self.objects[i].body];
+                    body.set_position(pose, true);
+                    body.set_linvel(Vec3::ZERO, true);
+                    body.set_angvel(Vec3::ZERO, true);
+                    self.redropped += 1;
+                }
+                steps += self.settle(per_object.min(budget - steps));
+            }
         }
         self.remove_lost();
         steps
+    }
+
+    /// A random drop pose for an object of bounding radius `r`: its centre inside the basket
+    /// (80 % of the room its radius leaves), its lowest point `drop_height_m` above the pile.
+    fn drop_pose(&self, r: f32, rng: &mut SimRng) -> Pose {
+        let b = &self.config.basket;
+        let margin_x = (b.inner_x_m / 2.0 - r).max(0.0) * 0.8;
+        let margin_y = (b.inner_y_m / 2.0 - r).max(0.0) * 0.8;
+        let (x, y) = (rng.range(-margin_x, margin_x), rng.range(-margin_y, margin_y));
+        let z = self.pile_top_under(x, y, r) + self.config.physics.drop_height_m + r;
+        Pose::from_parts(Vec3::new(x, y, z), random_rotation(rng))
     }
 
     /// The highest point of the pile within `radius` (horizontally) of (x, y), from the objects'
@@ -236,15 +267,20 @@ impl Scene {
         }
     }
 
-    /// Removes and counts the objects whose centre is outside the basket interior.
-    pub fn remove_lost(&mut self) -> usize {
+    /// Positions (in `objects`) of the objects whose centre is outside the basket interior.
+    fn outside_basket(&self) -> Vec<usize> {
         let b = &self.config.basket;
-        let outside: Vec<usize> = (0..self.objects.len())
+        (0..self.objects.len())
             .filter(|&i| {
                 let p = self.pose(i).translation;
                 p.x.abs() > b.inner_x_m / 2.0 || p.y.abs() > b.inner_y_m / 2.0 || p.z < TABLE_Z
             })
-            .collect();
+            .collect()
+    }
+
+    /// Removes and counts the objects whose centre is outside the basket interior.
+    pub fn remove_lost(&mut self) -> usize {
+        let outside = self.outside_basket();
         for &i in outside.iter().rev() {
             self.take(i);
         }
