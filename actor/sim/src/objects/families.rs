@@ -1,9 +1,24 @@
 //! The procedural object families (DESIGN §4): each generator draws one instance, 3–15 cm, as a
 //! list of convex point sets (the physics hulls; their surfaces are also the render mesh).
+//!
+//! Every instance is suction-pickable by construction (DESIGN §4, pickability): the faces an
+//! object can rest under are at least [`MIN_FACE_M`] wide, so the cup's seven-ray pattern fits
+//! on them. Arms, rims and the tops of frusta are drawn no narrower; curved surfaces (cylinders,
+//! capsules, ellipsoids, bottles) have radii at which the rim rays stay within range. The novel
+//! families differ from the train families in shape, not in pickability: a T (not an L), a bent
+//! chain of three capsules, an irregular convex blob and a flat ring with a hole through it.
 
 use crate::rng::SimRng;
 use rapier3d::math::{Mat3, Vec3};
 use std::f32::consts::{PI, TAU};
+
+/// The narrowest flat face a generator makes for an object to rest under, metres. The cup's
+/// seven rays span 22 mm (`sim.suction.ray_offset_m` 11 mm each side of the centre ray) and the
+/// action cells that aim them are about 7 mm apart on the basket floor (2 px of 128² at 0.5 m),
+/// so a face 32 mm wide always has a cell whose whole pattern lands on it. Measured with the
+/// oracle: L-shapes with 20–35 mm wide, 15–30 mm thick arms were picked in 65–100 % of single
+/// drops (flat, and standing on an edge), with arms at least 32 mm each way in every drop.
+pub const MIN_FACE_M: f32 = 0.032;
 
 /// One convex piece: a point cloud whose hull is the piece.
 pub type Piece = Vec<Vec3>;
@@ -95,8 +110,14 @@ fn capsule(rng: &mut SimRng) -> Vec<Piece> {
 
 fn frustum(rng: &mut SimRng) -> Vec<Piece> {
     let r0 = rng.range(0.025, 0.05);
-    let r1 = r0 * rng.range(0.05, 0.7);
     let h = rng.range(0.03, 0.09);
+    // The top disk is never narrower than a face may be (a cone's tip holds no cup), and the
+    // side leans at most 20° from the axis: a frustum on its side then shows a top line at most
+    // 40° from level (a steeper one tilts the cup towards the robot, whose forearm then
+    // touches the near wall).
+    let r1 = (r0 * rng.range(0.4, 0.75))
+        .max(MIN_FACE_M / 2.0 + 0.001)
+        .max(r0 - h * 20f32.to_radians().tan());
     let mut p = Vec::new();
     ring_points(&mut p, 16, r0, r0, -h / 2.0, 0.0);
     ring_points(&mut p, 16, r1, r1, h / 2.0, 0.0);
@@ -190,10 +211,12 @@ fn bowl(rng: &mut SimRng) -> Vec<Piece> {
 }
 
 fn l_shape(rng: &mut SimRng) -> Vec<Piece> {
-    let len_a = rng.range(0.06, 0.13);
+    let len_a = rng.range(0.07, 0.13);
     let len_b = rng.range(0.04, 0.09);
-    let w = rng.range(0.02, 0.035);
-    let t = rng.range(0.015, 0.03);
+    // Arm width and thickness both at least a face: an L (or T) standing on its edge rests
+    // on both arms and stays up, so its edge must hold the cup too.
+    let w = rng.range(MIN_FACE_M, 0.045);
+    let t = rng.range(MIN_FACE_M, 0.04);
     vec![
         cuboid(Vec3::new(len_a / 2.0, w / 2.0, t / 2.0), Vec3::new(len_a / 2.0, 0.0, 0.0)),
         cuboid(
@@ -204,10 +227,12 @@ fn l_shape(rng: &mut SimRng) -> Vec<Piece> {
 }
 
 fn t_shape(rng: &mut SimRng) -> Vec<Piece> {
-    let bar = rng.range(0.07, 0.13);
-    let stem = rng.range(0.04, 0.09);
-    let w = rng.range(0.02, 0.035);
-    let t = rng.range(0.015, 0.03);
+    let bar = rng.range(0.09, 0.13);
+    let stem = rng.range(0.04, 0.08);
+    // Arm width and thickness both at least a face: an L (or T) standing on its edge rests
+    // on both arms and stays up, so its edge must hold the cup too.
+    let w = rng.range(MIN_FACE_M, 0.045);
+    let t = rng.range(MIN_FACE_M, 0.04);
     vec![
         cuboid(Vec3::new(bar / 2.0, w / 2.0, t / 2.0), Vec3::ZERO),
         cuboid(Vec3::new(w / 2.0, stem / 2.0, t / 2.0), Vec3::new(0.0, w / 2.0 + stem / 2.0, 0.0)),
@@ -232,21 +257,27 @@ fn capsule_chain(rng: &mut SimRng) -> Vec<Piece> {
     pieces
 }
 
+/// An irregular convex blob: the hull of 40 random directions on an ellipsoid, each pushed in
+/// by up to 10 % (a flatter hull than an ellipsoid's grid, with facets of random size).
 fn blob(rng: &mut SimRng) -> Vec<Piece> {
-    let scale = Vec3::new(rng.range(0.025, 0.06), rng.range(0.02, 0.05), rng.range(0.02, 0.04));
+    let scale = Vec3::new(rng.range(0.03, 0.06), rng.range(0.025, 0.05), rng.range(0.022, 0.04));
     let mut p = Vec::new();
-    for _ in 0..24 {
+    for _ in 0..40 {
         let d = Vec3::new(rng.normal(), rng.normal(), rng.normal()).normalize_or(Vec3::X);
-        p.push(d * scale * rng.range(0.7, 1.0));
+        p.push(d * scale * rng.range(0.9, 1.0));
     }
     p.extend(cuboid(scale * 0.3, Vec3::ZERO));
     vec![p]
 }
 
+/// A flat ring (a washer): twelve annular sectors around a hole, the rim wider than a face must
+/// be, so the cup holds on its top or bottom face but not over the hole.
 fn ring(rng: &mut SimRng) -> Vec<Piece> {
-    let r = rng.range(0.03, 0.055);
-    let tube = rng.range(0.008, 0.014);
-    let n = 10;
+    let hole = rng.range(0.012, 0.022);
+    let rim = rng.range(MIN_FACE_M + 0.004, 0.048);
+    let t = rng.range(0.024, 0.036);
+    let outer = hole + rim;
+    let n = 12;
     let mut pieces = Vec::new();
     for i in 0..n {
         let a0 = TAU * i as f32 / n as f32;
@@ -254,9 +285,10 @@ fn ring(rng: &mut SimRng) -> Vec<Piece> {
         let mut p = Vec::new();
         for a in [a0, a1] {
             let radial = Vec3::new(a.cos(), a.sin(), 0.0);
-            for k in 0..6 {
-                let b = TAU * k as f32 / 6.0;
-                p.push(radial * (r + tube * b.cos()) + Vec3::Z * tube * b.sin());
+            for r in [hole, outer] {
+                for z in [-t / 2.0, t / 2.0] {
+                    p.push(radial * r + Vec3::Z * z);
+                }
             }
         }
         pieces.push(p);
