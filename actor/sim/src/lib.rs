@@ -34,6 +34,8 @@ pub mod image;
 pub mod mesh;
 pub mod metrics;
 pub mod objects;
+pub mod oracle;
+pub mod pickability;
 pub mod policy;
 pub mod render;
 pub mod rng;
@@ -42,7 +44,8 @@ pub mod stats;
 pub mod suction;
 
 pub use config::SimConfig;
-pub use env::{Env, Obs, Pixel, Step, StepInfo};
+pub use env::{Env, Obs, Pixel, Prediction, Step, StepInfo};
+pub use oracle::{Oracle, OracleConfig, OracleDiagnostics, evaluate_oracle};
 pub use policy::{Decision, EvalSpec, Policy, evaluate};
 pub use rng::SimRng;
 

@@ -1,6 +1,14 @@
 //! The scene: table, basket and the objects in it, simulated by rapier. Objects are dropped from
 //! random poses above the basket and the world is stepped until all are at rest (DESIGN §4
 //! thresholds, with a step cap); objects that end outside the basket are removed and counted.
+//!
+//! The drop lets one object fall at a time from `drop_height_m` above the pile beneath it, so
+//! it lands with little energy: dropped five at a time in a column above the whole pile (up to
+//! 60 cm), the objects hit the pile at ~3 m/s and 3 % of them bounced over the walls at 30
+//! objects. Thirty objects fill the basket above its rim, so a landing object still pushes one
+//! over the edge now and then (~1.5 %): such an object is dropped again, as a person filling a
+//! bin puts it back ([`Scene::redropped`] counts them). What leaves the basket after that, in
+//! the drop or while picking, is removed and counted.
 
 use crate::arm::collision::StaticBox;
 use crate::config::SimConfig;
@@ -15,8 +23,8 @@ use std::sync::Arc;
 /// Seconds a body must be slow before rapier puts it to sleep.
 const SLEEP_AFTER_S: f32 = 0.3;
 
-/// Objects dropped together before the pile settles.
-const DROP_BATCH: usize = 5;
+/// Times an object that landed outside the basket during the drop is dropped again.
+pub const DROP_RETRIES: usize = 3;
 
 /// Height of the table top (world z), metres.
 pub const TABLE_Z: f32 = 0.0;
@@ -48,6 +56,8 @@ pub struct Scene {
     pub basket_texture: Texture,
     /// Objects removed because they left the basket, since the drop.
     pub lost: usize,
+    /// Drops repeated because the object landed outside the basket.
+    pub redropped: usize,
 }
 
 impl std::fmt::Debug for Scene {
@@ -56,6 +66,40 @@ impl std::fmt::Debug for Scene {
             .field("objects", &self.objects.len())
             .field("lost", &self.lost)
             .finish()
+    }
+}
+
+impl Clone for Scene {
+    /// A copy that steps on exactly as the original would (the oracle's look-ahead settles a
+    /// copy): bodies, colliders, islands, broad and narrow phase (contacts and their warm-start
+    /// impulses) are copied; only rapier's per-step workspaces start empty.
+    fn clone(&self) -> Self {
+        let w = &self.world;
+        let world = PhysicsWorld {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            physics_pipeline: PhysicsPipeline::new(),
+            collision_pipeline: CollisionPipeline::new(),
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ccd_solver: w.ccd_solver.clone(),
+        };
+        Self {
+            world,
+            config: self.config.clone(),
+            objects: self.objects.clone(),
+            statics: self.statics.clone(),
+            table_texture: self.table_texture,
+            basket_texture: self.basket_texture,
+            lost: self.lost,
+            redropped: self.redropped,
+        }
     }
 }
 
@@ -105,6 +149,7 @@ impl Scene {
             table_texture: Texture::solid(Vec3::new(0.55, 0.45, 0.35)),
             basket_texture: Texture::solid(Vec3::new(0.3, 0.35, 0.4)),
             lost: 0,
+            redropped: 0,
         }
     }
 
@@ -125,40 +170,70 @@ impl Scene {
         index
     }
 
-    /// Drops `models` from random poses above the basket, one above the other, and settles;
-    /// returns the physics steps taken.
+    /// Drops `models` one at a time, each from a random pose whose lowest point is
+    /// `drop_height_m` above the pile (or the basket floor) beneath it, settling after each (at
+    /// most `max_drop_steps` in all, shared evenly with the unused rest carried on to the
+    /// end). An object that lands outside the basket is dropped again from a new pose, up to
+    /// [`DROP_RETRIES`] times (counted in [`Scene::redropped`]): the bin is filled as a person
+    /// fills one. Returns the physics steps taken.
     pub fn drop_objects(&mut self, models: &[Arc<ObjectModel>], rng: &mut SimRng) -> usize {
-        let b = self.config.basket.clone();
+        let budget = self.config.physics.max_drop_steps;
+        let per_object = (budget / models.len().max(1)).max(1);
         let mut steps = 0;
-        // In batches, each above the pile so far and settled before the next: a whole column
-        // of 30 objects would topple over the walls.
-        let batches = models.chunks(DROP_BATCH).count().max(1);
-        let per_batch = (self.config.physics.max_drop_steps / batches).max(1);
-        for batch in models.chunks(DROP_BATCH) {
-            let pile_top = (0..self.objects.len())
-                .map(|i| self.pose(i).translation.z + self.objects[i].model.radius)
-                .fold(b.wall_height_m, f32::max);
-            let mut z = pile_top + self.config.physics.drop_height_m;
-            for model in batch {
-                let r = model.radius;
-                let margin_x = (b.inner_x_m / 2.0 - r).max(0.0) * 0.8;
-                let margin_y = (b.inner_y_m / 2.0 - r).max(0.0) * 0.8;
-                z += r;
-                let position =
-                    Vec3::new(rng.range(-margin_x, margin_x), rng.range(-margin_y, margin_y), z);
-                z += r + 0.005;
-                let texture = if self.config.texture.randomize {
-                    Texture::random(rng)
-                } else {
-                    Texture::solid(Vec3::new(0.8, 0.3, 0.2))
-                };
-                let pose = Pose::from_parts(position, random_rotation(rng));
-                self.add_object(model.clone(), pose, texture);
+        for (k, model) in models.iter().enumerate() {
+            let texture = if self.config.texture.randomize {
+                Texture::random(rng)
+            } else {
+                Texture::solid(Vec3::new(0.8, 0.3, 0.2))
+            };
+            let pose = self.drop_pose(model.radius, rng);
+            self.add_object(model.clone(), pose, texture);
+            // Every object gets its share; the last one also what the others left unused.
+            let cap = if k + 1 == models.len() { budget - steps } else { per_object };
+            steps += self.settle(cap.min(budget - steps));
+            for _ in 0..DROP_RETRIES {
+                let outside = self.outside_basket();
+                if outside.is_empty() || steps >= budget {
+                    break;
+                }
+                for i in outside {
+                    let pose = self.drop_pose(self.objects[i].model.radius, rng);
+                    let body = &mut self.world.bodies[self.objects[i].body];
+                    body.set_position(pose, true);
+                    body.set_linvel(Vec3::ZERO, true);
+                    body.set_angvel(Vec3::ZERO, true);
+                    self.redropped += 1;
+                }
+                steps += self.settle(per_object.min(budget - steps));
             }
-            steps += self.settle(per_batch);
         }
         self.remove_lost();
         steps
+    }
+
+    /// A random drop pose for an object of bounding radius `r`: its centre inside the basket
+    /// (80 % of the room its radius leaves), its lowest point `drop_height_m` above the pile.
+    fn drop_pose(&self, r: f32, rng: &mut SimRng) -> Pose {
+        let b = &self.config.basket;
+        let margin_x = (b.inner_x_m / 2.0 - r).max(0.0) * 0.8;
+        let margin_y = (b.inner_y_m / 2.0 - r).max(0.0) * 0.8;
+        let (x, y) = (rng.range(-margin_x, margin_x), rng.range(-margin_y, margin_y));
+        let z = self.pile_top_under(x, y, r) + self.config.physics.drop_height_m + r;
+        Pose::from_parts(Vec3::new(x, y, z), random_rotation(rng))
+    }
+
+    /// The highest point of the pile within `radius` (horizontally) of (x, y), from the objects'
+    /// bounding spheres; the basket floor where nothing is near.
+    fn pile_top_under(&self, x: f32, y: f32, radius: f32) -> f32 {
+        let floor = self.config.basket.wall_thickness_m;
+        (0..self.objects.len())
+            .filter_map(|i| {
+                let p = self.pose(i).translation;
+                let reach = radius + self.objects[i].model.radius;
+                ((p.x - x).powi(2) + (p.y - y).powi(2) < reach * reach)
+                    .then(|| p.z + self.objects[i].model.radius)
+            })
+            .fold(floor, f32::max)
     }
 
     /// Steps until every object is slower than the settle thresholds (or `max_steps`); returns
@@ -192,15 +267,20 @@ impl Scene {
         }
     }
 
-    /// Removes and counts the objects whose centre is outside the basket interior.
-    pub fn remove_lost(&mut self) -> usize {
+    /// Positions (in `objects`) of the objects whose centre is outside the basket interior.
+    fn outside_basket(&self) -> Vec<usize> {
         let b = &self.config.basket;
-        let outside: Vec<usize> = (0..self.objects.len())
+        (0..self.objects.len())
             .filter(|&i| {
                 let p = self.pose(i).translation;
                 p.x.abs() > b.inner_x_m / 2.0 || p.y.abs() > b.inner_y_m / 2.0 || p.z < TABLE_Z
             })
-            .collect();
+            .collect()
+    }
+
+    /// Removes and counts the objects whose centre is outside the basket interior.
+    pub fn remove_lost(&mut self) -> usize {
+        let outside = self.outside_basket();
         for &i in outside.iter().rev() {
             self.take(i);
         }
