@@ -13,6 +13,7 @@ use clap::{Args, ValueEnum};
 use pickfleet_actor::network::NetworkPolicy;
 use pickfleet_config::Config;
 use pickfleet_nets::checkpoint::{LoadedPolicy, load_policy};
+use pickfleet_sim::oracle::{OracleConfig, evaluate_oracle};
 use pickfleet_sim::policy::{Heuristic, RandomPolicy, stream};
 use pickfleet_sim::{Env, EvalSpec, Policy, SimRng, Split, evaluate};
 use std::path::{Path, PathBuf};
@@ -27,7 +28,8 @@ enum HeuristicKind {
 
 #[derive(Debug, Args)]
 pub struct EvalCmd {
-    /// `random` (random valid pixel), `heuristic`, or a checkpoint directory.
+    /// `random` (random valid pixel), `heuristic`, `oracle` (privileged: it queries the
+    /// simulator, not the observation alone — the upper bound), or a checkpoint directory.
     #[arg(long)]
     policy: String,
     /// Which heuristic `--policy heuristic` runs.
@@ -58,8 +60,9 @@ pub struct EvalCmd {
 
 /// The policy `--policy` names, and what the report says about it.
 struct Chosen {
-    /// Builds the policy for one row (`greedy` matters to checkpoints only).
-    make: Box<dyn Fn(bool) -> Result<Box<dyn Policy>>>,
+    /// Builds the policy for one row (`greedy` matters to checkpoints only); `None` for the
+    /// oracle, whose rows also carry its diagnostics.
+    make: Option<Box<dyn Fn(bool) -> Result<Box<dyn Policy>>>>,
     /// Fields added to every row.
     about: serde_json::Value,
     /// Whether greedy and sampled differ (a checkpoint).
@@ -103,13 +106,18 @@ impl EvalCmd {
     fn choose(&self, config: &Config, split: Split, objects: usize) -> Result<Chosen> {
         fn fixed<P: Policy + Copy + 'static>(policy: P) -> Chosen {
             Chosen {
-                make: Box::new(move |_| Ok(Box::new(policy))),
+                make: Some(Box::new(move |_| Ok(Box::new(policy)))),
                 about: serde_json::json!({ "policy": policy.name() }),
                 stochastic: false,
             }
         }
         Ok(match self.policy.as_str() {
             "random" => fixed(RandomPolicy),
+            "oracle" => Chosen {
+                make: None,
+                about: serde_json::json!({ "policy": "oracle" }),
+                stochastic: false,
+            },
             "heuristic" => fixed(match self.heuristic {
                 HeuristicKind::Flattest => Heuristic::Flattest,
                 HeuristicKind::Highest => Heuristic::Highest,
@@ -117,7 +125,9 @@ impl EvalCmd {
             dir if Path::new(dir).is_dir() => {
                 self.checkpoint(config, Path::new(dir), split, objects)?
             }
-            other => bail!("--policy `{other}`: not random, heuristic or a checkpoint directory"),
+            other => {
+                bail!("--policy `{other}`: not random, heuristic, oracle or a checkpoint directory")
+            }
         })
     }
 
@@ -162,10 +172,10 @@ impl EvalCmd {
         });
         let path = loaded.path.clone();
         Ok(Chosen {
-            make: Box::new(move |greedy| {
+            make: Some(Box::new(move |greedy| {
                 let net = load(&path)?.policy;
                 Ok(Box::new(NetworkPolicy::new(net, greedy, path.display().to_string())))
-            }),
+            })),
             about,
             stochastic: true,
         })
@@ -180,9 +190,18 @@ fn row(
     spec: EvalSpec,
     greedy: bool,
 ) -> Result<serde_json::Value> {
-    let mut policy = (chosen.make)(greedy)?;
-    let m = evaluate(policy.as_mut(), &config.sim, &spec, |_, _| {})
-        .with_context(|| format!("evaluating on {} with {} objects", spec.split, spec.objects))?;
+    let context = || format!("evaluating on {} with {} objects", spec.split, spec.objects);
+    let (m, diagnostics) = match &chosen.make {
+        Some(make) => {
+            let mut policy = make(greedy)?;
+            (evaluate(policy.as_mut(), &config.sim, &spec, |_, _| {}).with_context(context)?, None)
+        }
+        None => {
+            let (m, d) = evaluate_oracle(&config.sim, &spec, OracleConfig::default(), |_, _| {})
+                .with_context(context)?;
+            (m, Some(serde_json::to_value(d)?))
+        }
+    };
     tracing::info!(
         split = %spec.split, objects = spec.objects, greedy, completion = m.completion,
         avg_picked = m.avg_picked, success_rate = ?m.success_rate, "eval"
@@ -192,6 +211,9 @@ fn row(
     value["objects"] = serde_json::json!(spec.objects);
     if chosen.stochastic {
         value["greedy"] = serde_json::json!(greedy);
+    }
+    if let Some(d) = diagnostics {
+        value["oracle"] = d;
     }
     if let Some(about) = chosen.about.as_object() {
         for (k, v) in about {

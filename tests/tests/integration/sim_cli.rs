@@ -62,3 +62,23 @@ fn eval_reports_the_paper_metrics_and_refuses_bad_input() {
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown split `validation`"));
 }
+
+/// The oracle through the CLI: the same metrics JSON as every policy, its diagnostics beside
+/// them, and on small train bins it clears every one (it picks only where the simulator says a
+/// pick holds and the arm's approach is clear).
+#[test]
+fn eval_oracle_reports_metrics_and_diagnostics() {
+    let args = ["eval", "--policy", "oracle", "--split", "train", "--objects", "3"];
+    let json = last_json(&pickfleet(
+        &[&args[..], &["--episodes", "3", "--config", "config/smoke.toml", "--json"]].concat(),
+    ));
+    assert_eq!(json["policy"], "oracle");
+    assert_eq!(json["episodes"], 3);
+    assert_eq!(json["collisions"], 0, "{json}");
+    assert_eq!(json["ik_failures"], 0, "{json}");
+    let oracle = &json["oracle"];
+    for key in ["steps", "steps_without_safe_cell", "incomplete", "unpickable_objects"] {
+        assert!(oracle.get(key).is_some(), "oracle.{key} missing: {json}");
+    }
+    assert!(oracle["steps"].as_u64().unwrap() >= 1, "{json}");
+}
