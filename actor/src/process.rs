@@ -17,7 +17,7 @@ use std::sync::atomic::AtomicBool;
 #[derive(Debug, thiserror::Error)]
 pub enum ProcessError {
     #[error(
-        "policy.cods_weights is empty: an actor needs the fleet's CODs weights file (launch and the learner pass it on)"
+        "policy.cods_weights = \"untrained\": an actor needs the fleet's CODs weights file itself (launch passes the learner's; by hand, pass <checkpoint.dir>/cods-untrained.safetensors of the learner's host)"
     )]
     NoCodsWeights,
     #[error("{0}")]
@@ -69,9 +69,11 @@ impl ActorTelemetry {
 /// the policy network (seeded like the learner's; its weights arrive from the learner), the
 /// lockstep mode of `learner.lockstep`. Needs the fleet's CODs file in `policy.cods_weights`.
 pub fn build(config: &Config, actor_id: u32) -> Result<ActorLoop, ProcessError> {
-    if config.policy.cods_weights.as_os_str().is_empty() {
+    let cods = &config.policy.cods_weights;
+    if cods.as_os_str() == pickfleet_nets::model_card::UNTRAINED {
         return Err(ProcessError::NoCodsWeights);
     }
+    pickfleet_nets::model_card::log_cods_source(&format!("actor {actor_id}"), cods);
     let env = Env::new(&config.sim, Split::Train)?;
     let spec = PolicySpec::from_config(config);
     let policy = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, config.seed)?;

@@ -6,7 +6,7 @@ use crate::ac::{LearnerCounters, LearnerError, LearnerLoop, Trainer, UpdateRepor
 use pickfleet_config::Config;
 use pickfleet_metrics::{LearnerMetrics, MetricsServer};
 use pickfleet_nets::checkpoint::CheckpointStore;
-use pickfleet_nets::{CodsNet, PolicyNet, PolicySpec, weights};
+use pickfleet_nets::{CodsNet, PolicyNet, PolicySpec, model_card, weights};
 use pickfleet_transport::{TransportFactory, TransportMetrics};
 use prometheus_client::registry::Registry;
 use std::path::{Path, PathBuf};
@@ -36,26 +36,29 @@ pub struct LearnerOptions {
     pub resume: bool,
 }
 
-/// The CODs weights file the fleet's frozen stream loads: `policy.cods_weights` when set (it
-/// must exist), else an untrained CODs network of shape `[cods.net]` seeded from `seed`,
-/// written once next to the checkpoints (`<checkpoint.dir>/cods-untrained.safetensors`) and
-/// reused after. Every process of a fleet must use the same file (its hash is checked).
+/// The CODs weights file the fleet's frozen stream loads: `policy.cods_weights` (it must
+/// exist; by default the shipped model under `models/`), or — for `"untrained"` — an untrained
+/// CODs network of shape `[cods.net]` seeded from `seed`, written once next to the checkpoints
+/// (`<checkpoint.dir>/cods-untrained.safetensors`) and reused after. Every process of a fleet
+/// must use the same file (its hash is checked), so the path returned is absolute.
 pub fn resolve_cods_weights(config: &Config) -> Result<PathBuf, ProcessError> {
     let given = &config.policy.cods_weights;
-    if !given.as_os_str().is_empty() {
-        if !given.is_file() {
-            return Err(ProcessError::Cods(format!(
-                "policy.cods_weights = {} does not exist (train one with `pickfleet cods train`)",
-                given.display()
-            )));
+    let path = if given.as_os_str() == model_card::UNTRAINED {
+        let path = config.checkpoint.dir.join(model_card::UNTRAINED_FILE);
+        if !path.is_file() {
+            write_untrained_cods(config, &path)?;
         }
-        return Ok(given.clone());
-    }
-    let path = config.checkpoint.dir.join("cods-untrained.safetensors");
-    if !path.is_file() {
-        write_untrained_cods(config, &path)?;
-    }
-    Ok(path)
+        path
+    } else if given.is_file() {
+        given.clone()
+    } else {
+        return Err(ProcessError::Cods(format!(
+            "policy.cods_weights = {} does not exist (train one with `pickfleet cods train`, or \
+             set it to \"untrained\")",
+            given.display()
+        )));
+    };
+    std::path::absolute(&path).map_err(|e| ProcessError::Cods(format!("{}: {e}", path.display())))
 }
 
 fn write_untrained_cods(config: &Config, path: &Path) -> Result<(), ProcessError> {
@@ -110,6 +113,7 @@ pub fn build(
 ) -> Result<(LearnerLoop, Config), ProcessError> {
     refuse_occupied(config, options.resume)?;
     let cods = resolve_cods_weights(config)?;
+    model_card::log_cods_source("learner", &cods);
     let device = pickfleet_nets::device::best_device();
     let spec = PolicySpec::from_config(config);
     // Seeded initialization: the same config starts from the same weights.

@@ -45,9 +45,11 @@ impl PolicyVariant {
 pub struct PolicyConfig {
     /// `cods_depth`, `depth_only` or `cods_only`. Default `cods_depth` (*paper*).
     pub variant: PolicyVariant,
-    /// CODs weights file (safetensors from `pickfleet cods train`); its SHA-256 is recorded.
-    /// Empty: `train` and the learner write a seeded, untrained CODs stream once to
-    /// `<checkpoint.dir>/cods-untrained.safetensors` and use that. Default empty.
+    /// CODs weights file (safetensors from `pickfleet cods train`); its SHA-256 is recorded and
+    /// every process logs its model card. `"untrained"`: the learner writes a seeded, untrained
+    /// CODs stream once to `<checkpoint.dir>/cods-untrained.safetensors` and every process
+    /// warns that it uses it. Default `models/cods-rgbd-128/weights.safetensors` (the shipped
+    /// model, relative to the working directory: the repository root for `ops/scripts/run.sh`).
     pub cods_weights: PathBuf,
     /// Width multiplier of the trainable depth stream's ResNet34-8s (1.0 = 64/128/256/512,
     /// *paper*). Default 0.125 (CPU-sized).
@@ -63,7 +65,7 @@ impl Default for PolicyConfig {
     fn default() -> Self {
         Self {
             variant: PolicyVariant::CodsDepth,
-            cods_weights: PathBuf::new(),
+            cods_weights: PathBuf::from("models/cods-rgbd-128/weights.safetensors"),
             depth_width: 0.125,
             decoder_width: 0.125,
             value_hidden: 64,
@@ -214,6 +216,13 @@ impl PolicyConfig {
         }
         if self.value_hidden < 1 {
             return Err(InvalidValue::new("value_hidden", "must be at least 1"));
+        }
+        if self.variant.has_cods() && self.cods_weights.as_os_str().is_empty() {
+            return Err(InvalidValue::new(
+                "cods_weights",
+                "is empty: name a CODs weights file (the shipped \
+                 models/cods-rgbd-128/weights.safetensors) or \"untrained\"",
+            ));
         }
         Ok(())
     }

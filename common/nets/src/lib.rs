@@ -11,6 +11,7 @@ pub mod cods;
 pub mod device;
 pub mod exchange;
 pub mod input;
+pub mod model_card;
 pub mod policy;
 pub mod policy_io;
 #[cfg(test)]

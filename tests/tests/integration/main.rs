@@ -9,6 +9,7 @@ mod fleet_prometheus;
 mod fleet_resume;
 mod fleet_run;
 mod fleet_support;
+mod models;
 mod proof_iceoryx2;
 mod proof_metrics;
 mod proof_torch;

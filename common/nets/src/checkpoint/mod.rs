@@ -17,7 +17,7 @@ mod store;
 
 pub use files::NamedTensor;
 pub use policy::{LoadError, LoadedPolicy, config_with_cods_hash, load_policy};
-pub use store::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore, Loaded};
+pub use store::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore, FORMAT, Loaded};
 
 #[cfg(test)]
 mod tests;

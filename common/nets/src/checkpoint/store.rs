@@ -14,6 +14,11 @@ const STATE: &str = "state.json";
 const CONFIG: &str = "config.toml";
 const MANIFEST: &str = "MANIFEST.json";
 const PREFIX: &str = "ckpt-";
+/// The manifest entry naming the checkpoint format.
+const FORMAT_KEY: &str = "format";
+/// The format this code writes and reads. Checkpoints written before formats were numbered
+/// have no entry and the same layout; any other value is refused.
+pub const FORMAT: &str = "pickfleet-checkpoint/1";
 
 /// Why a checkpoint could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -24,6 +29,9 @@ pub enum CheckpointError {
     /// A checkpoint directory exists but is not whole (missing file, hash mismatch, bad format).
     #[error("damaged checkpoint {path}: {message}")]
     Damaged { path: PathBuf, message: String },
+    /// A whole checkpoint of a format this build does not read.
+    #[error("checkpoint {path} has format `{found}`; this build reads `{FORMAT}`")]
+    UnsupportedFormat { path: PathBuf, found: String },
     /// A tensor could not be encoded (shape and length disagree).
     #[error("tensor `{name}` cannot be stored: {message}")]
     BadTensor { name: String, message: String },
@@ -136,6 +144,7 @@ impl CheckpointStore {
             write_synced(&tmp_dir.join(file), bytes)?;
             manifest.insert((*file).to_string(), sha256_hex(bytes));
         }
+        manifest.insert(FORMAT_KEY.to_string(), FORMAT.to_string());
         let manifest_json = serde_json::to_vec_pretty(&manifest).expect("manifest serializes");
         write_synced(&tmp_dir.join(MANIFEST), &manifest_json)?;
         sync_dir(&tmp_dir)?;
@@ -162,6 +171,12 @@ impl CheckpointStore {
         };
         let manifest: Manifest = serde_json::from_slice(&read(MANIFEST)?)
             .map_err(|e| damaged(format!("{MANIFEST} is not valid: {e}")))?;
+        if let Some(found) = manifest.get(FORMAT_KEY).filter(|f| f.as_str() != FORMAT) {
+            return Err(CheckpointError::UnsupportedFormat {
+                path: path.to_path_buf(),
+                found: found.clone(),
+            });
+        }
         let mut verified = BTreeMap::new();
         for file in [WEIGHTS, OPTIMIZER, STATE, CONFIG] {
             let bytes = read(file)?;

@@ -113,3 +113,22 @@ fn a_tensor_whose_shape_and_length_disagree_is_refused_by_name() {
     assert!(err.to_string().contains("depth.conv1.weight"), "{err}");
     assert!(store.list().unwrap().is_empty());
 }
+
+#[test]
+fn the_format_is_recorded_and_another_format_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = CheckpointStore::new(dir.path(), 3);
+    let path = store.save(&sample(1)).unwrap();
+    let manifest_path = path.join("MANIFEST.json");
+    let mut manifest: std::collections::BTreeMap<String, String> =
+        serde_json::from_slice(&std::fs::read(&manifest_path).unwrap()).unwrap();
+    assert_eq!(manifest.get("format").map(String::as_str), Some(FORMAT));
+    // Written before formats were numbered: same layout, no entry — still read.
+    manifest.remove("format");
+    std::fs::write(&manifest_path, serde_json::to_vec(&manifest).unwrap()).unwrap();
+    assert_eq!(store.load(&path).unwrap(), sample(1));
+    manifest.insert("format".into(), "pickfleet-checkpoint/99".into());
+    std::fs::write(&manifest_path, serde_json::to_vec(&manifest).unwrap()).unwrap();
+    let error = store.load_latest().unwrap_err().to_string();
+    assert!(error.contains("pickfleet-checkpoint/99") && error.contains(FORMAT), "{error}");
+}
