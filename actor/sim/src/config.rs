@@ -116,6 +116,9 @@ pub struct ObjectsConfig {
     pub vhacd_resolution: u32,
     /// Seed of the procedural instance shapes (the splits are fixed by it). Default 2024.
     pub family_seed: u64,
+    /// Refuse the whole imported set at the first unusable file instead of skipping it with a
+    /// warning. Default false.
+    pub strict: bool,
 }
 
 impl Default for ObjectsConfig {
@@ -127,6 +130,7 @@ impl Default for ObjectsConfig {
             max_hulls: 16,
             vhacd_resolution: 48,
             family_seed: 2024,
+            strict: false,
         }
     }
 }

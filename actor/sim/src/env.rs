@@ -161,6 +161,7 @@ pub struct Env {
     timings: StepTimings,
     split: Split,
     lost_in_drop: usize,
+    skipped: Vec<(std::path::PathBuf, String)>,
 }
 
 impl std::fmt::Debug for Env {
@@ -182,6 +183,7 @@ impl Env {
         let mut env = Env {
             config: config.clone(),
             objects: set.objects.into_iter().map(Arc::new).collect(),
+            skipped: set.skipped,
             scene,
             statics,
             arm,
@@ -400,6 +402,12 @@ impl Env {
     /// The split's objects.
     pub fn object_models(&self) -> &[Arc<ObjectModel>] {
         &self.objects
+    }
+
+    /// Imported object files of this split that were skipped, with the reason (see
+    /// [`crate::objects::import`]); empty for the procedural families.
+    pub fn skipped_objects(&self) -> &[(std::path::PathBuf, String)] {
+        &self.skipped
     }
 
     /// The grasp (point, PCA normal, clipped normal) an action would use, if its pixel shows a

@@ -2,6 +2,12 @@
 //! meshes with a scale. The OBJ triangles are the render mesh; physics gets a convex
 //! decomposition (parry's VHACD). `sim.objects.dir` names the folder: every `.obj`/`.urdf` below it,
 //! sorted by path, divided by `sim.objects.split_ratio` into train / test / novel.
+//!
+//! A file that cannot be used (unreadable, malformed, a `nan` vertex, a flat or oversized mesh)
+//! is skipped with a warning naming it and why, and listed in [`Loaded::skipped`]; the split is
+//! refused only when none of its files is usable, or at the first bad file with
+//! `sim.objects.strict = true`. The split ranges are taken over all listed files, so a skipped
+//! file never moves another file into a different split.
 
 use super::ObjectModel;
 use crate::config::ObjectsConfig;
@@ -15,11 +21,55 @@ use std::path::{Path, PathBuf};
 /// Largest accepted object size after scaling, in metres.
 const MAX_SIZE_M: f32 = 0.5;
 
-/// The objects of `split` from `config.dir`.
+/// The usable objects of a split and the files skipped.
+#[derive(Debug, Clone, Default)]
+pub struct Loaded {
+    /// The objects, in path order.
+    pub objects: Vec<ObjectModel>,
+    /// Files skipped, with the reason.
+    pub skipped: Vec<(PathBuf, String)>,
+}
+
+/// The usable objects of `split` from `config.dir` (the skipped files are only logged; see
+/// [`load_split_reporting`]).
 pub fn load_split(config: &ObjectsConfig, split: Split) -> Result<Vec<ObjectModel>, SimError> {
+    load_split_reporting(config, split).map(|loaded| loaded.objects)
+}
+
+/// The objects of `split` from `config.dir` and the files skipped; see the module docs.
+pub fn load_split_reporting(config: &ObjectsConfig, split: Split) -> Result<Loaded, SimError> {
     let files = list_files(&config.dir)?;
     let range = split_range(files.len(), config.split_ratio, split);
-    files[range].iter().map(|path| load_file(path, config)).collect()
+    let mut loaded = Loaded::default();
+    for path in &files[range] {
+        match load_file(path, config) {
+            Ok(object) => loaded.objects.push(object),
+            Err(e) if config.strict => return Err(e),
+            Err(e) => {
+                let reason = skip_reason(&e);
+                tracing::warn!(file = %path.display(), %reason, "skipping an unusable object file");
+                loaded.skipped.push((path.clone(), reason));
+            }
+        }
+    }
+    if loaded.objects.is_empty() {
+        let reasons: Vec<String> =
+            loaded.skipped.iter().map(|(p, r)| format!("{}: {r}", p.display())).collect();
+        return Err(SimError::NoObjects(format!(
+            "no usable object file for the {split} split under {}{}",
+            config.dir.display(),
+            if reasons.is_empty() { String::new() } else { format!(" ({})", reasons.join("; ")) }
+        )));
+    }
+    Ok(loaded)
+}
+
+/// Why a file was skipped, without repeating its path.
+fn skip_reason(e: &SimError) -> String {
+    match e {
+        SimError::BadFile(_, reason) | SimError::Io(_, reason) => reason.clone(),
+        other => other.to_string(),
+    }
 }
 
 /// Indices of `split` among `n` sorted files: contiguous blocks in the order train, test, novel.
@@ -302,6 +352,43 @@ mod tests {
             urdf_mesh("<robot><mesh filename=\"a.obj\" scale=\"-1 1 1\"/></robot>", p).is_err()
         );
         assert!(urdf_mesh("<html/>", p).is_err());
+    }
+
+    #[test]
+    fn a_broken_file_is_skipped_and_named_unless_strict() {
+        let dir = std::env::temp_dir().join(format!("pickfleet-sim-skip-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("a_cube.obj"), CUBE).unwrap();
+        std::fs::write(dir.join("b_broken.obj"), CUBE.replacen("v -1", "v nan", 1)).unwrap();
+        std::fs::write(dir.join("c_cube.obj"), CUBE).unwrap();
+        let mut config =
+            ObjectsConfig { dir: dir.clone(), import_scale: 0.02, ..ObjectsConfig::default() };
+        config.split_ratio = [1.0, 0.0, 0.0];
+        let loaded = load_split_reporting(&config, Split::Train).unwrap();
+        let names: Vec<&str> = loaded.objects.iter().map(|o| o.name.as_str()).collect();
+        assert_eq!(names, ["a_cube", "c_cube"]);
+        assert_eq!(loaded.skipped.len(), 1);
+        assert_eq!(loaded.skipped[0].0, dir.join("b_broken.obj"));
+        assert!(loaded.skipped[0].1.contains("not finite"), "{:?}", loaded.skipped);
+        assert_eq!(load_split(&config, Split::Train).unwrap().len(), 2);
+        let set = crate::objects::ObjectSet::load(&config, Split::Train).unwrap();
+        assert_eq!(set.skipped, loaded.skipped);
+        let mut sim = crate::SimConfig::default();
+        sim.camera.resolution = 32;
+        sim.objects = config.clone();
+        let env = crate::Env::new(&sim, Split::Train).unwrap();
+        assert_eq!(env.skipped_objects(), loaded.skipped.as_slice());
+
+        let strict = ObjectsConfig { strict: true, ..config.clone() };
+        let err = load_split_reporting(&strict, Split::Train).unwrap_err();
+        assert!(matches!(&err, SimError::BadFile(p, _) if p.ends_with("b_broken.obj")), "{err}");
+
+        // Only broken files left: refused, naming them.
+        std::fs::remove_file(dir.join("a_cube.obj")).unwrap();
+        std::fs::remove_file(dir.join("c_cube.obj")).unwrap();
+        let err = load_split_reporting(&config, Split::Train).unwrap_err();
+        assert!(matches!(err, SimError::NoObjects(ref m) if m.contains("b_broken.obj")), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

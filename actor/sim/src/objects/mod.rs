@@ -12,6 +12,7 @@ use crate::{SimError, Split};
 use families::{NOVEL_FAMILIES, Piece, TRAIN_FAMILIES};
 use rapier3d::math::{Mat3, Pose, Vec3};
 use rapier3d::parry::shape::SharedShape;
+use std::path::PathBuf;
 
 /// Instances per split for the procedural families (*paper*: GraspNet 28 / 47 / 13).
 pub const SPLIT_SIZES: [usize; 3] = [28, 47, 13];
@@ -159,20 +160,24 @@ pub struct ObjectSet {
     pub split: Split,
     /// The objects, in a fixed order.
     pub objects: Vec<ObjectModel>,
+    /// Imported files of this split that were skipped, with the reason (empty for the
+    /// procedural families).
+    pub skipped: Vec<(PathBuf, String)>,
 }
 
 impl ObjectSet {
     /// The split's objects: imported from `config.dir` when it is set, else procedural.
     pub fn load(config: &ObjectsConfig, split: Split) -> Result<Self, SimError> {
-        let objects = if config.dir.as_os_str().is_empty() {
-            procedural(config.family_seed, split)?
+        let (objects, skipped) = if config.dir.as_os_str().is_empty() {
+            (procedural(config.family_seed, split)?, Vec::new())
         } else {
-            import::load_split(config, split)?
+            let loaded = import::load_split_reporting(config, split)?;
+            (loaded.objects, loaded.skipped)
         };
         if objects.is_empty() {
             return Err(SimError::NoObjects(format!("the {split} split has no objects")));
         }
-        Ok(Self { split, objects })
+        Ok(Self { split, objects, skipped })
     }
 }
 
