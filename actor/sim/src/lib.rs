@@ -6,15 +6,20 @@
 //! [`scene`] (table, basket, rapier drop and settle) → [`render`] (software rasterizer: RGB,
 //! depth, segmentation, surface coordinates; texture randomization) → [`grasp`] (valid mask,
 //! point, PCA normal, 60° clip) → [`suction`] (7-ray rule, optional seal model) → [`arm`] (UR5
-//! FK/IK and approach collision checks) → [`env`] (episodes, rewards, terminal rules) →
-//! [`metrics`] (completion, average picked, success rate). [`heuristics`] are the baseline
-//! policies and [`capture`] renders settled scenes from many poses for the CODs dataset.
+//! FK/IK and approach collision checks) → [`env`](mod@env) (episodes, rewards, terminal rules) →
+//! [`metrics`] (completion, average picked, success rate, losses, end causes). [`heuristics`]
+//! are the baseline policies, [`oracle`] the privileged upper bound, [`pickability`] the
+//! drop-alone check of object sets, and [`capture`] renders settled scenes from many poses for
+//! the CODs dataset.
 //!
 //! The API others build on:
-//! - [`Env`]: `new(config, split)`, `reset(seed)`, `reset_with(seed, n)`, `step(pixel)`,
-//!   `observation()`, `action_size()`.
-//! - [`Split`], [`Pixel`], [`Obs`], [`Step`], [`StepInfo`], [`metrics::EpisodeStats`],
-//!   [`metrics::Metrics`].
+//! - [`Env`]: `new(config, split)`, `reset(seed)`, `reset_with(seed, n)`,
+//!   `reset_with_models(seed, models)`, `step(pixel)`, `predict(pixel)` (what `step` would
+//!   report, without moving anything), `observation()`, `action_size()`, `skipped_objects()`.
+//! - [`Split`], [`Pixel`], [`Obs`], [`Step`], [`StepInfo`], [`Prediction`],
+//!   [`metrics::EpisodeStats`], [`metrics::Metrics`], [`metrics::EndCause`].
+//! - [`Policy`] and [`evaluate`]; [`Oracle`], [`OracleConfig`], [`OracleDiagnostics`] and
+//!   [`evaluate_oracle`] (metrics and diagnostics of one oracle evaluation).
 //! - [`heuristics`]: `random_valid`, `highest_point`, `flattest_patch`.
 //! - [`capture`]: `Intrinsics`, `CameraPose`, `Frame`, `StaticScene`.
 //!
