@@ -172,15 +172,16 @@ impl Scene {
 
     /// Drops `models` one at a time, each from a random pose whose lowest point is
     /// `drop_height_m` above the pile (or the basket floor) beneath it, settling after each (at
-    /// most `max_drop_steps` in all, shared evenly with the unused rest carried on to the
-    /// end). An object that lands outside the basket is dropped again from a new pose, up to
-    /// [`DROP_RETRIES`] times (counted in [`Scene::redropped`]): the bin is filled as a person
-    /// fills one. Returns the physics steps taken.
+    /// most `max_drop_steps` in all: an even share per object, the unused rest to let the
+    /// pile come to rest at the end). An object that lands outside the basket is dropped again
+    /// from a new pose, at most [`DROP_RETRIES`] times (counted in [`Scene::redropped`]): the
+    /// bin is filled as a person fills one. Returns the physics steps taken.
     pub fn drop_objects(&mut self, models: &[Arc<ObjectModel>], rng: &mut SimRng) -> usize {
         let budget = self.config.physics.max_drop_steps;
-        let per_object = (budget / models.len().max(1)).max(1);
+        let per_object = (budget / (models.len() + 1)).max(1);
         let mut steps = 0;
-        for (k, model) in models.iter().enumerate() {
+        let mut retries: Vec<usize> = Vec::with_capacity(models.len());
+        for model in models {
             let texture = if self.config.texture.randomize {
                 Texture::random(rng)
             } else {
@@ -188,27 +189,46 @@ impl Scene {
             };
             let pose = self.drop_pose(model.radius, rng);
             self.add_object(model.clone(), pose, texture);
-            // Every object gets its share; the last one also what the others left unused.
-            let cap = if k + 1 == models.len() { budget - steps } else { per_object };
-            steps += self.settle(cap.min(budget - steps));
+            retries.push(0);
+            steps += self.settle(per_object.min(budget - steps));
             for _ in 0..DROP_RETRIES {
-                let outside = self.outside_basket();
-                if outside.is_empty() || steps >= budget {
+                if steps >= budget || !self.redrop_outside(&mut retries, rng) {
                     break;
-                }
-                for i in outside {
-                    let pose = self.drop_pose(self.objects[i].model.radius, rng);
-                    let body = &mut self.world.bodies[self.objects[i].body];
-                    body.set_position(pose, true);
-                    body.set_linvel(Vec3::ZERO, true);
-                    body.set_angvel(Vec3::ZERO, true);
-                    self.redropped += 1;
                 }
                 steps += self.settle(per_object.min(budget - steps));
             }
         }
+        // The rest of the budget lets the pile come to rest, in rounds while objects fall out.
+        for round in 0..=DROP_RETRIES {
+            steps += self.settle((budget - steps) / (DROP_RETRIES + 1 - round));
+            if round == DROP_RETRIES || steps >= budget || !self.redrop_outside(&mut retries, rng) {
+                break;
+            }
+        }
         self.remove_lost();
         steps
+    }
+
+    /// Drops again every object outside the basket that has retries left (`retries[index]`
+    /// counts them by drop index); whether any was dropped.
+    fn redrop_outside(&mut self, retries: &mut [usize], rng: &mut SimRng) -> bool {
+        let mut any = false;
+        for i in self.outside_basket() {
+            let object = &self.objects[i];
+            let Some(count) = retries.get_mut(object.index).filter(|c| **c < DROP_RETRIES) else {
+                continue;
+            };
+            *count += 1;
+            let (body, radius) = (object.body, object.model.radius);
+            let pose = self.drop_pose(radius, rng);
+            let body = &mut self.world.bodies[body];
+            body.set_position(pose, true);
+            body.set_linvel(Vec3::ZERO, true);
+            body.set_angvel(Vec3::ZERO, true);
+            self.redropped += 1;
+            any = true;
+        }
+        any
     }
 
     /// A random drop pose for an object of bounding radius `r`: its centre inside the basket

@@ -334,3 +334,21 @@ fn imported_obj_and_urdf_objects_drive_an_episode() {
     assert!(err.to_string().contains("d_broken.obj"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn thirty_dropped_objects_stay_in_the_basket() {
+    // Dropped in columns of five from above the whole pile, about one object per 30-object
+    // episode bounced over the walls (47 in seeds 0-49 of the test split).
+    let mut env = Env::new(&SimConfig::default(), Split::Test).unwrap();
+    let (mut lost, mut redropped) = (0, 0);
+    for seed in 0..6 {
+        env.reset_with(seed, 30);
+        let stats = env.episode_stats();
+        assert_eq!(stats.objects_start + stats.lost_in_drop, 30);
+        assert_eq!((stats.lost, stats.lost_in_picking), (stats.lost_in_drop, 0));
+        lost += stats.lost_in_drop;
+        redropped += env.scene().redropped;
+    }
+    assert!(lost <= 1, "{lost} of 180 objects left the basket during the drops");
+    assert!(redropped < 30, "{redropped} re-drops");
+}
