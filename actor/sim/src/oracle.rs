@@ -121,15 +121,19 @@ pub fn rays_hold(env: &Env, cell: Pixel) -> bool {
     })
 }
 
-/// Objects that leave the basket when scene object `object` is picked: the pick and re-settle
-/// of [`Env::step`] on a copy of the scene.
-pub fn losses_if_picked(env: &Env, object: usize) -> usize {
+/// Objects that leave the basket when scene object `object` (a position in
+/// `env.scene().objects`) is picked: the pick and re-settle of [`Env::step`] on a copy of the
+/// scene. `None` when there is no such object.
+pub fn losses_if_picked(env: &Env, object: usize) -> Option<usize> {
+    if object >= env.scene().objects.len() {
+        return None;
+    }
     let mut copy = env.scene().clone();
     let before = copy.lost;
     copy.remove_object(object);
     copy.settle(env.config().physics.max_settle_steps);
     copy.remove_lost();
-    copy.lost - before
+    Some(copy.lost - before)
 }
 
 impl Oracle {
@@ -179,7 +183,7 @@ impl Oracle {
             }
             tried.push(object);
             d.lookaheads += 1;
-            let losses = losses_if_picked(env, object);
+            let Some(losses) = losses_if_picked(env, object) else { continue };
             if losses == 0 {
                 return cell;
             }

@@ -2,6 +2,7 @@
 //! (over whole episodes, for the oracle's cells and for random ones), a copied scene settles as
 //! the original, and an oracle evaluation is deterministic and explains its incomplete episodes.
 
+use pickfleet_sim::oracle::losses_if_picked;
 use pickfleet_sim::policy::Policy;
 use pickfleet_sim::{
     Env, EvalSpec, Oracle, OracleConfig, Pixel, Prediction, SimConfig, SimRng, Split,
@@ -12,9 +13,12 @@ use pickfleet_sim::{
 fn step_as_predicted(env: &mut Env, cell: Pixel) -> Prediction {
     let prediction = env.predict(cell).unwrap();
     let name = prediction.held().map(|i| env.scene().objects[i].model.name.clone());
+    let losses = prediction.held().and_then(|i| losses_if_picked(env, i));
     let left = env.scene().objects.len();
     let step = env.step(cell).unwrap();
     let i = &step.info;
+    // The look-ahead's copy of the scene settles as the real one does.
+    assert_eq!(losses.unwrap_or(0), i.lost_this_step);
     assert_eq!(i.ik_failure, matches!(prediction, Prediction::IkFailure(_)), "{prediction:?}");
     assert_eq!(i.collision, matches!(prediction, Prediction::Collision(_)), "{prediction:?}");
     assert_eq!(i.picked, prediction.held().is_some(), "{prediction:?} {i:?}");
@@ -76,6 +80,7 @@ fn random_cells_are_predicted_too_ik_failures_and_collisions_included() {
 fn a_copied_scene_settles_exactly_as_the_original() {
     let mut env = Env::new(&SimConfig::default(), Split::Train).unwrap();
     env.reset_with(4, 20);
+    assert_eq!(losses_if_picked(&env, env.scene().objects.len()), None);
     let mut copy = env.scene().clone();
     let scene = env.scene_mut();
     scene.remove_object(3);
