@@ -344,11 +344,14 @@ impl Env {
     /// Removal of a held object and the re-settle.
     fn pick(&mut self, held: usize, info: &mut StepInfo) {
         let settle_start = Instant::now();
+        let lost_before = self.scene.lost;
         let object = self.scene.remove_object(held);
         info.picked = true;
         info.picked_object = Some(object.model.name.clone());
         info.settle_steps = self.scene.settle(self.config.physics.max_settle_steps);
-        info.lost_this_step = self.scene.remove_lost();
+        self.scene.remove_lost();
+        // Also those that fell through the table during the settle.
+        info.lost_this_step = self.scene.lost - lost_before;
         self.timings.settle = settle_start.elapsed();
     }
 
