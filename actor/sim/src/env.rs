@@ -161,6 +161,7 @@ pub struct Env {
     timings: StepTimings,
     split: Split,
     lost_in_drop: usize,
+    skipped: Vec<(std::path::PathBuf, String)>,
 }
 
 impl std::fmt::Debug for Env {
@@ -182,6 +183,7 @@ impl Env {
         let mut env = Env {
             config: config.clone(),
             objects: set.objects.into_iter().map(Arc::new).collect(),
+            skipped: set.skipped,
             scene,
             statics,
             arm,
@@ -342,11 +344,14 @@ impl Env {
     /// Removal of a held object and the re-settle.
     fn pick(&mut self, held: usize, info: &mut StepInfo) {
         let settle_start = Instant::now();
+        let lost_before = self.scene.lost;
         let object = self.scene.remove_object(held);
         info.picked = true;
         info.picked_object = Some(object.model.name.clone());
         info.settle_steps = self.scene.settle(self.config.physics.max_settle_steps);
-        info.lost_this_step = self.scene.remove_lost();
+        self.scene.remove_lost();
+        // Also those that fell through the table during the settle.
+        info.lost_this_step = self.scene.lost - lost_before;
         self.timings.settle = settle_start.elapsed();
     }
 
@@ -400,6 +405,12 @@ impl Env {
     /// The split's objects.
     pub fn object_models(&self) -> &[Arc<ObjectModel>] {
         &self.objects
+    }
+
+    /// Imported object files of this split that were skipped, with the reason (see
+    /// [`crate::objects::import`]); empty for the procedural families.
+    pub fn skipped_objects(&self) -> &[(std::path::PathBuf, String)] {
+        &self.skipped
     }
 
     /// The grasp (point, PCA normal, clipped normal) an action would use, if its pixel shows a
