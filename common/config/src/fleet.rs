@@ -19,6 +19,15 @@ pub struct FleetConfig {
     /// How long processes get to stop (the learner checkpoints) after Ctrl-C before they are
     /// killed, in seconds. Default 60.
     pub shutdown_grace_secs: u64,
+    /// `launch` prints a status line (env steps, updates, returns, lag, evaluation) every this
+    /// many seconds (0 = never). Default 10.
+    pub status_every_secs: u64,
+    /// Evaluator processes `launch` starts (`pickfleet evaluator`: the paper's metrics of the
+    /// newest weights on `eval.cells`). Default 1.
+    pub evaluators: usize,
+    /// How much lower the evaluators' CPU priority is than the rest of the fleet's (added to
+    /// their nice value, 0–19). Default 10.
+    pub evaluator_nice: i32,
 }
 
 impl Default for FleetConfig {
@@ -29,6 +38,9 @@ impl Default for FleetConfig {
             restart_max_ms: 10_000,
             healthy_after_secs: 30,
             shutdown_grace_secs: 60,
+            status_every_secs: 10,
+            evaluators: 1,
+            evaluator_nice: 10,
         }
     }
 }
@@ -44,6 +56,12 @@ impl FleetConfig {
                 "restart_max_ms",
                 "must be at least restart_initial_ms, which must be at least 1",
             ));
+        }
+        if self.evaluators > 16 {
+            return Err(InvalidValue::new("evaluators", "must be at most 16"));
+        }
+        if !(0..=19).contains(&self.evaluator_nice) {
+            return Err(InvalidValue::new("evaluator_nice", "must be between 0 and 19"));
         }
         if self.shutdown_grace_secs == 0 {
             return Err(InvalidValue::new("shutdown_grace_secs", "must be at least 1"));

@@ -6,6 +6,7 @@
 mod cods;
 mod fleet;
 mod load;
+mod pipeline;
 mod policy;
 mod sections;
 pub mod sim;
@@ -17,7 +18,8 @@ pub use cods::{
 };
 pub use fleet::FleetConfig;
 pub use load::{ConfigError, load, load_str};
-pub use policy::{ActorConfig, EvalConfig, LearnerConfig, PolicyConfig, PolicyVariant};
+pub use pipeline::PipelineConfig;
+pub use policy::{ActorConfig, EvalCell, EvalConfig, LearnerConfig, PolicyConfig, PolicyVariant};
 pub use sections::{CheckpointConfig, MetricsConfig};
 pub use sim::SimConfig;
 pub use transport::{ShmConfig, TransportBackend, TransportConfig, ZenohConfig, ZenohMode};
@@ -51,6 +53,8 @@ pub struct Config {
     pub transport: TransportConfig,
     /// `[fleet]`: how `pickfleet launch` supervises the processes.
     pub fleet: FleetConfig,
+    /// `[pipeline]`: the stage budgets of `pickfleet pipeline`.
+    pub pipeline: PipelineConfig,
 }
 
 impl Config {
@@ -70,6 +74,16 @@ impl Config {
         self.eval.validate().map_err(|e| prefixed("eval", e))?;
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
         self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
+        self.pipeline.validate().map_err(|e| prefixed("pipeline", e))?;
+        if self.fleet.actors + self.fleet.evaluators > self.transport.max_actors {
+            return Err(InvalidValue::new(
+                "fleet.evaluators",
+                format!(
+                    "fleet.actors + fleet.evaluators must be at most transport.max_actors ({})",
+                    self.transport.max_actors
+                ),
+            ));
+        }
         if self.learner.lockstep {
             if self.fleet.actors != 1 {
                 return Err(InvalidValue::new(

@@ -168,16 +168,56 @@ pub struct EvalConfig {
     /// Seed of the first evaluation episode (episode i uses seed + i). Default 0: every
     /// published number is on seeds 0–49.
     pub seed: u64,
-    /// `pickfleet train` evaluates every this many learner updates (0 = never). Default 25.
+    /// `pickfleet train` evaluates every this many learner updates, the fleet's evaluator every
+    /// this many weights versions (0 = never). Default 25.
     pub every_updates: u64,
-    /// Episodes of each periodic evaluation during `train` (test split, `sim.num_objects`).
-    /// Default 10.
+    /// Episodes of each periodic evaluation: during `train` (test split, `sim.num_objects`),
+    /// and per cell of `cells` in the fleet's evaluator. Default 10.
     pub train_episodes: usize,
+    /// The cells (`split-objects`, e.g. `test-20`) the fleet's evaluator and the pipeline's
+    /// evaluation table run. Default `["test-20"]`.
+    pub cells: Vec<String>,
 }
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { episodes: 50, seed: 0, every_updates: 25, train_episodes: 10 }
+        Self {
+            episodes: 50,
+            seed: 0,
+            every_updates: 25,
+            train_episodes: 10,
+            cells: vec!["test-20".into()],
+        }
+    }
+}
+
+/// One cell of `eval.cells`: an object split and an object count.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EvalCell {
+    /// `train`, `test` or `novel`.
+    pub split: String,
+    /// Objects per episode.
+    pub objects: usize,
+}
+
+impl EvalCell {
+    /// Parses `split-objects` (`test-20`).
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let bad = || {
+            format!("`{text}` is not `split-objects` (e.g. `test-20`, split train, test or novel)")
+        };
+        let (split, objects) = text.rsplit_once('-').ok_or_else(bad)?;
+        let objects: usize = objects.parse().map_err(|_| bad())?;
+        if !matches!(split, "train" | "test" | "novel") || objects == 0 {
+            return Err(bad());
+        }
+        Ok(Self { split: split.to_string(), objects })
+    }
+}
+
+impl std::fmt::Display for EvalCell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}-{}", self.split, self.objects)
     }
 }
 
@@ -264,6 +304,18 @@ impl EvalConfig {
     /// Checks ranges; keys are relative to `[eval]`.
     pub fn validate(&self) -> Result<(), InvalidValue> {
         at_least_one("episodes", self.episodes)?;
-        at_least_one("train_episodes", self.train_episodes)
+        at_least_one("train_episodes", self.train_episodes)?;
+        if self.cells.is_empty() {
+            return Err(InvalidValue::new("cells", "must name at least one cell (e.g. `test-20`)"));
+        }
+        self.parsed_cells().map(|_| ())
+    }
+
+    /// `cells`, parsed (the error names the bad one).
+    pub fn parsed_cells(&self) -> Result<Vec<EvalCell>, InvalidValue> {
+        self.cells
+            .iter()
+            .map(|c| EvalCell::parse(c).map_err(|reason| InvalidValue::new("cells", reason)))
+            .collect()
     }
 }

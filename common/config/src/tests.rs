@@ -151,3 +151,21 @@ fn malformed_override_and_bad_toml_and_missing_file_are_refused() {
         matches!(err, ConfigError::Read { .. }) && err.to_string().contains("/nonexistent/pf.toml")
     );
 }
+
+#[test]
+fn eval_cells_and_the_fleet_size_are_checked() {
+    let config = load(None, &["eval.cells=[\"novel-30\", \"test-20\"]".to_string()]).unwrap();
+    let cells = config.eval.parsed_cells().unwrap();
+    assert_eq!(cells[0], EvalCell { split: "novel".into(), objects: 30 });
+    assert_eq!(cells[1].to_string(), "test-20");
+    for bad in ["[\"test20\"]", "[\"tset-20\"]", "[\"test-0\"]", "[]"] {
+        let err = load(None, &[format!("eval.cells={bad}")]).unwrap_err();
+        assert!(err.to_string().contains("`eval.cells`"), "{bad}: {err}");
+    }
+    let sets = ["fleet.actors=4".to_string(), "fleet.evaluators=1".to_string()];
+    let err = load(None, &[&sets[..], &["transport.max_actors=4".to_string()]].concat());
+    assert!(err.unwrap_err().to_string().contains("`fleet.evaluators`"));
+    assert!(load(None, &sets).is_ok());
+    let err = load(None, &["pipeline.dataset_views=1".to_string()]).unwrap_err();
+    assert!(err.to_string().contains("`pipeline.dataset_views`"), "{err}");
+}
