@@ -34,7 +34,14 @@ impl ActorLoop {
         {
             let version = self.counters.version;
             let chunk = self.lockstep_chunk(version)?;
-            self.timed_transport(|actor| actor.send_chunk(&chunk, transport))?;
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            match self.timed_transport(|actor| actor.send_chunk(&chunk, transport)) {
+                // Interrupted by the stop, or the learner stopped first: an orderly end.
+                Err(_) if stop.load(Ordering::Relaxed) => break,
+                other => other?,
+            }
             let mut sent_at = Instant::now();
             while self.counters.version == version {
                 if stop.load(Ordering::Relaxed) {

@@ -313,21 +313,48 @@ impl ActorLoop {
             }
             let step = self.act(&obs, episode_id, &mut pending)?;
             obs = step.obs;
+            let full = step.done || pending.steps.len() >= self.config.chunk_steps;
+            if full && !self.send_unless_stopping(&mut pending, transport, stop)? {
+                break;
+            }
             if step.done {
-                self.timed_transport(|actor| actor.send(&mut pending, transport))?;
                 obs = self.reset();
                 episode_id = self.counters.episodes;
-            } else if pending.steps.len() >= self.config.chunk_steps {
-                self.timed_transport(|actor| actor.send(&mut pending, transport))?;
             }
             if let Some(m) = &self.metrics {
                 m.step_seconds.observe(step_started.elapsed().as_secs_f64());
             }
         }
-        // The learner may be gone already (the fleet is stopping): the last steps are lost then.
-        if let Err(e) = self.send(&mut pending, transport) {
-            tracing::warn!("actor {}: last chunk not sent while stopping: {e}", self.actor_id);
+        // Stopping, the learner may be gone already: the last steps are not sent (they would
+        // wait for a learner that is not coming).
+        if !stop.load(Ordering::Relaxed)
+            && let Err(e) = self.send(&mut pending, transport)
+        {
+            tracing::warn!("actor {}: last chunk not sent: {e}", self.actor_id);
         }
         Ok(self.counters)
+    }
+
+    /// Sends the pending chunk unless the actor is stopping; false when it is. A send that a
+    /// stop interrupts (Ctrl-C wakes a send blocked on the learner's full queue, which iceoryx2
+    /// reports as an internal error), or that fails because the learner stopped first, is the
+    /// fleet's orderly end, not an error: the chunk is dropped.
+    fn send_unless_stopping(
+        &mut self,
+        pending: &mut Pending,
+        transport: &mut dyn ActorTransport,
+        stop: &AtomicBool,
+    ) -> Result<bool, RolloutError> {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
+        match self.timed_transport(|actor| actor.send(pending, transport)) {
+            Ok(()) => Ok(true),
+            Err(e) if stop.load(Ordering::Relaxed) => {
+                tracing::debug!("actor {}: stopping; chunk dropped: {e}", self.actor_id);
+                Ok(false)
+            }
+            Err(e) => Err(e),
+        }
     }
 }

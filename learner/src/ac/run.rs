@@ -114,6 +114,11 @@ impl LearnerLoop {
 
     /// Writes a checkpoint of the current state; returns its directory.
     pub fn checkpoint(&self) -> Result<std::path::PathBuf, LearnerError> {
+        Ok(self.store.save(&self.checkpoint_data())?)
+    }
+
+    /// The current state in checkpoint form (copied out of the networks).
+    fn checkpoint_data(&self) -> Checkpoint {
         let (optimizer, adam_step) = self.trainer.optimizer_state();
         let c = self.counters;
         let counters = [
@@ -122,7 +127,7 @@ impl LearnerLoop {
             ("dropped_chunks", c.dropped_chunks),
             ("dropped_steps", c.dropped_steps),
         ];
-        let checkpoint = Checkpoint {
+        Checkpoint {
             weights: self.trainer.weights(),
             optimizer,
             state: CheckpointState {
@@ -136,8 +141,7 @@ impl LearnerLoop {
                 &self.config,
                 self.trainer.policy.cods_hash(),
             ),
-        };
-        Ok(self.store.save(&checkpoint)?)
+        }
     }
 
     fn publish(&self, transport: &mut dyn LearnerTransport) -> Result<(), LearnerError> {
@@ -221,7 +225,17 @@ impl LearnerLoop {
             let batch_steps = if lockstep { 1 } else { self.config.learner.batch_steps };
             let Some(batch) = self.batcher.take(batch_steps) else { continue };
             let started = Instant::now();
-            let stats = self.trainer.update(&batch);
+            // A stop abandons the update between minibatches (an update takes seconds): the
+            // final checkpoint then holds the state from before it, the last finished update.
+            let before = self.checkpoint_data();
+            let Some(stats) = self.trainer.update_until(&batch, stop) else {
+                tracing::info!(
+                    "stopping: the update in progress was abandoned; checkpoint at version {}",
+                    self.counters.version
+                );
+                self.store.save(&before)?;
+                return Ok(self.counters);
+            };
             self.counters.updates += 1;
             self.counters.version += 1;
             let update_secs = started.elapsed().as_secs_f64();

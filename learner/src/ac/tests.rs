@@ -115,3 +115,20 @@ fn a_checkpoint_restores_the_trainer_exactly() {
         assert!(t.equal(&resumed.trainer.policy.trainable().variables()[&name]), "{name}");
     }
 }
+
+#[test]
+fn an_update_stopped_before_its_first_minibatch_changes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default().learner;
+    let mut trainer = Trainer::new(policy(dir.path()), &config, 1);
+    let before = snapshot(trainer.policy.trainable());
+    let stop = std::sync::atomic::AtomicBool::new(true);
+    assert!(trainer.update_until(&batch(0), &stop).is_none(), "a stopped update reported stats");
+    assert_eq!(trainer.optimizer_steps(), 0);
+    for (name, t) in &before {
+        assert!(t.equal(&trainer.policy.trainable().variables()[name]), "{name} changed");
+    }
+    stop.store(false, std::sync::atomic::Ordering::Relaxed);
+    assert!(trainer.update_until(&batch(0), &stop).is_some());
+    assert!(trainer.optimizer_steps() > 0);
+}

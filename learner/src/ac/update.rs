@@ -12,6 +12,7 @@ use pickfleet_nets::policy_io::{PickObs, PolicyInput, masked_entropy, masked_log
 use pickfleet_nets::{PolicyNet, weights};
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 use tch::{Device, Kind, Tensor};
 
 /// Means over the minibatches of one update.
@@ -72,6 +73,13 @@ impl Trainer {
 
     /// Trains on `batch`: `epochs` × minibatches of `minibatch_steps` steps.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        self.update_until(batch, &AtomicBool::new(false)).expect("never stopped")
+    }
+
+    /// [`Self::update`], abandoned between two minibatches once `stop` is set (`None`): the
+    /// weights and optimizer are then part-way through the update, so a caller that stops keeps
+    /// the state from before it (the learner checkpoints that).
+    pub fn update_until(&mut self, batch: &Batch, stop: &AtomicBool) -> Option<UpdateStats> {
         let samples = batch.samples();
         let mut stats = UpdateStats { samples: samples.len(), ..Default::default() };
         let params: Vec<Tensor> = self.policy.trainable().trainable_variables();
@@ -87,6 +95,9 @@ impl Trainer {
         for _ in 0..self.config.epochs {
             let order = self.shuffled(samples.len());
             for minibatch in order.chunks(self.config.minibatch_steps) {
+                if stop.load(Ordering::Relaxed) {
+                    return None;
+                }
                 let picked: Vec<(usize, usize)> = minibatch.iter().map(|&i| samples[i]).collect();
                 let rows: Vec<i64> = minibatch.iter().map(|&i| i as i64).collect();
                 let rows = Tensor::from_slice(&rows).to_device(device);
@@ -115,7 +126,7 @@ impl Trainer {
         ] {
             *v /= n;
         }
-        stats
+        Some(stats)
     }
 
     /// The CODs levels of every sample of `batch` (in `samples` order), computed
