@@ -1,5 +1,6 @@
 # Scrapes a local pickfleet fleet started with `pickfleet launch` on the default metrics ports:
-# the learner on metrics.port (9450), actor i on 9451 + i. Run:
+# the learner on metrics.port (9450), actor i on 9451 + i, evaluator k on
+# 9450 + 1 + transport.max_actors (16) + k = 9467 + k. Run:
 #   prometheus --config.file=ops/prometheus/prometheus.yml
 global:
   scrape_interval: 5s
@@ -22,3 +23,7 @@ scrape_configs:
           - "127.0.0.1:9457"
           - "127.0.0.1:9458"
         labels: { role: actor }
+  - job_name: pickfleet-evaluators
+    static_configs:
+      - targets: ["127.0.0.1:9467"]
+        labels: { role: evaluator }

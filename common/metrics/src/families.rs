@@ -1,8 +1,9 @@
-//! The metric families of the actor and the learner processes (DESIGN §7). Each process
+//! The metric families of the actor, learner and evaluator processes (DESIGN §7). Each process
 //! registers its family set once in its registry and updates the handles (cheap clones of
 //! atomics) from its loop. The transport's own counters are in `pickfleet_transport::TransportMetrics`.
 
 use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
@@ -197,6 +198,83 @@ impl LearnerMetrics {
     }
 }
 
+/// The labels of one evaluation cell: `split` (train, test, novel) and `objects`.
+pub type CellLabels = Vec<(String, String)>;
+
+/// `pickfleet_eval_*`: what the fleet's evaluator measured, per cell of `eval.cells`.
+#[derive(Debug, Clone)]
+pub struct EvalMetrics {
+    /// `pickfleet_eval_completion{split,objects}`: share of episodes that cleared the bin.
+    pub completion: Family<CellLabels, FloatGauge>,
+    /// `pickfleet_eval_avg_picked{split,objects}`: objects picked per episode.
+    pub avg_picked: Family<CellLabels, FloatGauge>,
+    /// `pickfleet_eval_success_rate{split,objects}`: successful picks / picks over completion
+    /// episodes (the paper's), NaN when no episode completed.
+    pub success_rate: Family<CellLabels, FloatGauge>,
+    /// `pickfleet_eval_success_rate_all{split,objects}`: successful picks / picks over every
+    /// episode (defined before any episode completes).
+    pub success_rate_all: Family<CellLabels, FloatGauge>,
+    /// `pickfleet_eval_weight_version`: the weights version the values above belong to.
+    pub weight_version: Gauge,
+    /// `pickfleet_eval_runs_total`: evaluations finished (one per weights version evaluated).
+    pub runs: Counter,
+    /// `pickfleet_eval_seconds`: wall time of the last evaluation (every cell).
+    pub seconds: FloatGauge,
+}
+
+impl EvalMetrics {
+    /// The labels of cell (`split`, `objects`).
+    pub fn cell(split: &str, objects: usize) -> CellLabels {
+        vec![("split".into(), split.into()), ("objects".into(), objects.to_string())]
+    }
+
+    /// Registers the evaluator families in `registry`.
+    pub fn register(registry: &mut Registry) -> Self {
+        let metrics = Self {
+            completion: Family::default(),
+            avg_picked: Family::default(),
+            success_rate: Family::default(),
+            success_rate_all: Family::default(),
+            weight_version: Gauge::default(),
+            runs: Counter::default(),
+            seconds: FloatGauge::default(),
+        };
+        let r = registry;
+        r.register(
+            "pickfleet_eval_completion",
+            "Share of evaluation episodes that cleared the bin",
+            metrics.completion.clone(),
+        );
+        r.register(
+            "pickfleet_eval_avg_picked",
+            "Objects picked per evaluation episode",
+            metrics.avg_picked.clone(),
+        );
+        r.register(
+            "pickfleet_eval_success_rate",
+            "Successful picks / picks over the evaluation episodes that cleared the bin",
+            metrics.success_rate.clone(),
+        );
+        r.register(
+            "pickfleet_eval_success_rate_all",
+            "Successful picks / picks over every evaluation episode",
+            metrics.success_rate_all.clone(),
+        );
+        r.register(
+            "pickfleet_eval_weight_version",
+            "Weights version the evaluation values belong to",
+            metrics.weight_version.clone(),
+        );
+        r.register("pickfleet_eval_runs", "Evaluations finished", metrics.runs.clone());
+        r.register(
+            "pickfleet_eval_seconds",
+            "Wall time of the last evaluation over every cell",
+            metrics.seconds.clone(),
+        );
+        metrics
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -206,6 +284,8 @@ mod tests {
         let mut registry = Registry::default();
         let actor = ActorMetrics::register(&mut registry);
         let learner = LearnerMetrics::register(&mut registry);
+        let eval = EvalMetrics::register(&mut registry);
+        eval.completion.get_or_create(&EvalMetrics::cell("test", 20)).set(0.25);
         actor.env_steps.inc_by(3);
         actor.step_seconds.observe(0.002);
         learner.policy_loss.set(-0.25);
@@ -218,6 +298,8 @@ mod tests {
             "pickfleet_learner_policy_lag_bucket",
             "pickfleet_learner_updates_total 0",
             "pickfleet_actor_transport_seconds_total",
+            "pickfleet_eval_completion{split=\"test\",objects=\"20\"} 0.25",
+            "pickfleet_eval_runs_total 0",
         ] {
             assert!(text.contains(needle), "missing {needle} in\n{text}");
         }

@@ -7,5 +7,5 @@ mod families;
 pub mod scrape;
 mod server;
 
-pub use families::{ActorMetrics, FloatGauge, LearnerMetrics};
+pub use families::{ActorMetrics, CellLabels, EvalMetrics, FloatGauge, LearnerMetrics};
 pub use server::{MetricsServer, ServeError, render, serve, serve_configured};

@@ -31,6 +31,28 @@ pub fn metric_value(text: &str, name: &str) -> Option<f64> {
         .and_then(|v| v.trim().parse().ok())
 }
 
+/// Every sample of family `name` that has labels, as (label text inside the braces, value):
+/// `pickfleet_eval_completion{split="test",objects="20"} 0.5` gives
+/// (`split="test",objects="20"`, 0.5).
+pub fn labelled_values(text: &str, name: &str) -> Vec<(String, f64)> {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter_map(|l| {
+            let rest = l.strip_prefix(name)?.strip_prefix('{')?;
+            let (labels, value) = rest.split_once("} ")?;
+            Some((labels.to_string(), value.trim().parse().ok()?))
+        })
+        .collect()
+}
+
+/// The value of label `key` in label text `split="test",objects="20"`.
+pub fn label<'a>(labels: &'a str, key: &str) -> Option<&'a str> {
+    labels.split(',').find_map(|kv| {
+        let (k, v) = kv.split_once('=')?;
+        (k == key).then(|| v.trim_matches('"'))
+    })
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -39,5 +61,9 @@ mod tests {
         assert_eq!(super::metric_value(text, "a_total"), Some(3.0));
         assert_eq!(super::metric_value(text, "b"), None);
         assert_eq!(super::metric_value(text, "c"), None);
+        let cells = super::labelled_values(text, "b");
+        assert_eq!(cells, vec![("l=\"x\"".to_string(), 4.0)]);
+        assert_eq!(super::label(&cells[0].0, "l"), Some("x"));
+        assert_eq!(super::label(&cells[0].0, "m"), None);
     }
 }

@@ -181,6 +181,29 @@ impl TransportFactory {
     }
 }
 
+impl TransportFactory {
+    /// The endpoint of evaluator `id` (`pickfleet evaluator`): it receives the newest weights
+    /// like an actor, and the learner does not count it among the actors (its trajectory stream
+    /// is never used). shm and zenoh only: evaluators are processes of their own.
+    pub fn evaluator(&self, id: u32) -> Result<Box<dyn ActorTransport>, TransportError> {
+        Ok(match (&self.hub, self.config.backend) {
+            (Some(_), _) => {
+                return Err(TransportError::Backend {
+                    backend: "mem",
+                    operation: "opening an evaluator endpoint".into(),
+                    reason: "evaluators run as processes of their own: use shm or zenoh".into(),
+                });
+            }
+            (None, TransportBackend::Shm) => {
+                Box::new(shm::ShmActor::open_evaluator(&self.config, id, self.metrics.clone())?)
+            }
+            (None, _) => {
+                Box::new(zenoh::ZenohActor::open_evaluator(&self.config, id, self.metrics.clone())?)
+            }
+        })
+    }
+}
+
 /// Decodes a frame from the trajectory stream; refusals are counted and logged at debug level.
 pub(crate) fn deliver_trajectory(
     frame: &[u8],

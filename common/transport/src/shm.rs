@@ -373,7 +373,27 @@ impl ShmActor {
         metrics: TransportMetrics,
     ) -> Result<Self, TransportError> {
         let node_name = format!("{}/actor/{actor_id}", config.shm.service_prefix);
-        let services = Services::open(config, &node_name)?;
+        Self::open_named(config, actor_id, &node_name, metrics)
+    }
+
+    /// The endpoint of evaluator `id`: an actor's endpoint under a node name the learner does
+    /// not count as an actor (`{prefix}/evaluator/{id}`); it only receives weights.
+    pub fn open_evaluator(
+        config: &TransportConfig,
+        id: u32,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
+        let node_name = format!("{}/evaluator/{id}", config.shm.service_prefix);
+        Self::open_named(config, id, &node_name, metrics)
+    }
+
+    fn open_named(
+        config: &TransportConfig,
+        actor_id: u32,
+        node_name: &str,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
+        let services = Services::open(config, node_name)?;
         let timeout = Duration::from_millis(config.send_timeout_ms);
         let trajectories = services
             .trajectories

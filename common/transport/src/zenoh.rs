@@ -308,6 +308,25 @@ impl ZenohActor {
         actor_id: u32,
         metrics: TransportMetrics,
     ) -> Result<Self, TransportError> {
+        Self::open_as(config, actor_id, &format!("alive/actor/{actor_id}"), metrics)
+    }
+
+    /// The endpoint of evaluator `id`: an actor's endpoint whose liveliness token
+    /// (`alive/evaluator/{id}`) the learner does not count as an actor; it only receives weights.
+    pub fn open_evaluator(
+        config: &TransportConfig,
+        id: u32,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
+        Self::open_as(config, id, &format!("alive/evaluator/{id}"), metrics)
+    }
+
+    fn open_as(
+        config: &TransportConfig,
+        actor_id: u32,
+        alive_key: &str,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
         let z = &config.zenoh;
         let listen = if z.mode == ZenohMode::Router { z.listen.clone() } else { Vec::new() };
         let session = open_session(config, &listen, &z.connect)?;
@@ -328,7 +347,7 @@ impl ZenohActor {
             .map_err(|e| err("declaring the weights subscriber", e))?;
         let token = session
             .liveliness()
-            .declare_token(key(config, &format!("alive/actor/{actor_id}")))
+            .declare_token(key(config, alive_key))
             .wait()
             .map_err(|e| err("declaring the liveliness token", e))?;
         Ok(Self {
