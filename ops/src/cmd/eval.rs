@@ -5,13 +5,14 @@
 //! meets the same bins. A checkpoint policy is rebuilt from the config stored with it (shape,
 //! CODs file); the simulator comes from this command's config. `--matrix` runs the paper's
 //! table: train/test/novel × 20 and 30 objects (× sampled and greedy for a checkpoint).
+//! [`checkpoint_table`] is the same rows on `eval.cells`, for `pickfleet pipeline`.
 
 use crate::common_args::CommonArgs;
 use crate::plots::heatmap;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use pickfleet_actor::network::NetworkPolicy;
-use pickfleet_config::Config;
+use pickfleet_config::{Config, EvalCell};
 use pickfleet_nets::checkpoint::{LoadedPolicy, load_policy};
 use pickfleet_sim::policy::{Heuristic, RandomPolicy, stream};
 use pickfleet_sim::{Env, EvalSpec, Policy, SimRng, Split, evaluate};
@@ -84,13 +85,13 @@ impl EvalCmd {
                 for objects in [20, 30] {
                     let modes: &[bool] = if chosen.stochastic { &[false, true] } else { &[false] };
                     for &greedy in modes {
-                        rows.push(row(&chosen, &config, spec(split, objects), greedy)?);
+                        rows.push(row(&chosen, &config, spec(split, objects), greedy, &mut || {})?);
                     }
                 }
             }
             serde_json::json!({ "rows": rows })
         } else {
-            row(&chosen, &config, spec(split, objects), self.greedy)?
+            row(&chosen, &config, spec(split, objects), self.greedy, &mut || {})?
         };
         if self.common.json {
             self.common.emit_json(&report);
@@ -131,11 +132,7 @@ impl EvalCmd {
         objects: usize,
     ) -> Result<Chosen> {
         tch::set_num_threads(config.learner.threads as i32);
-        let load = |dir: &Path| -> Result<LoadedPolicy> {
-            load_policy(dir, tch::Device::Cpu)
-                .with_context(|| format!("--policy {}", dir.display()))
-        };
-        let loaded = load(dir)?;
+        let loaded = load_checkpoint(dir)?;
         tracing::info!(
             "checkpoint {} (version {}, {} env steps): {}",
             loaded.path.display(),
@@ -155,21 +152,56 @@ impl EvalCmd {
                 path.display()
             );
         }
-        let about = serde_json::json!({
-            "policy": loaded.path,
-            "version": loaded.state.version,
-            "env_steps": loaded.state.env_steps,
-        });
-        let path = loaded.path.clone();
-        Ok(Chosen {
-            make: Box::new(move |greedy| {
-                let net = load(&path)?.policy;
-                Ok(Box::new(NetworkPolicy::new(net, greedy, path.display().to_string())))
-            }),
-            about,
-            stochastic: true,
-        })
+        Ok(checkpoint_chosen(&loaded))
     }
+}
+
+fn load_checkpoint(dir: &Path) -> Result<LoadedPolicy> {
+    load_policy(dir, tch::Device::Cpu).with_context(|| format!("--policy {}", dir.display()))
+}
+
+/// A loaded checkpoint as the policy of the rows (each row loads it again).
+fn checkpoint_chosen(loaded: &LoadedPolicy) -> Chosen {
+    let about = serde_json::json!({
+        "policy": loaded.path,
+        "version": loaded.state.version,
+        "env_steps": loaded.state.env_steps,
+    });
+    let path = loaded.path.clone();
+    Chosen {
+        make: Box::new(move |greedy| {
+            let net = load_checkpoint(&path)?.policy;
+            Ok(Box::new(NetworkPolicy::new(net, greedy, path.display().to_string())))
+        }),
+        about,
+        stochastic: true,
+    }
+}
+
+/// The evaluation table of the checkpoint in `dir` (`pickfleet pipeline`'s last stage): for each
+/// cell the row `pickfleet eval --policy DIR --split S --objects N --episodes E` prints
+/// (sampled actions, seeds from `eval.seed`). `on_episode` is called after every episode.
+pub fn checkpoint_table(
+    config: &Config,
+    dir: &Path,
+    cells: &[EvalCell],
+    episodes: usize,
+    on_episode: &mut dyn FnMut(),
+) -> Result<Vec<serde_json::Value>> {
+    tch::set_num_threads(config.learner.threads as i32);
+    let chosen = checkpoint_chosen(&load_checkpoint(dir)?);
+    cells
+        .iter()
+        .map(|cell| {
+            let spec = EvalSpec {
+                split: cell.split.parse()?,
+                objects: cell.objects,
+                episodes,
+                seed: config.eval.seed,
+            };
+            row(&chosen, config, spec, false, &mut *on_episode)
+        })
+        .collect()
 }
 
 /// One evaluation as a JSON row: the metrics, the split, the object count (and greedy, for a
@@ -179,9 +211,10 @@ fn row(
     config: &Config,
     spec: EvalSpec,
     greedy: bool,
+    on_episode: &mut dyn FnMut(),
 ) -> Result<serde_json::Value> {
     let mut policy = (chosen.make)(greedy)?;
-    let m = evaluate(policy.as_mut(), &config.sim, &spec, |_, _| {})
+    let m = evaluate(policy.as_mut(), &config.sim, &spec, |_, _| on_episode())
         .with_context(|| format!("evaluating on {} with {} objects", spec.split, spec.objects))?;
     tracing::info!(
         split = %spec.split, objects = spec.objects, greedy, completion = m.completion,

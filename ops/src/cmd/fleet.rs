@@ -2,7 +2,7 @@
 //! their supervisor. SIGINT and SIGTERM set a stop flag that the loops check between steps.
 
 use crate::common_args::CommonArgs;
-use crate::launch::{Backoff, ChildSpec, Outcome, Supervisor};
+use crate::launch::{Backoff, ChildSpec, Outcome, Status, StatusReporter, Supervisor};
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use std::ffi::OsString;
@@ -65,6 +65,52 @@ impl ActorCmd {
     }
 }
 
+#[derive(Debug, Args)]
+pub struct EvaluatorCmd {
+    /// This evaluator's id (0, 1, …): names its metrics endpoint.
+    #[arg(long)]
+    id: u32,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+impl EvaluatorCmd {
+    pub fn run(self) -> Result<()> {
+        let config = self.common.load_config()?;
+        lower_priority(config.fleet.evaluator_nice);
+        let stop = stop_on_signals()?;
+        let counters = pickfleet_actor::evaluator::run(&config, self.id, &stop)?;
+        self.common.emit_json(&serde_json::json!({
+            "evaluator": self.id,
+            "evaluations": counters.evaluations,
+            "version": counters.version,
+        }));
+        Ok(())
+    }
+}
+
+/// Adds `increment` to this process's nice value (the evaluator yields the CPU to the actors and
+/// the learner). A refusal is logged, not fatal.
+fn lower_priority(increment: i32) {
+    if increment == 0 {
+        return;
+    }
+    // SAFETY: nice(2) changes only this process's priority. It may return -1 on success, so
+    // errno tells the failure apart.
+    unsafe {
+        *libc::__errno_location() = 0;
+        let now = libc::nice(increment);
+        if now == -1 && *libc::__errno_location() != 0 {
+            tracing::warn!(
+                "cannot lower the evaluator's priority: {}",
+                std::io::Error::last_os_error()
+            );
+        } else {
+            tracing::info!("evaluator at nice {now}");
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum FleetTransport {
     Shm,
@@ -88,7 +134,6 @@ pub struct LaunchCmd {
 
 impl LaunchCmd {
     pub fn run(self) -> Result<()> {
-        // Everything a child would refuse is refused here, before anything starts.
         let mut overrides = self.common.overrides.clone();
         if let Some(transport) = self.transport {
             let name = match transport {
@@ -100,73 +145,125 @@ impl LaunchCmd {
         if let Some(actors) = self.actors {
             overrides.push(format!("fleet.actors={actors}"));
         }
-        let probe = CommonArgs { overrides: overrides.clone(), ..self.common.clone() };
-        let mut config = probe.load_config()?;
-        if config.transport.backend == pickfleet_config::TransportBackend::Mem {
-            anyhow::bail!(
-                "transport.backend = \"mem\" works inside one process only: `launch` needs shm or zenoh (or use `pickfleet train`)"
-            );
-        }
-        pickfleet_learner::process::refuse_occupied(&config, self.resume)?;
-        // One CODs file for every process (the frozen stream is checked by hash).
-        let cods = pickfleet_learner::process::resolve_cods_weights(&config)?;
-        overrides.push(format!("policy.cods_weights={}", toml_escape(&cods.display().to_string())));
-        config.policy.cods_weights = cods;
-
-        let mut shared: Vec<OsString> = Vec::new();
-        if let Some(file) = &self.common.config {
-            shared.extend(["--config".into(), file.clone().into_os_string()]);
-        }
-        for o in &overrides {
-            shared.extend(["--set".into(), o.into()]);
-        }
-        let learner_args = |resume: bool| {
-            let mut args: Vec<OsString> = vec!["learner".into()];
-            if resume {
-                args.push("--resume".into());
-            }
-            args.extend(shared.iter().cloned());
-            args
-        };
-        let mut specs = vec![ChildSpec {
-            name: "learner".into(),
-            args: learner_args(self.resume),
-            restart_args: learner_args(true),
-            ends_fleet: true,
-        }];
-        for id in 0..config.fleet.actors {
-            let mut args: Vec<OsString> =
-                vec!["actor".into(), "--id".into(), id.to_string().into()];
-            args.extend(shared.iter().cloned());
-            specs.push(ChildSpec {
-                name: format!("actor-{id}"),
-                args: args.clone(),
-                restart_args: args,
-                ends_fleet: false,
-            });
-        }
-
-        print_where_metrics_are(&config);
-        let fleet = &config.fleet;
-        let backoff = Backoff {
-            initial: Duration::from_millis(fleet.restart_initial_ms),
-            max: Duration::from_millis(fleet.restart_max_ms),
-            healthy_after: Duration::from_secs(fleet.healthy_after_secs),
-        };
-        let exe = std::env::current_exe().context("locating the pickfleet binary")?;
-        let stop = stop_on_signals()?;
-        let mut supervisor =
-            Supervisor::new(exe, specs, backoff, Duration::from_secs(fleet.shutdown_grace_secs));
-        let outcome = supervisor.run(&stop).context("supervising the fleet")?;
-        let restarts = supervisor.restarts();
-        tracing::info!("fleet stopped ({outcome:?}); restarts: {restarts:?}");
-        self.common.emit_json(&serde_json::json!({
-            "outcome": match outcome { Outcome::Interrupted => "interrupted", Outcome::Finished => "finished" },
-            "restarts": restarts.iter().map(|(n, r)| (n.clone(), serde_json::Value::from(*r))).collect::<serde_json::Map<_, _>>(),
-            "checkpoint_dir": config.checkpoint.dir,
-        }));
+        let common = CommonArgs { overrides, ..self.common.clone() };
+        let report = launch_fleet(&common, self.resume, Box::new(|_| {}))?;
+        self.common.emit_json(&report.json());
         Ok(())
     }
+}
+
+/// How a fleet run ended.
+#[derive(Debug)]
+pub struct LaunchReport {
+    pub outcome: Outcome,
+    pub restarts: Vec<(String, u32)>,
+    pub checkpoint_dir: std::path::PathBuf,
+    /// The last status line's values (None when no status was read).
+    pub last_status: Option<Status>,
+}
+
+impl LaunchReport {
+    /// What `launch --json` prints.
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "outcome": match self.outcome { Outcome::Interrupted => "interrupted", Outcome::Finished => "finished" },
+            "restarts": self.restarts.iter().map(|(n, r)| (n.clone(), serde_json::Value::from(*r))).collect::<serde_json::Map<_, _>>(),
+            "checkpoint_dir": self.checkpoint_dir,
+            "last_status": self.last_status.as_ref().map(Status::json),
+        })
+    }
+}
+
+/// Starts and supervises the fleet `common` describes (learner, `fleet.actors` actors,
+/// `fleet.evaluators` evaluators) until Ctrl-C or the learner's budget, printing a status line
+/// every `fleet.status_every_secs` and handing each status to `on_status`. Everything a child
+/// would refuse is refused here, before anything starts.
+pub fn launch_fleet(
+    common: &CommonArgs,
+    resume: bool,
+    on_status: Box<dyn FnMut(&Status) + Send>,
+) -> Result<LaunchReport> {
+    let mut overrides = common.overrides.clone();
+    let probe = CommonArgs { overrides: overrides.clone(), ..common.clone() };
+    let mut config = probe.load_config()?;
+    if config.transport.backend == pickfleet_config::TransportBackend::Mem {
+        anyhow::bail!(
+            "transport.backend = \"mem\" works inside one process only: `launch` needs shm or zenoh (or use `pickfleet train`)"
+        );
+    }
+    pickfleet_learner::process::refuse_occupied(&config, resume)?;
+    // One CODs file for every process (the frozen stream is checked by hash).
+    let cods = pickfleet_learner::process::resolve_cods_weights(&config)?;
+    overrides.push(format!("policy.cods_weights={}", toml_escape(&cods.display().to_string())));
+    config.policy.cods_weights = cods;
+
+    let mut shared: Vec<OsString> = Vec::new();
+    if let Some(file) = &common.config {
+        shared.extend(["--config".into(), file.clone().into_os_string()]);
+    }
+    for o in &overrides {
+        shared.extend(["--set".into(), o.into()]);
+    }
+    let learner_args = |resume: bool| {
+        let mut args: Vec<OsString> = vec!["learner".into()];
+        if resume {
+            args.push("--resume".into());
+        }
+        args.extend(shared.iter().cloned());
+        args
+    };
+    let mut specs = vec![ChildSpec {
+        name: "learner".into(),
+        args: learner_args(resume),
+        restart_args: learner_args(true),
+        ends_fleet: true,
+    }];
+    for id in 0..config.fleet.actors {
+        let mut args: Vec<OsString> = vec!["actor".into(), "--id".into(), id.to_string().into()];
+        args.extend(shared.iter().cloned());
+        specs.push(ChildSpec {
+            name: format!("actor-{id}"),
+            args: args.clone(),
+            restart_args: args,
+            ends_fleet: false,
+        });
+    }
+
+    for id in 0..config.fleet.evaluators {
+        let mut args: Vec<OsString> =
+            vec!["evaluator".into(), "--id".into(), id.to_string().into()];
+        args.extend(shared.iter().cloned());
+        specs.push(ChildSpec {
+            name: format!("evaluator-{id}"),
+            args: args.clone(),
+            restart_args: args,
+            ends_fleet: false,
+        });
+    }
+
+    print_where_metrics_are(&config);
+    let fleet = &config.fleet;
+    let backoff = Backoff {
+        initial: Duration::from_millis(fleet.restart_initial_ms),
+        max: Duration::from_millis(fleet.restart_max_ms),
+        healthy_after: Duration::from_secs(fleet.healthy_after_secs),
+    };
+    let exe = std::env::current_exe().context("locating the pickfleet binary")?;
+    let stop = stop_on_signals()?;
+    let mut supervisor =
+        Supervisor::new(exe, specs, backoff, Duration::from_secs(fleet.shutdown_grace_secs));
+    let status = StatusReporter::start(&config, Arc::clone(&stop), on_status);
+    let outcome = supervisor.run(&stop).context("supervising the fleet");
+    let last_status = status.map(StatusReporter::finish);
+    let outcome = outcome?;
+    let restarts = supervisor.restarts();
+    tracing::info!("fleet stopped ({outcome:?}); restarts: {restarts:?}");
+    Ok(LaunchReport {
+        outcome,
+        restarts,
+        checkpoint_dir: config.checkpoint.dir.clone(),
+        last_status: last_status.flatten(),
+    })
 }
 
 /// `text` as a TOML basic string.

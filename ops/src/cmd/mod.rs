@@ -7,6 +7,7 @@ mod config;
 mod dataset;
 mod eval;
 mod fleet;
+mod pipeline;
 mod progress;
 mod sim;
 mod train;
@@ -34,6 +35,12 @@ pub enum Command {
     Learner(fleet::LearnerCmd),
     /// One actor process of a fleet (`launch` starts them; run by hand across machines).
     Actor(fleet::ActorCmd),
+    /// The fleet's evaluator: the paper's metrics of the newest weights on eval.cells (`launch`
+    /// starts fleet.evaluators of them, at a lower CPU priority).
+    Evaluator(fleet::EvaluatorCmd),
+    /// The whole job, resumable: dataset → CODs training → CODs eval → fleet training → eval
+    /// table, in runs/NAME/ (with policy.cods_weights set, straight to fleet training).
+    Pipeline(pipeline::PipelineCmd),
     /// Benchmarks: `bench transport --transport shm|zenoh` (trajectories, weights broadcast),
     /// `bench fleet --actors 1,2,4` (a real fleet: env steps/s, transport share, memory).
     Bench(bench::BenchCmd),
@@ -50,6 +57,8 @@ pub fn run(command: Command) -> Result<()> {
         Command::Launch(cmd) => cmd.run(),
         Command::Learner(cmd) => cmd.run(),
         Command::Actor(cmd) => cmd.run(),
+        Command::Evaluator(cmd) => cmd.run(),
+        Command::Pipeline(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     }
 }

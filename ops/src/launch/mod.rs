@@ -2,7 +2,10 @@
 //! processes of this binary, reaps them, restarts a crashed one with exponential backoff (a
 //! restarted learner resumes from its newest checkpoint), and on Ctrl-C (SIGINT) or SIGTERM
 //! asks every child to stop — the learner writes a checkpoint first — then waits for them.
+//! While it runs, [`status`] prints a status line read from the processes' own metrics.
 
+mod status;
 mod supervisor;
 
+pub use status::{Status, StatusReporter};
 pub use supervisor::{Backoff, ChildSpec, Outcome, Supervisor};

@@ -1,0 +1,342 @@
+//! The fleet's status line. Every `fleet.status_every_secs` a thread of `launch` reads the
+//! processes' own `/metrics` (the learner, every actor, every evaluator; `pickfleet_metrics::
+//! scrape`) and logs one line: env steps and steps/s, updates, weights version, mean return and
+//! pick success of the episodes since the last line, mean policy lag, dropped steps and chunks,
+//! actors alive, and the evaluator's latest values. Needs fixed metrics ports
+//! (`metrics.port` ≠ 0) and `metrics.enabled`.
+
+use pickfleet_config::Config;
+use pickfleet_metrics::scrape::{http_get, label, labelled_values, metric_value};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// The evaluator's latest values for one cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalCellStatus {
+    /// `split-objects`.
+    pub cell: String,
+    pub completion: f64,
+    pub avg_picked: f64,
+    /// NaN while no episode completed.
+    pub success_rate: f64,
+}
+
+/// One status line's values.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Status {
+    pub elapsed_secs: f64,
+    /// Environment steps the learner received.
+    pub env_steps: u64,
+    /// Of the learner's env steps, per second since the last status.
+    pub steps_per_s: f64,
+    pub updates: u64,
+    pub version: u64,
+    /// Mean return of the episodes the actors finished since the last status.
+    pub mean_return: Option<f64>,
+    /// Successful picks / picks since the last status.
+    pub pick_success: Option<f64>,
+    /// Mean policy lag of the chunks received since the last status.
+    pub mean_lag: Option<f64>,
+    /// Steps the learner dropped for lag; chunks actors dropped (learner not taking them).
+    pub dropped_steps: u64,
+    pub chunks_dropped: u64,
+    pub actors_alive: u64,
+    pub actors: usize,
+    /// The weights version the evaluator's values belong to, and the values.
+    pub eval_version: Option<u64>,
+    pub eval: Vec<EvalCellStatus>,
+}
+
+impl Status {
+    /// The status as JSON (for `launch --json` and the pipeline's report).
+    pub fn json(&self) -> serde_json::Value {
+        let finite = |v: f64| v.is_finite().then_some(v);
+        serde_json::json!({
+            "elapsed_secs": self.elapsed_secs,
+            "env_steps": self.env_steps,
+            "steps_per_s": self.steps_per_s,
+            "updates": self.updates,
+            "version": self.version,
+            "mean_return": self.mean_return,
+            "pick_success": self.pick_success,
+            "mean_lag": self.mean_lag,
+            "dropped_steps": self.dropped_steps,
+            "chunks_dropped": self.chunks_dropped,
+            "actors_alive": self.actors_alive,
+            "eval_version": self.eval_version,
+            "eval": self.eval.iter().map(|c| serde_json::json!({
+                "cell": c.cell, "completion": c.completion, "avg_picked": c.avg_picked,
+                "success_rate": finite(c.success_rate),
+            })).collect::<Vec<_>>(),
+        })
+    }
+}
+
+impl std::fmt::Display for Status {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let opt = |v: Option<f64>, digits: usize| {
+            v.filter(|v| v.is_finite()).map_or("-".to_string(), |v| format!("{v:.digits$}"))
+        };
+        write!(
+            f,
+            "{} env steps ({:.1}/s), {} updates, v{}, return {}, pick success {}, lag {}, dropped {} steps + {} chunks, actors {}/{}",
+            self.env_steps,
+            self.steps_per_s,
+            self.updates,
+            self.version,
+            opt(self.mean_return, 3),
+            opt(self.pick_success, 3),
+            opt(self.mean_lag, 1),
+            self.dropped_steps,
+            self.chunks_dropped,
+            self.actors_alive,
+            self.actors
+        )?;
+        match self.eval_version {
+            Some(v) => {
+                write!(f, " | eval v{v}")?;
+                for c in &self.eval {
+                    write!(
+                        f,
+                        " {}: completion {:.2} picked {:.1} success {}",
+                        c.cell,
+                        c.completion,
+                        c.avg_picked,
+                        opt(Some(c.success_rate), 2)
+                    )?;
+                }
+                Ok(())
+            }
+            None => Ok(()),
+        }
+    }
+}
+
+/// Sums read from the endpoints at one moment.
+#[derive(Debug, Clone, Copy, Default)]
+struct Totals {
+    at: Option<Instant>,
+    env_steps: f64,
+    return_sum: f64,
+    return_count: f64,
+    picks: f64,
+    successes: f64,
+    lag_sum: f64,
+    lag_count: f64,
+}
+
+/// Where the fleet's endpoints are.
+#[derive(Debug, Clone)]
+struct Endpoints {
+    learner: String,
+    actors: Vec<String>,
+    evaluators: Vec<String>,
+}
+
+impl Endpoints {
+    fn of(config: &Config) -> Option<Self> {
+        let m = &config.metrics;
+        if !m.enabled || m.port == 0 {
+            return None;
+        }
+        let host = if m.bind == "0.0.0.0" || m.bind == "::" { "127.0.0.1" } else { &m.bind };
+        let url = |port: u16| format!("http://{host}:{port}/metrics");
+        Some(Self {
+            learner: url(m.port),
+            actors: (0..config.fleet.actors as u32)
+                .map(|id| url(pickfleet_actor::process::metrics_port(config, id)))
+                .collect(),
+            evaluators: (0..config.fleet.evaluators as u32)
+                .map(|id| url(pickfleet_actor::evaluator::metrics_port(config, id)))
+                .collect(),
+        })
+    }
+}
+
+fn body(url: &str) -> Option<String> {
+    http_get(url).ok().filter(|(code, _)| *code == 200).map(|(_, body)| body)
+}
+
+/// Reads every endpoint; `None` while the learner's is not up.
+fn read(
+    endpoints: &Endpoints,
+    previous: &Totals,
+    started: Instant,
+    actors: usize,
+) -> Option<(Status, Totals)> {
+    let learner = body(&endpoints.learner)?;
+    let value = |text: &str, name: &str| metric_value(text, name).unwrap_or(0.0);
+    let mut now = Totals {
+        at: Some(Instant::now()),
+        env_steps: value(&learner, "pickfleet_learner_env_steps_total"),
+        lag_sum: value(&learner, "pickfleet_learner_policy_lag_sum"),
+        lag_count: value(&learner, "pickfleet_learner_policy_lag_count"),
+        ..Default::default()
+    };
+    let mut chunks_dropped = 0.0;
+    for text in endpoints.actors.iter().filter_map(|u| body(u)) {
+        now.return_sum += value(&text, "pickfleet_actor_episode_return_sum");
+        now.return_count += value(&text, "pickfleet_actor_episode_return_count");
+        now.picks += value(&text, "pickfleet_actor_picks_total");
+        now.successes += value(&text, "pickfleet_actor_pick_successes_total");
+        chunks_dropped += value(&text, "pickfleet_actor_chunks_dropped_total");
+    }
+    let ratio = |num: f64, den: f64| (den > 0.0).then(|| num / den);
+    let secs = previous.at.map_or(started.elapsed(), |t| t.elapsed()).as_secs_f64().max(1e-3);
+    let mut status = Status {
+        elapsed_secs: started.elapsed().as_secs_f64(),
+        env_steps: now.env_steps as u64,
+        steps_per_s: (now.env_steps - previous.env_steps).max(0.0) / secs,
+        updates: value(&learner, "pickfleet_learner_updates_total") as u64,
+        version: value(&learner, "pickfleet_learner_weight_version") as u64,
+        // A restarted actor's counters start again from 0: a negative difference is no data.
+        mean_return: ratio(
+            now.return_sum - previous.return_sum,
+            now.return_count - previous.return_count,
+        ),
+        pick_success: ratio(now.successes - previous.successes, now.picks - previous.picks)
+            .filter(|r| (0.0..=1.0).contains(r)),
+        mean_lag: ratio(now.lag_sum - previous.lag_sum, now.lag_count - previous.lag_count),
+        dropped_steps: value(&learner, "pickfleet_learner_samples_dropped_total") as u64,
+        chunks_dropped: chunks_dropped as u64,
+        actors_alive: value(&learner, "pickfleet_learner_actors_alive") as u64,
+        actors,
+        ..Default::default()
+    };
+    // The evaluator that evaluated the newest version speaks for the fleet.
+    for text in endpoints.evaluators.iter().filter_map(|u| body(u)) {
+        if value(&text, "pickfleet_eval_runs_total") < 1.0 {
+            continue;
+        }
+        let version = value(&text, "pickfleet_eval_weight_version") as u64;
+        if status.eval_version.is_some_and(|v| v >= version) {
+            continue;
+        }
+        let cells = |name: &str| labelled_values(&text, name);
+        let (avg, success) =
+            (cells("pickfleet_eval_avg_picked"), cells("pickfleet_eval_success_rate"));
+        let find = |list: &[(String, f64)], labels: &str| {
+            list.iter().find(|(l, _)| l == labels).map_or(f64::NAN, |(_, v)| *v)
+        };
+        status.eval_version = Some(version);
+        status.eval = cells("pickfleet_eval_completion")
+            .into_iter()
+            .map(|(labels, completion)| EvalCellStatus {
+                cell: format!(
+                    "{}-{}",
+                    label(&labels, "split").unwrap_or("?"),
+                    label(&labels, "objects").unwrap_or("?")
+                ),
+                completion,
+                avg_picked: find(&avg, &labels),
+                success_rate: find(&success, &labels),
+            })
+            .collect();
+    }
+    Some((status, now))
+}
+
+/// The thread that prints the status lines.
+pub struct StatusReporter {
+    done: Arc<AtomicBool>,
+    thread: JoinHandle<Option<Status>>,
+}
+
+impl StatusReporter {
+    /// Starts the status thread (None when status lines are off: `fleet.status_every_secs` = 0,
+    /// or no fixed metrics ports). It stops with `stop` or [`Self::finish`].
+    pub fn start(
+        config: &Config,
+        stop: Arc<AtomicBool>,
+        mut on_status: Box<dyn FnMut(&Status) + Send>,
+    ) -> Option<Self> {
+        let every = config.fleet.status_every_secs;
+        if every == 0 {
+            return None;
+        }
+        let Some(endpoints) = Endpoints::of(config) else {
+            tracing::info!(
+                "no status lines: they read the fleet's metrics, which need metrics.enabled and a fixed metrics.port"
+            );
+            return None;
+        };
+        let actors = config.fleet.actors;
+        let done = Arc::new(AtomicBool::new(false));
+        let finished = Arc::clone(&done);
+        let thread = std::thread::Builder::new()
+            .name("fleet-status".into())
+            .spawn(move || {
+                let started = Instant::now();
+                let mut totals = Totals::default();
+                let mut last = None;
+                let mut next = started + Duration::from_secs(every);
+                loop {
+                    while Instant::now() < next {
+                        if stop.load(Ordering::Relaxed) || finished.load(Ordering::Relaxed) {
+                            return last;
+                        }
+                        std::thread::sleep(Duration::from_millis(100));
+                    }
+                    next += Duration::from_secs(every);
+                    if let Some((status, now)) = read(&endpoints, &totals, started, actors) {
+                        tracing::info!("status: {status}");
+                        on_status(&status);
+                        totals = now;
+                        last = Some(status);
+                    }
+                }
+            })
+            .ok()?;
+        Some(Self { done, thread })
+    }
+
+    /// Stops the thread; returns the last status it read.
+    pub fn finish(self) -> Option<Status> {
+        self.done.store(true, Ordering::Relaxed);
+        self.thread.join().ok().flatten()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_line_names_every_value_and_the_evaluation() {
+        let mut status = Status {
+            env_steps: 1200,
+            steps_per_s: 12.34,
+            updates: 18,
+            version: 18,
+            mean_return: Some(-0.4567),
+            pick_success: None,
+            mean_lag: Some(1.25),
+            dropped_steps: 8,
+            chunks_dropped: 1,
+            actors_alive: 2,
+            actors: 2,
+            ..Default::default()
+        };
+        let line = status.to_string();
+        assert_eq!(
+            line,
+            "1200 env steps (12.3/s), 18 updates, v18, return -0.457, pick success -, lag 1.2, dropped 8 steps + 1 chunks, actors 2/2"
+        );
+        status.eval_version = Some(15);
+        status.eval = vec![EvalCellStatus {
+            cell: "test-20".into(),
+            completion: 0.1,
+            avg_picked: 8.25,
+            success_rate: f64::NAN,
+        }];
+        assert!(
+            status
+                .to_string()
+                .ends_with(" | eval v15 test-20: completion 0.10 picked 8.2 success -"),
+            "{status}"
+        );
+        assert_eq!(status.json()["eval"][0]["success_rate"], serde_json::Value::Null);
+    }
+}
