@@ -1,10 +1,11 @@
 //! The learning curve of `pickfleet train`: rows of (env steps, metrics) kept in memory, written
-//! as CSV (every value, with a header) and as a PNG of four panels against env steps — success
-//! rate and completion of the periodic evaluation (top left, blue and orange, y from 0 to 1),
-//! training episode return (top right), policy loss (bottom left) and value loss (bottom right),
-//! each panel scaled to its own data range (the CSV has the numbers).
+//! as CSV (every value, with a header) and as a PNG drawn with `plotters` (bitmap backend, the
+//! embedded DejaVu Sans font of [`super::fonts`]): four panels against environment steps, each
+//! with a title, labelled axes with ticks and a legend — periodic evaluation (success rate per
+//! pick and completion, 0–1), mean training episode return, policy loss and value loss.
 
 use super::WriteError;
+use plotters::prelude::*;
 use std::path::Path;
 
 /// One point of the curve; `None` where the value was not measured at this point.
@@ -21,9 +22,8 @@ pub struct CurvePoint {
     pub entropy: Option<f64>,
 }
 
-const PANEL_W: usize = 360;
-const PANEL_H: usize = 220;
-const MARGIN: usize = 12;
+const WIDTH: u32 = 1200;
+const HEIGHT: u32 = 800;
 
 /// Writes `points` as CSV.
 pub fn write_csv(points: &[CurvePoint], path: &Path) -> Result<(), WriteError> {
@@ -48,93 +48,133 @@ pub fn write_csv(points: &[CurvePoint], path: &Path) -> Result<(), WriteError> {
     std::fs::write(path, text).map_err(|e| WriteError(path.to_path_buf(), e.to_string()))
 }
 
-struct Canvas {
-    width: usize,
-    rgb: Vec<u8>,
+/// One panel: a title, the y axis label, a fixed y range (else the data's), and its series
+/// (legend name, colour, value per point).
+struct Panel<'a> {
+    title: &'a str,
+    y_label: &'a str,
+    y_range: Option<(f64, f64)>,
+    series: Vec<(&'a str, RGBColor, Vec<Option<f64>>)>,
 }
 
-impl Canvas {
-    fn put(&mut self, x: usize, y: usize, colour: [u8; 3]) {
-        let i = 3 * (y * self.width + x);
-        self.rgb[i..i + 3].copy_from_slice(&colour);
+/// The y range of `panel`'s data, padded by 5 % (a flat series gets ±0.5).
+fn y_range(panel: &Panel<'_>) -> (f64, f64) {
+    if let Some(range) = panel.y_range {
+        return range;
     }
-
-    fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), colour: [u8; 3]) {
-        let steps = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
-        for s in 0..=steps {
-            let t = s as f64 / steps as f64;
-            let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
-            for (dx, dy) in [(0, 0), (1, 0), (0, 1)] {
-                self.put(x as usize + dx, y as usize + dy, colour);
-            }
-        }
+    let values = panel.series.iter().flat_map(|(_, _, v)| v.iter().flatten().copied());
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if !lo.is_finite() {
+        return (0.0, 1.0);
     }
+    if hi - lo < 1e-12 {
+        return (lo - 0.5, hi + 0.5);
+    }
+    let pad = (hi - lo) * 0.05;
+    (lo - pad, hi + pad)
 }
 
-/// Draws series (value per point, colour) in the panel at (`left`, `top`); `fixed` gives the
-/// y range, else the data's own.
-fn panel(
-    canvas: &mut Canvas,
-    (left, top): (usize, usize),
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
     xs: &[f64],
-    series: &[(Vec<Option<f64>>, [u8; 3])],
-    fixed: Option<(f64, f64)>,
-) {
-    let (x0, y0) = (left + MARGIN, top + MARGIN);
-    let (w, h) = (PANEL_W - 2 * MARGIN, PANEL_H - 2 * MARGIN);
-    for x in x0..=x0 + w {
-        canvas.put(x, y0 + h, [0, 0, 0]);
-        canvas.put(x, y0, [200, 200, 200]);
-    }
-    for y in y0..=y0 + h {
-        canvas.put(x0, y, [0, 0, 0]);
-        canvas.put(x0 + w, y, [200, 200, 200]);
-    }
-    let values = series.iter().flat_map(|(v, _)| v.iter().flatten().copied());
-    let (lo, hi) = fixed.unwrap_or_else(|| {
-        values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
-    });
-    if !lo.is_finite() || !hi.is_finite() || xs.is_empty() {
-        return;
-    }
-    let span = if hi > lo { hi - lo } else { 1.0 };
+    panel: &Panel<'_>,
+) -> Result<(), String> {
     let x_max = xs.iter().copied().fold(1.0, f64::max);
-    let to_px = |x: f64, v: f64| {
-        let px = x0 as f64 + x / x_max * w as f64;
-        let py = (y0 + h) as f64 - ((v - lo) / span).clamp(0.0, 1.0) * (h - 1) as f64;
-        (px.min((x0 + w - 1) as f64), py)
-    };
-    for (values, colour) in series {
-        let points: Vec<(f64, f64)> =
-            xs.iter().zip(values).filter_map(|(&x, v)| v.map(|v| to_px(x, v))).collect();
-        for pair in points.windows(2) {
-            canvas.line(pair[0], pair[1], *colour);
-        }
-        if let [only] = points.as_slice() {
-            canvas.line(*only, *only, *colour);
-        }
+    let (y0, y1) = y_range(panel);
+    let mut chart = ChartBuilder::on(area)
+        .caption(panel.title, (super::fonts::FAMILY, 20))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..x_max, y0..y1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc("environment steps")
+        .y_desc(panel.y_label)
+        .label_style((super::fonts::FAMILY, 14))
+        .axis_desc_style((super::fonts::FAMILY, 15))
+        .x_labels(6)
+        .y_labels(6)
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (name, colour, values) in &panel.series {
+        let points: Vec<(f64, f64)> = xs
+            .iter()
+            .zip(values)
+            .filter_map(|(&x, v)| v.filter(|v| v.is_finite()).map(|v| (x, v)))
+            .collect();
+        let colour = *colour;
+        chart
+            .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(2)))
+            .map_err(|e| e.to_string())?
+            .label(*name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+        chart
+            .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+            .map_err(|e| e.to_string())?;
     }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((super::fonts::FAMILY, 14))
+        .draw()
+        .map_err(|e| e.to_string())
 }
 
 /// Writes the four-panel PNG of `points`.
 pub fn write_png(points: &[CurvePoint], path: &Path) -> Result<(), WriteError> {
-    let width = 2 * PANEL_W;
-    let height = 2 * PANEL_H;
-    let mut canvas = Canvas { width, rgb: vec![255; width * height * 3] };
+    let fail = |e: String| WriteError(path.to_path_buf(), e);
+    super::fonts::register().map_err(fail)?;
     let xs: Vec<f64> = points.iter().map(|p| p.env_steps as f64).collect();
     let col = |f: fn(&CurvePoint) -> Option<f64>| points.iter().map(f).collect::<Vec<_>>();
-    let (blue, orange) = ([31, 119, 180], [255, 127, 14]);
-    panel(
-        &mut canvas,
-        (0, 0),
-        &xs,
-        &[(col(|p| p.eval_success_rate), blue), (col(|p| p.eval_completion), orange)],
-        Some((0.0, 1.0)),
-    );
-    panel(&mut canvas, (PANEL_W, 0), &xs, &[(col(|p| p.train_return), blue)], None);
-    panel(&mut canvas, (0, PANEL_H), &xs, &[(col(|p| p.policy_loss), blue)], None);
-    panel(&mut canvas, (PANEL_W, PANEL_H), &xs, &[(col(|p| p.value_loss), blue)], None);
-    pickfleet_sim::image::write_png(path, width, height, 3, &canvas.rgb)
+    let (blue, orange) = (RGBColor(31, 119, 180), RGBColor(255, 127, 14));
+    let panels = [
+        Panel {
+            title: "Periodic evaluation (test split)",
+            y_label: "share (0-1)",
+            y_range: Some((0.0, 1.0)),
+            series: vec![
+                ("success rate per pick", blue, col(|p| p.eval_success_rate)),
+                ("completion", orange, col(|p| p.eval_completion)),
+            ],
+        },
+        Panel {
+            title: "Training episodes",
+            y_label: "mean return",
+            y_range: None,
+            series: vec![("episode return", blue, col(|p| p.train_return))],
+        },
+        Panel {
+            title: "Policy loss",
+            y_label: "clipped surrogate loss",
+            y_range: None,
+            series: vec![("policy loss", blue, col(|p| p.policy_loss))],
+        },
+        Panel {
+            title: "Value loss",
+            y_label: "smooth-L1 loss",
+            y_range: None,
+            series: vec![("value loss", blue, col(|p| p.value_loss))],
+        },
+    ];
+    let mut rgb = vec![255u8; (WIDTH * HEIGHT * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (WIDTH, HEIGHT)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
+        for (area, panel) in root.split_evenly((2, 2)).iter().zip(&panels) {
+            draw_panel(area, &xs, panel).map_err(fail)?;
+        }
+        root.present().map_err(|e| fail(e.to_string()))?;
+    }
+    pickfleet_sim::image::write_png(path, WIDTH as usize, HEIGHT as usize, 3, &rgb)
         .map_err(|e| WriteError(path.to_path_buf(), e.to_string()))
 }
 
@@ -163,5 +203,30 @@ mod tests {
         write_png(&points, &dir.path().join("curve.png")).unwrap();
         let bytes = std::fs::read(dir.path().join("curve.png")).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
+        // Text was drawn: some pixels are neither white nor a series colour (antialiased
+        // glyphs of titles, labels and ticks).
+        let decoded = png_pixels(&bytes);
+        let grey = decoded
+            .chunks(3)
+            .filter(|p| p[0] == p[1] && p[1] == p[2] && p[0] > 0 && p[0] < 200)
+            .count();
+        assert!(grey > 2000, "only {grey} grey pixels: no text drawn?");
+    }
+
+    fn png_pixels(bytes: &[u8]) -> Vec<u8> {
+        let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        buf.truncate(info.buffer_size());
+        buf
+    }
+
+    #[test]
+    fn an_empty_or_flat_curve_still_draws() {
+        let dir = tempfile::tempdir().unwrap();
+        write_png(&[], &dir.path().join("empty.png")).unwrap();
+        let flat = [CurvePoint { env_steps: 10, train_return: Some(0.5), ..Default::default() }];
+        write_png(&flat, &dir.path().join("flat.png")).unwrap();
     }
 }

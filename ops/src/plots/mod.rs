@@ -1,7 +1,9 @@
 //! Pictures the commands write: the learning curve of `pickfleet train` ([`curve`]) and the
-//! action heatmap of one decision ([`heatmap`]).
+//! action heatmap of one decision ([`heatmap`]). Charts are drawn with `plotters` and the
+//! embedded font of [`fonts`].
 
 pub mod curve;
+pub mod fonts;
 pub mod heatmap;
 
 use std::path::PathBuf;
