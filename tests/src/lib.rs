@@ -102,6 +102,8 @@ pub use pickfleet_metrics::scrape::{http_get, metric_value};
 pub struct Fleet {
     child: ChildGuard,
     lines: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+    /// Set when stderr reached its end (every line is in `lines`).
+    eof: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl Fleet {
@@ -119,13 +121,16 @@ impl Fleet {
         let lines = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let stderr = child.0.stderr.take().expect("piped stderr");
         let sink = std::sync::Arc::clone(&lines);
+        let eof = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let at_end = std::sync::Arc::clone(&eof);
         std::thread::spawn(move || {
             for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
                 eprintln!("[fleet] {line}");
                 sink.lock().expect("log lock").push(line);
             }
+            at_end.store(true, std::sync::atomic::Ordering::SeqCst);
         });
-        Fleet { child, lines }
+        Fleet { child, lines, eof }
     }
 
     /// Every stderr line so far.
@@ -191,6 +196,23 @@ impl Fleet {
         unsafe {
             libc::kill(self.child.0.id() as libc::pid_t, libc::SIGINT);
         }
+    }
+
+    /// Waits for the process to exit; returns (exit status, stdout, every stderr line).
+    pub fn wait_with_log(
+        self,
+        timeout: Duration,
+    ) -> (std::process::ExitStatus, String, Vec<String>) {
+        let lines = std::sync::Arc::clone(&self.lines);
+        let eof = std::sync::Arc::clone(&self.eof);
+        let (status, stdout) = self.wait(timeout);
+        // Children that inherited stderr may hold it a moment longer.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !eof.load(std::sync::atomic::Ordering::SeqCst) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let log = lines.lock().expect("log lock").clone();
+        (status, stdout, log)
     }
 
     /// Waits for the process to exit; returns (exit status, stdout).

@@ -1,6 +1,7 @@
 //! Watching a fleet: a real Prometheus server (Debian's `prometheus`, installed by
 //! ops/scripts/test.sh) scrapes a running fleet and answers for its metrics; every query of the
-//! shipped Grafana dashboard names a metric the fleet really exports.
+//! shipped Grafana dashboard (the evaluator's row included) names a metric the fleet really
+//! exports.
 
 use crate::fleet_support::{free_port, launch_args};
 use pickfleet_tests::{ChildGuard, Fleet, http_get, repo_root};
@@ -60,9 +61,9 @@ fn prometheus_scrapes_a_running_fleet_and_every_dashboard_query_is_exported() {
     );
     let dir = tempfile::tempdir().expect("tempdir");
     let ckpt = dir.path().join("ckpt");
-    let fleet =
-        Fleet::start(&launch_args(&ckpt, "shm", 2, &["learner.total_env_steps=0".to_string()]));
-    let urls: Vec<String> = ["learner", "actor 0", "actor 1"]
+    let extra = ["learner.total_env_steps=0".to_string(), "fleet.evaluators=1".to_string()];
+    let fleet = Fleet::start(&launch_args(&ckpt, "shm", 2, &extra));
+    let urls: Vec<String> = ["learner", "actor 0", "actor 1", "evaluator 0"]
         .iter()
         .map(|who| fleet.metrics_url(who, Duration::from_secs(60)))
         .collect();
@@ -110,7 +111,7 @@ fn prometheus_scrapes_a_running_fleet_and_every_dashboard_query_is_exported() {
     };
     assert!(steps > 0.0);
 
-    // The dashboard's metrics against what the learner and actors serve right now.
+    // The dashboard's metrics against what the learner, actors and evaluator serve right now.
     let mut exported = BTreeSet::new();
     for url in &urls {
         let (_, body) = http_get(url).expect("scrape");
