@@ -145,8 +145,11 @@ pub fn run(
     while !stop.load(Ordering::Relaxed) {
         // The first weights that come, then every `every` versions after the last evaluated.
         let newer_than = counters.version.map(|v| v + every.max(1) - 1);
-        let Some(version) = receive(transport.as_mut(), policy.net_mut(), newer_than)? else {
-            continue;
+        let version = match receive(transport.as_mut(), policy.net_mut(), newer_than) {
+            Ok(Some(version)) => version,
+            Ok(None) => continue,
+            Err(_) if stop.load(Ordering::Relaxed) => break,
+            Err(e) => return Err(e),
         };
         if every == 0 {
             continue;

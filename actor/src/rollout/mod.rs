@@ -282,7 +282,10 @@ impl ActorLoop {
             if stop.load(Ordering::Relaxed) {
                 return Ok(false);
             }
-            self.refresh_weights(transport, Duration::from_millis(200))?;
+            match self.refresh_weights(transport, Duration::from_millis(200)) {
+                Err(RolloutError::Transport(_)) if stop.load(Ordering::Relaxed) => return Ok(false),
+                other => other?,
+            }
         }
         Ok(true)
     }

@@ -18,7 +18,7 @@ use crate::wire::{Kind, Message, TrajectoryChunk, TrajectoryView, WeightsBuffer,
 use iceoryx2::node::NodeView;
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::ReceiveError;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -319,9 +319,12 @@ impl LearnerTransport for ShmLearner {
             if left.is_zero() {
                 return Ok(false);
             }
-            self.trajectories_ready
-                .timed_wait(|_| {}, left.min(poll))
-                .map_err(|e| err("waiting for trajectories", e))?;
+            match self.trajectories_ready.timed_wait(|_| {}, left.min(poll)) {
+                Ok(_) => {}
+                // A signal (Ctrl-C) woke the wait: a timeout, the caller checks its stop flag.
+                Err(ListenerWaitError::InterruptSignal) => return Ok(false),
+                Err(e) => return Err(err("waiting for trajectories", e)),
+            }
         }
     }
 
@@ -514,9 +517,12 @@ impl ActorTransport for ShmActor {
             }
             // Woken by the learner's notification; the poll bound covers history that arrives
             // with a connection update (no notification of its own).
-            self.weights_ready
-                .timed_wait(|_| {}, left.min(poll))
-                .map_err(|e| err("waiting for weights", e))?;
+            match self.weights_ready.timed_wait(|_| {}, left.min(poll)) {
+                Ok(_) => {}
+                // A signal (Ctrl-C) woke the wait: a timeout, the caller checks its stop flag.
+                Err(ListenerWaitError::InterruptSignal) => return Ok(None),
+                Err(e) => return Err(err("waiting for weights", e)),
+            }
         }
     }
 }
