@@ -1,7 +1,7 @@
 //! `pickfleet launch`: the fleet supervisor. It starts the learner and N actors as child
 //! processes of this binary, reaps them, restarts a crashed one with exponential backoff (a
 //! restarted learner resumes from its newest checkpoint), and on Ctrl-C (SIGINT) or SIGTERM
-//! asks every child to stop — the learner writes a checkpoint first — then waits for them.
+//! stops the actors and evaluators first, then the learner (which checkpoints), and waits.
 //! While it runs, [`status`] prints a status line read from the processes' own metrics.
 
 mod status;

@@ -160,17 +160,43 @@ impl Supervisor {
         Ok(false)
     }
 
-    /// Asks every child to stop (SIGINT), waits up to the grace period, kills what is left.
+    /// Stops the fleet in two phases: first every child without `ends_fleet` (actors,
+    /// evaluators) — while the learner still takes their last chunks, so no send waits for a
+    /// learner that is gone — then the `ends_fleet` ones (the learner: it abandons an update in
+    /// progress and checkpoints). Each phase asks with SIGINT and waits; whatever still runs at
+    /// the end of the grace period is killed.
     fn shutdown(&mut self) {
-        for supervised in &self.children {
+        let deadline = Instant::now() + self.grace;
+        // The first phase gets at most a few seconds: an actor that is slow to go must not keep
+        // the learner from its checkpoint.
+        let first_phase = (Instant::now() + FIRST_PHASE).min(deadline);
+        self.stop_phase(false, first_phase);
+        self.stop_phase(true, deadline);
+        for supervised in &mut self.children {
+            if let Some(mut child) = supervised.child.take() {
+                tracing::warn!(
+                    "{} did not stop within {:?}; killing it",
+                    supervised.spec.name,
+                    self.grace
+                );
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+
+    /// Sends SIGINT to the children whose `ends_fleet` is `ends_fleet` (all that still run, in
+    /// the last phase) and waits until they exited or `until`.
+    fn stop_phase(&mut self, ends_fleet: bool, until: Instant) {
+        let in_phase = |s: &Supervised| ends_fleet || !s.spec.ends_fleet;
+        for supervised in self.children.iter().filter(|s| in_phase(s)) {
             if let Some(child) = &supervised.child {
                 signal(child.id(), libc::SIGINT);
             }
         }
-        let deadline = Instant::now() + self.grace;
         loop {
             let mut running = 0;
-            for supervised in &mut self.children {
+            for supervised in self.children.iter_mut().filter(|s| in_phase(s)) {
                 if let Some(child) = supervised.child.as_mut() {
                     match child.try_wait() {
                         Ok(Some(status)) => {
@@ -189,27 +215,17 @@ impl Supervisor {
                     }
                 }
             }
-            if running == 0 {
+            if running == 0 || Instant::now() >= until {
                 return;
             }
-            if Instant::now() >= deadline {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        for supervised in &mut self.children {
-            if let Some(mut child) = supervised.child.take() {
-                tracing::warn!(
-                    "{} did not stop within {:?}; killing it",
-                    supervised.spec.name,
-                    self.grace
-                );
-                let _ = child.kill();
-                let _ = child.wait();
-            }
+            std::thread::sleep(Duration::from_millis(20));
         }
     }
 }
+
+/// The longest the first phase of a shutdown (actors, evaluators) waits before the learner is
+/// asked to stop too.
+const FIRST_PHASE: Duration = Duration::from_secs(3);
 
 impl Drop for Supervisor {
     fn drop(&mut self) {
