@@ -18,7 +18,7 @@ use crate::wire::{Kind, Message, TrajectoryChunk, TrajectoryView, WeightsBuffer,
 use iceoryx2::node::NodeView;
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::ReceiveError;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -319,9 +319,12 @@ impl LearnerTransport for ShmLearner {
             if left.is_zero() {
                 return Ok(false);
             }
-            self.trajectories_ready
-                .timed_wait(|_| {}, left.min(poll))
-                .map_err(|e| err("waiting for trajectories", e))?;
+            match self.trajectories_ready.timed_wait(|_| {}, left.min(poll)) {
+                Ok(_) => {}
+                // A signal (Ctrl-C) woke the wait: a timeout, the caller checks its stop flag.
+                Err(ListenerWaitError::InterruptSignal) => return Ok(false),
+                Err(e) => return Err(err("waiting for trajectories", e)),
+            }
         }
     }
 
@@ -373,7 +376,27 @@ impl ShmActor {
         metrics: TransportMetrics,
     ) -> Result<Self, TransportError> {
         let node_name = format!("{}/actor/{actor_id}", config.shm.service_prefix);
-        let services = Services::open(config, &node_name)?;
+        Self::open_named(config, actor_id, &node_name, metrics)
+    }
+
+    /// The endpoint of evaluator `id`: an actor's endpoint under a node name the learner does
+    /// not count as an actor (`{prefix}/evaluator/{id}`); it only receives weights.
+    pub fn open_evaluator(
+        config: &TransportConfig,
+        id: u32,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
+        let node_name = format!("{}/evaluator/{id}", config.shm.service_prefix);
+        Self::open_named(config, id, &node_name, metrics)
+    }
+
+    fn open_named(
+        config: &TransportConfig,
+        actor_id: u32,
+        node_name: &str,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
+        let services = Services::open(config, node_name)?;
         let timeout = Duration::from_millis(config.send_timeout_ms);
         let trajectories = services
             .trajectories
@@ -494,9 +517,12 @@ impl ActorTransport for ShmActor {
             }
             // Woken by the learner's notification; the poll bound covers history that arrives
             // with a connection update (no notification of its own).
-            self.weights_ready
-                .timed_wait(|_| {}, left.min(poll))
-                .map_err(|e| err("waiting for weights", e))?;
+            match self.weights_ready.timed_wait(|_| {}, left.min(poll)) {
+                Ok(_) => {}
+                // A signal (Ctrl-C) woke the wait: a timeout, the caller checks its stop flag.
+                Err(ListenerWaitError::InterruptSignal) => return Ok(None),
+                Err(e) => return Err(err("waiting for weights", e)),
+            }
         }
     }
 }
