@@ -172,13 +172,15 @@ impl Scene {
 
     /// Drops `models` one at a time, each from a random pose whose lowest point is
     /// `drop_height_m` above the pile (or the basket floor) beneath it, settling after each (at
-    /// most `max_drop_steps` in all: an even share per object, the unused rest to let the
-    /// pile come to rest at the end). An object that lands outside the basket is dropped again
+    /// most `max_drop_steps` in all: half of it shared evenly by the objects, the rest to let
+    /// the pile come to rest at the end). An object that lands outside the basket is dropped again
     /// from a new pose, at most [`DROP_RETRIES`] times (counted in [`Scene::redropped`]): the
     /// bin is filled as a person fills one. Returns the physics steps taken.
     pub fn drop_objects(&mut self, models: &[Arc<ObjectModel>], rng: &mut SimRng) -> usize {
         let budget = self.config.physics.max_drop_steps;
-        let per_object = (budget / (models.len() + 1)).max(1);
+        // Half the budget is shared by the objects as they fall, the rest (with what they left
+        // unused) lets the pile come to rest before the episode starts.
+        let per_object = (budget / (2 * models.len()).max(1)).max(1);
         let mut steps = 0;
         let mut retries: Vec<usize> = Vec::with_capacity(models.len());
         for model in models {
@@ -198,9 +200,10 @@ impl Scene {
                 steps += self.settle(per_object.min(budget - steps));
             }
         }
-        // The rest of the budget lets the pile come to rest, in rounds while objects fall out.
+        // The rest of the budget lets the pile come to rest; what fell out is dropped again and
+        // settled in another round.
         for round in 0..=DROP_RETRIES {
-            steps += self.settle((budget - steps) / (DROP_RETRIES + 1 - round));
+            steps += self.settle(budget - steps);
             if round == DROP_RETRIES || steps >= budget || !self.redrop_outside(&mut retries, rng) {
                 break;
             }
