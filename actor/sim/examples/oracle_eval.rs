@@ -3,7 +3,7 @@
 //! diagnostics) as one JSON object, with the wall time. The numbers of `docs/oracle.md`.
 //! Usage: `cargo run --release -p pickfleet-sim --example oracle_eval -- --split test
 //! --objects 30 --episodes 50 [--seed 0] [--policy oracle|random|flattest|highest]
-//! [--no-lookahead]`.
+//! [--no-lookahead] [--lookahead-objects 6]`.
 
 use pickfleet_sim::policy::{Heuristic, RandomPolicy};
 use pickfleet_sim::{EvalSpec, OracleConfig, SimConfig, Split, evaluate, evaluate_oracle};
@@ -18,6 +18,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seed: u64 = value("--seed").map_or(Ok(0), |s| s.parse())?;
     let policy = value("--policy").map_or("oracle", String::as_str).to_string();
     let lookahead = !args.iter().any(|a| a == "--no-lookahead");
+    let lookahead_objects: usize = value("--lookahead-objects")
+        .map_or(Ok(OracleConfig::default().lookahead_objects), |s| s.parse())?;
     let sim = SimConfig::default();
     let spec = EvalSpec { split, objects, episodes, seed };
     let started = Instant::now();
@@ -29,7 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let (metrics, diagnostics) = match policy.as_str() {
         "oracle" => {
-            let config = OracleConfig { lookahead, ..OracleConfig::default() };
+            let config = OracleConfig { lookahead, lookahead_objects };
             let (m, d) = evaluate_oracle(&sim, &spec, config, progress)?;
             (m, Some(d))
         }
@@ -41,6 +43,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let report = serde_json::json!({
         "policy": policy,
         "lookahead": lookahead,
+        "lookahead_objects": lookahead_objects,
         "split": split.name(),
         "objects": objects,
         "episodes": episodes,

@@ -31,13 +31,14 @@ pub struct OracleConfig {
     /// object leaves the basket. Default true.
     pub lookahead: bool,
     /// Most distinct objects whose pick is simulated ahead per step; when all of them lose
-    /// objects, the pick that loses fewest is taken. Default 6.
+    /// objects, the pick that loses fewest is taken. Default 32 (every object of a 30-object
+    /// bin: at test-30, seed 13, the first six picking objects all pushed one out).
     pub lookahead_objects: usize,
 }
 
 impl Default for OracleConfig {
     fn default() -> Self {
-        Self { lookahead: true, lookahead_objects: 6 }
+        Self { lookahead: true, lookahead_objects: 32 }
     }
 }
 
