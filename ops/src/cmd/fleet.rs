@@ -217,6 +217,7 @@ pub fn launch_fleet(
         args: learner_args(resume),
         restart_args: learner_args(true),
         ends_fleet: true,
+        stop_first: false,
     }];
     for id in 0..config.fleet.actors {
         let mut args: Vec<OsString> = vec!["actor".into(), "--id".into(), id.to_string().into()];
@@ -226,6 +227,7 @@ pub fn launch_fleet(
             args: args.clone(),
             restart_args: args,
             ends_fleet: false,
+                stop_first: true,
         });
     }
 
@@ -238,6 +240,7 @@ pub fn launch_fleet(
             args: args.clone(),
             restart_args: args,
             ends_fleet: false,
+                stop_first: false,
         });
     }
 

@@ -31,6 +31,9 @@ pub struct ChildSpec {
     /// When this child exits by itself with success, the whole fleet stops (the learner
     /// reaching its step budget); other children that exit with success are not restarted.
     pub ends_fleet: bool,
+    /// Stopped (and waited for) before the others on Ctrl-C: the actors, whose last sends must
+    /// still find the learner.
+    pub stop_first: bool,
 }
 
 /// Why [`Supervisor::run`] returned.
@@ -160,18 +163,21 @@ impl Supervisor {
         Ok(false)
     }
 
-    /// Stops the fleet in two phases: first every child without `ends_fleet` (actors,
-    /// evaluators) — while the learner still takes their last chunks, so no send waits for a
-    /// learner that is gone — then the `ends_fleet` ones (the learner: it abandons an update in
-    /// progress and checkpoints). Each phase asks with SIGINT and waits; whatever still runs at
-    /// the end of the grace period is killed.
+    /// Stops the fleet in two phases: every child but the `ends_fleet` ones is asked to stop
+    /// (SIGINT), and the `stop_first` ones (the actors) are waited for while the learner still
+    /// takes their last chunks, so no send waits for a learner that is gone; then the
+    /// `ends_fleet` ones (the learner: it abandons an update in progress and checkpoints) are
+    /// asked too, and everything is waited for. Whatever still runs at the end of the grace
+    /// period is killed.
     fn shutdown(&mut self) {
         let deadline = Instant::now() + self.grace;
-        // The first phase gets at most a few seconds: an actor that is slow to go must not keep
-        // the learner from its checkpoint.
+        // The first phase gets a few seconds at most: an actor that is slow to go must not
+        // keep the learner from its checkpoint.
         let first_phase = (Instant::now() + FIRST_PHASE).min(deadline);
-        self.stop_phase(false, first_phase);
-        self.stop_phase(true, deadline);
+        self.signal_where(|spec| !spec.ends_fleet);
+        self.wait_where(|spec| spec.stop_first, first_phase);
+        self.signal_where(|spec| spec.ends_fleet);
+        self.wait_where(|_| true, deadline);
         for supervised in &mut self.children {
             if let Some(mut child) = supervised.child.take() {
                 tracing::warn!(
@@ -185,18 +191,20 @@ impl Supervisor {
         }
     }
 
-    /// Sends SIGINT to the children whose `ends_fleet` is `ends_fleet` (all that still run, in
-    /// the last phase) and waits until they exited or `until`.
-    fn stop_phase(&mut self, ends_fleet: bool, until: Instant) {
-        let in_phase = |s: &Supervised| ends_fleet || !s.spec.ends_fleet;
-        for supervised in self.children.iter().filter(|s| in_phase(s)) {
+    /// Sends SIGINT to the running children whose spec passes `which`.
+    fn signal_where(&self, which: impl Fn(&ChildSpec) -> bool) {
+        for supervised in self.children.iter().filter(|s| which(&s.spec)) {
             if let Some(child) = &supervised.child {
                 signal(child.id(), libc::SIGINT);
             }
         }
+    }
+
+    /// Reaps children until those whose spec passes `which` have exited, or `until`.
+    fn wait_where(&mut self, which: impl Fn(&ChildSpec) -> bool, until: Instant) {
         loop {
             let mut running = 0;
-            for supervised in self.children.iter_mut().filter(|s| in_phase(s)) {
+            for supervised in &mut self.children {
                 if let Some(child) = supervised.child.as_mut() {
                     match child.try_wait() {
                         Ok(Some(status)) => {
@@ -207,7 +215,7 @@ impl Supervisor {
                             );
                             supervised.child = None;
                         }
-                        Ok(None) => running += 1,
+                        Ok(None) => running += usize::from(which(&supervised.spec)),
                         Err(e) => {
                             tracing::warn!("cannot wait for {}: {e}", supervised.spec.name);
                             supervised.child = None;
