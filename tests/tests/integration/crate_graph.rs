@@ -15,6 +15,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("pickfleet-transport", &["pickfleet-config", "pickfleet-metrics"]),
     ("pickfleet-nets", &["pickfleet-config"]),
     ("pickfleet-sim", &["pickfleet-config"]),
+    ("pickfleet-sim-python", &["pickfleet-config", "pickfleet-sim"]),
     (
         "pickfleet-actor",
         &[
@@ -36,10 +37,25 @@ const ALLOWED: &[(&str, &[&str])] = &[
 
 /// External crates that may not reach a pickfleet crate, and the crates they are kept from.
 const KEPT_OUT: &[(&str, &[&str])] = &[
-    ("tch", &["pickfleet-config", "pickfleet-transport", "pickfleet-metrics", "pickfleet-sim"]),
+    (
+        "tch",
+        &[
+            "pickfleet-config",
+            "pickfleet-transport",
+            "pickfleet-metrics",
+            "pickfleet-sim",
+            "pickfleet-sim-python",
+        ],
+    ),
     (
         "torch-sys",
-        &["pickfleet-config", "pickfleet-transport", "pickfleet-metrics", "pickfleet-sim"],
+        &[
+            "pickfleet-config",
+            "pickfleet-transport",
+            "pickfleet-metrics",
+            "pickfleet-sim",
+            "pickfleet-sim-python",
+        ],
     ),
     ("rapier3d", &["pickfleet-config", "pickfleet-transport"]),
     ("parry3d", &["pickfleet-config", "pickfleet-transport"]),
