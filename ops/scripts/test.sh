@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # pickfleet's test command. On a fresh machine it sets everything up itself: the venv with
 # torch==2.13.0 (ops/scripts/setup-torch.sh), the release build of the `pickfleet` binary that the
-# end-to-end tests start as real processes, then every test of the workspace.
-# Extra arguments go to `cargo test` (e.g. `ops/scripts/test.sh -p pickfleet-sim`).
+# end-to-end tests start as real processes, then every test of the workspace and the Python
+# suites (ops/scripts/test-python.sh). Extra arguments go to `cargo test` instead (e.g.
+# `ops/scripts/test.sh -p pickfleet-sim`), without the Python suites.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 cd "$pickfleet_root"
@@ -24,5 +25,12 @@ fi
 # Every target of the workspace in one build (the `pickfleet` binary the end-to-end tests start
 # among them), so `cargo test` below finds everything built with the same features.
 cargo build --release --locked --workspace --all-targets
-if [ "$#" -eq 0 ]; then set -- --workspace; fi
-cargo test --release --locked "$@"
+if [ "$#" -gt 0 ]; then
+  cargo test --release --locked "$@"
+  exit 0
+fi
+cargo test --release --locked --workspace
+# The Python side against the binaries just built: the Gymnasium env (pickfleet_sim, a maturin
+# build of actor/sim/python) and the PyTorch policy (pickfleet_torch, ops/python), installed into
+# the torch venv with their tools (ops/scripts/setup-python.sh), then pytest.
+bash ops/scripts/test-python.sh

@@ -1,0 +1,28 @@
+"""The pickfleet_torch tests' fixture: smoke checkpoints trained by the real `pickfleet train`."""
+
+from pathlib import Path
+
+import pytest
+
+from torch_support import rust_binary, run_json
+
+
+@pytest.fixture(scope="session")
+def smoke_checkpoints(tmp_path_factory):
+    """variant -> checkpoint folder of a `pickfleet train --config config/smoke.toml` run."""
+    made = {}
+
+    def make(variant: str) -> Path:
+        if variant not in made:
+            out = tmp_path_factory.mktemp(f"train-{variant}")
+            ckpt = out / "ckpt"
+            summary = run_json([
+                rust_binary("pickfleet"), "train", "--config", "config/smoke.toml",
+                "--set", f"checkpoint.dir={ckpt}", "--set", f"policy.variant={variant}",
+                "--out", out, "--json",
+            ])
+            assert summary["updates"] >= 1, summary
+            made[variant] = ckpt
+        return made[variant]
+
+    return make

@@ -1,0 +1,120 @@
+"""pickfleet_torch against pickfleet itself: a smoke checkpoint trained by `pickfleet train`,
+pickfleet's action probabilities for an observation of the simulator (the `policy-probs`
+binary, tests/src/bin/policy_probs.rs, through `PolicyNet::act`), and the PyTorch module that
+`load_policy` rebuilds — same names, same shapes, same probabilities within 1e-4. Also the
+refusals: a changed CODs file, a damaged checkpoint, a folder without one."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from torch_support import run_json, rust_binary
+from pickfleet_torch import CheckpointError, PolicyNet, PolicySpec, load_policy, read_safetensors
+from pickfleet_torch.checkpoint import resolve_checkpoint
+
+VARIANTS = ["cods_depth", "depth_only", "cods_only"]
+
+
+def reference(ckpt, seed, objects=3, split="test"):
+    got = run_json([rust_binary("policy-probs"), ckpt, "--split", split, "--objects", objects,
+                    "--seed", seed])
+    h, w = got["height"], got["width"]
+    obs = {
+        "rgb": np.array(got["rgb"], np.uint8).reshape(h, w, 3),
+        "depth": np.array(got["depth"], np.float32).reshape(h, w),
+        "valid": np.array(got["valid"], np.bool_),
+    }
+    return obs, np.array(got["probs"], np.float32), np.float32(got["value"]), got
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_probabilities_equal_pickfleets_within_1e_4(smoke_checkpoints, variant):
+    torch.set_num_threads(1)
+    ckpt = smoke_checkpoints(variant)
+    policy = load_policy(ckpt)
+    assert policy.spec.variant == variant
+    for seed in (0, 1, 2):
+        obs, probs, value, got = reference(ckpt, seed)
+        assert got["checkpoint"] == str(policy.checkpoint_path)
+        ours, our_value = policy.probabilities(obs)
+        ours = ours[0].numpy()
+        assert ours.shape == probs.shape == (got["action_map"][0] * got["action_map"][1],)
+        assert np.abs(ours - probs).max() <= 1e-4, (seed, np.abs(ours - probs).max())
+        assert abs(float(our_value[0]) - float(value)) <= 1e-4
+        assert ours[~obs["valid"]].max(initial=0.0) == 0.0 and obs["valid"].any()
+        assert abs(ours.sum() - 1.0) < 1e-5
+
+
+def test_parameter_names_and_shapes_equal_the_checkpoints(smoke_checkpoints):
+    ckpt = resolve_checkpoint(smoke_checkpoints("cods_depth"))
+    stored = read_safetensors(ckpt / "weights.safetensors")
+    policy = load_policy(ckpt)
+    ours = policy.trainable_state_dict()
+    assert sorted(ours) == sorted(stored)
+    assert all(tuple(ours[k].shape) == tuple(stored[k].shape) for k in stored)
+    assert all(torch.equal(ours[k], stored[k]) for k in stored)
+    for name in ("depth.conv1.weight", "merge.0.conv.weight", "decoder.up3.0.bn.running_mean",
+                 "logits.bias", "value.fc2.weight"):
+        assert name in stored, name
+    # The frozen stream carries the names of its CODs weights file, under `cods.`.
+    cods = read_safetensors(policy.config["policy"]["cods_weights"])
+    frozen = {k[5:] for k in policy.state_dict() if k.startswith("cods.")}
+    assert frozen == set(cods)
+    # A module built from the spec alone has the same names: nothing depends on loading.
+    fresh = PolicyNet(PolicySpec.from_config(policy.config)).trainable_state_dict()
+    assert sorted(fresh) == sorted(stored)
+
+
+def test_the_python_env_shows_the_observation_pickfleet_evaluated(smoke_checkpoints):
+    """The same bin through pickfleet_sim with the checkpoint's own config: identical pixels."""
+    from pickfleet_sim import ClutteredBinEnv
+
+    ckpt = resolve_checkpoint(smoke_checkpoints("cods_depth"))
+    obs, probs, _, _ = reference(ckpt, seed=5)
+    env = ClutteredBinEnv(split="test", objects=3, config=ckpt / "config.toml")
+    seen, _ = env.reset(seed=5)
+    assert all(np.array_equal(seen[k], obs[k]) for k in obs)
+    ours, _ = load_policy(ckpt).probabilities(seen)
+    assert np.abs(ours[0].numpy() - probs).max() <= 1e-4
+
+
+def test_refusals_name_what_is_wrong(smoke_checkpoints, tmp_path):
+    source = resolve_checkpoint(smoke_checkpoints("cods_depth"))
+    policy = load_policy(source)
+    with pytest.raises(CheckpointError, match="no checkpoint in"):
+        load_policy(tmp_path)
+    # A CODs file that changed since training.
+    cods = tmp_path / "cods.safetensors"
+    shutil.copy(policy.config["policy"]["cods_weights"], cods)
+    with cods.open("r+b") as f:
+        f.seek(-4, 2)
+        f.write(b"\x00\x00\x80\x3f")
+    with pytest.raises(CheckpointError, match="trained with CODs weights of SHA-256"):
+        load_policy(source, cods_weights=cods)
+    # A damaged checkpoint: the manifest no longer matches; the folder falls back to none.
+    store = tmp_path / "store"
+    damaged = store / source.name
+    shutil.copytree(source, damaged)
+    with (damaged / "weights.safetensors").open("r+b") as f:
+        f.seek(-4, 2)
+        f.write(b"\x00\x00\x00\x00")
+    with pytest.raises(CheckpointError, match="weights.safetensors does not match its SHA-256"):
+        load_policy(damaged)
+    with pytest.warns(UserWarning, match="skipped damaged checkpoint"):
+        with pytest.raises(CheckpointError, match="no checkpoint in"):
+            load_policy(store)
+    # A weights file of another shape, manifest rewritten to match: refused by tensor name.
+    other = store / "ckpt-00000000000000000099"
+    shutil.copytree(source, other)
+    config = (other / "config.toml").read_text().replace("value_hidden = 8", "value_hidden = 9")
+    (other / "config.toml").write_text(config)
+    import hashlib
+
+    manifest = json.loads((other / "MANIFEST.json").read_text())
+    manifest["config.toml"] = hashlib.sha256((other / "config.toml").read_bytes()).hexdigest()
+    (other / "MANIFEST.json").write_text(json.dumps(manifest))
+    with pytest.raises(CheckpointError, match="tensor `value.conv.conv.weight` has shape"):
+        load_policy(other)
