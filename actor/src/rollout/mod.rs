@@ -263,6 +263,9 @@ impl ActorLoop {
             if step.done {
                 m.episodes.inc();
                 m.episode_return.observe(self.episode_return);
+                let stats = self.env.episode_stats();
+                m.objects_lost_in_drop.inc_by(stats.lost_in_drop as u64);
+                m.objects_lost_in_picking.inc_by(stats.lost_in_picking as u64);
             }
         }
         if step.done {
@@ -283,7 +286,9 @@ impl ActorLoop {
                 return Ok(false);
             }
             match self.refresh_weights(transport, Duration::from_millis(200)) {
-                Err(RolloutError::Transport(_)) if stop.load(Ordering::Relaxed) => return Ok(false),
+                Err(RolloutError::Transport(_)) if stop.load(Ordering::Relaxed) => {
+                    return Ok(false);
+                }
                 other => other?,
             }
         }

@@ -75,7 +75,12 @@ impl Config {
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
         self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
         self.pipeline.validate().map_err(|e| prefixed("pipeline", e))?;
-        if self.fleet.actors + self.fleet.evaluators > self.transport.max_actors {
+        // The fleet's processes share the shm/zenoh endpoints sized by max_actors; inside one
+        // process (`mem`, `pickfleet train`) there are no evaluator processes.
+        let fleet_endpoints = self.fleet.actors + self.fleet.evaluators;
+        if self.transport.backend != TransportBackend::Mem
+            && fleet_endpoints > self.transport.max_actors
+        {
             return Err(InvalidValue::new(
                 "fleet.evaluators",
                 format!(

@@ -33,6 +33,12 @@ pub struct ActorMetrics {
     pub weight_version: Gauge,
     /// `pickfleet_actor_chunks_dropped_total`: chunks the learner did not take in time.
     pub chunks_dropped: Counter,
+    /// `pickfleet_actor_objects_lost_in_drop_total`: objects that left the basket while the
+    /// episode's objects were dropped (counted when the episode ends).
+    pub objects_lost_in_drop: Counter,
+    /// `pickfleet_actor_objects_lost_in_picking_total`: objects that left the basket while
+    /// picking (a re-settle pushed them out; counted when the episode ends).
+    pub objects_lost_in_picking: Counter,
 }
 
 impl ActorMetrics {
@@ -48,8 +54,20 @@ impl ActorMetrics {
             transport_seconds: Counter::default(),
             weight_version: Gauge::default(),
             chunks_dropped: Counter::default(),
+            objects_lost_in_drop: Counter::default(),
+            objects_lost_in_picking: Counter::default(),
         };
         let r = registry;
+        r.register(
+            "pickfleet_actor_objects_lost_in_drop",
+            "Objects that left the basket while an episode's objects were dropped",
+            metrics.objects_lost_in_drop.clone(),
+        );
+        r.register(
+            "pickfleet_actor_objects_lost_in_picking",
+            "Objects that left the basket while picking",
+            metrics.objects_lost_in_picking.clone(),
+        );
         r.register(
             "pickfleet_actor_chunks_dropped",
             "Trajectory chunks dropped because the learner did not take them in time",

@@ -227,7 +227,7 @@ pub fn launch_fleet(
             args: args.clone(),
             restart_args: args,
             ends_fleet: false,
-                stop_first: true,
+            stop_first: true,
         });
     }
 
@@ -240,7 +240,7 @@ pub fn launch_fleet(
             args: args.clone(),
             restart_args: args,
             ends_fleet: false,
-                stop_first: false,
+            stop_first: false,
         });
     }
 

@@ -55,10 +55,12 @@ impl PipelineCmd {
         let mut report = serde_json::Map::new();
 
         let given = &config.policy.cods_weights;
-        let shipped = !given.as_os_str().is_empty();
+        // A trained model is configured (by default the shipped one); "untrained" means none.
+        let shipped = given.as_os_str() != pickfleet_nets::model_card::UNTRAINED
+            && !given.as_os_str().is_empty();
         if shipped && !given.is_file() {
             bail!(
-                "policy.cods_weights = {} does not exist (unset it, or pass --from-scratch to train CODs in the run folder)",
+                "policy.cods_weights = {} does not exist (set it to \"untrained\", or pass --from-scratch to train CODs in the run folder)",
                 given.display()
             );
         }

@@ -53,6 +53,8 @@ impl TrainCmd {
         // exist, an actor cannot run far ahead of the learner (chunks that would only be
         // dropped for lag later).
         config.transport.max_actors = config.fleet.actors;
+        // Its periodic evaluation runs in this process: no evaluator processes.
+        config.fleet.evaluators = 0;
         tch::set_num_threads(config.learner.threads as i32);
         pickfleet_nets::device::flush_denormals();
         if let Some(iterations) = self.bench {

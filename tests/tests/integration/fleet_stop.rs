@@ -17,7 +17,8 @@ fn ctrl_c_stops_a_fleet_with_an_evaluator_cleanly_after_status_lines() {
         format!("metrics.port={}", free_port()),
     ];
     let fleet = Fleet::start(&launch_args(dir.path(), "shm", 2, &extra));
-    let line = fleet.wait_for_line("| eval v", Duration::from_secs(180));
+    // The first evaluation can come before both actors are up; wait for one after.
+    let line = fleet.wait_for_line("actors 2/2 | eval v", Duration::from_secs(180));
     assert!(line.contains("status: ") && line.contains("test-3: completion"), "{line}");
     assert!(line.contains("actors 2/2"), "{line}");
     assert!(fleet.log().iter().any(|l| l.contains("evaluator 0: version")));
@@ -36,8 +37,10 @@ fn ctrl_c_stops_a_fleet_with_an_evaluator_cleanly_after_status_lines() {
             "{name} did not exit 0:\n{text}"
         );
     }
-    let bad: Vec<&String> =
-        log.iter().filter(|l| l.to_lowercase().contains("error") || l.contains(" WARN ")).collect();
+    // smoke.toml asks for an untrained CODs stream: every process warns about that, as it must.
+    let expected = |l: &str| l.contains("frozen CODs stream is UNTRAINED");
+    let problem = |l: &str| l.to_lowercase().contains("error") || l.contains(" WARN ");
+    let bad: Vec<&String> = log.iter().filter(|l| problem(l) && !expected(l)).collect();
     assert!(bad.is_empty(), "an orderly stop reported problems: {bad:#?}");
     let state = latest_state(dir.path()).expect("a final checkpoint");
     assert_eq!(state["version"], state["updates"], "{state}");

@@ -29,8 +29,12 @@ impl conformance::Backend for Backend {
     fn open(&self, extra: &[&str]) -> Box<dyn Namespace> {
         let backend = *self;
         let name = unique_name("conformance");
-        let mut overrides: Vec<String> =
-            vec![format!("transport.backend={}", format!("{backend:?}").to_lowercase())];
+        // Only the transport matters here: no fleet whose size the queue limits must fit.
+        let mut overrides: Vec<String> = vec![
+            format!("transport.backend={}", format!("{backend:?}").to_lowercase()),
+            "fleet.actors=1".into(),
+            "fleet.evaluators=0".into(),
+        ];
         overrides.extend(SUITE_SETTINGS.iter().map(|s| s.to_string()));
         overrides.push(format!("transport.shm.service_prefix=pickfleet/test/{name}"));
         overrides.push(format!("transport.zenoh.key_prefix=pickfleet/test/{name}"));
