@@ -59,11 +59,14 @@ pub struct EvalCmd {
     common: CommonArgs,
 }
 
+/// Builds the policy of one row; `greedy` matters to checkpoints only.
+type MakePolicy = Box<dyn Fn(bool) -> Result<Box<dyn Policy>>>;
+
 /// The policy `--policy` names, and what the report says about it.
 struct Chosen {
     /// Builds the policy for one row (`greedy` matters to checkpoints only); `None` for the
     /// oracle, whose rows also carry its diagnostics.
-    make: Option<Box<dyn Fn(bool) -> Result<Box<dyn Policy>>>>,
+    make: Option<MakePolicy>,
     /// Fields added to every row.
     about: serde_json::Value,
     /// Whether greedy and sampled differ (a checkpoint).
