@@ -1,17 +1,32 @@
 //! `pickfleet train --bench N`: times the two costs of training at the configured sizes —
-//! policy inference per environment step (one observation, no-grad, as the actors run it) and
-//! learner throughput (samples/s of full updates: `learner.epochs` passes of minibatches).
-//! The observations are real: episodes of the simulator's train split with random valid picks.
+//! policy inference per environment step (one observation, no-grad, as the actors run it, in
+//! `actor.precision`) and learner throughput (samples/s of full updates: `learner.epochs` passes
+//! of minibatches, in `learner.precision`). The observations are real: episodes of the
+//! simulator's train split with random valid picks.
 
 use anyhow::Result;
 use pickfleet_actor::network::pick_obs;
 use pickfleet_config::Config;
 use pickfleet_learner::ac::{Batcher, Trainer};
 use pickfleet_nets::PolicyNet;
+use pickfleet_nets::device::supported_precision;
 use pickfleet_sim::stats::median;
 use pickfleet_sim::{Env, Obs, SimRng, Split, heuristics};
 use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use std::time::Instant;
+
+/// CPU time this thread has used, in seconds. With one torch thread all of torch's work runs on
+/// the calling thread, so on a busy machine this is the bench's own cost, free of the time other
+/// processes hold the core (the wall-clock figures are reported too).
+fn thread_cpu_secs() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
 
 /// `steps` observations from random-valid episodes, as one chunk per observation.
 fn observations(config: &Config, steps: usize) -> Result<Vec<Obs>> {
@@ -28,15 +43,25 @@ fn observations(config: &Config, steps: usize) -> Result<Vec<Obs>> {
 }
 
 /// Runs the benchmark and returns its JSON report.
-pub fn run(policy: PolicyNet, config: &Config, iterations: usize) -> Result<serde_json::Value> {
+pub fn run(
+    mut policy: PolicyNet,
+    config: &Config,
+    iterations: usize,
+) -> Result<serde_json::Value> {
     let batch_steps = config.learner.batch_steps;
+    let device = policy.trainable().device();
+    let inference_precision = supported_precision(config.actor.precision, device, "inference");
+    let learner_precision = supported_precision(config.learner.precision, device, "learner");
+    policy.set_precision(inference_precision);
     let frames = observations(config, batch_steps.max(iterations))?;
     let mut infer_ms = Vec::with_capacity(iterations);
+    let mut infer_cpu_ms = Vec::with_capacity(iterations);
     let _ = policy.act(&[pick_obs(&frames[0])], false, &[0.5]); // warm-up
     for (i, obs) in frames.iter().take(iterations).enumerate() {
-        let started = Instant::now();
+        let (started, cpu) = (Instant::now(), thread_cpu_secs());
         let _ = policy.act(&[pick_obs(obs)], false, &[(i as f64 * 0.37) % 1.0]);
         infer_ms.push(started.elapsed().as_secs_f64() * 1e3);
+        infer_cpu_ms.push((thread_cpu_secs() - cpu) * 1e3);
     }
     let (map_w, map_h) = Env::new(&config.sim, Split::Train)?.action_size();
     let dims = ImageDims {
@@ -45,8 +70,10 @@ pub fn run(policy: PolicyNet, config: &Config, iterations: usize) -> Result<serd
         map_height: map_h as u32,
         map_width: map_w as u32,
     };
+    policy.set_precision(learner_precision);
     let mut trainer = Trainer::new(policy, &config.learner, config.seed);
     let mut samples_per_s = Vec::new();
+    let mut samples_per_cpu_s = Vec::new();
     for round in 0..3 {
         let mut batcher = Batcher::new(config.learner.gamma, config.learner.gae_lambda, u64::MAX);
         for (i, obs) in frames.iter().take(batch_steps).enumerate() {
@@ -71,9 +98,10 @@ pub fn run(policy: PolicyNet, config: &Config, iterations: usize) -> Result<serd
             batcher.offer(chunk, 0);
         }
         let batch = batcher.take(batch_steps).expect("a full batch");
-        let started = Instant::now();
+        let (started, cpu) = (Instant::now(), thread_cpu_secs());
         let stats = trainer.update(&batch);
         samples_per_s.push(stats.samples as f64 / started.elapsed().as_secs_f64());
+        samples_per_cpu_s.push(stats.samples as f64 / (thread_cpu_secs() - cpu));
     }
     Ok(serde_json::json!({
         "variant": config.policy.variant.name(),
@@ -82,9 +110,13 @@ pub fn run(policy: PolicyNet, config: &Config, iterations: usize) -> Result<serd
         "trainable_parameters": trainer.policy.trainable_parameters(),
         "frozen_parameters": trainer.policy.frozen_parameters(),
         "threads": config.learner.threads,
+        "inference_precision": inference_precision.name(),
+        "learner_precision": learner_precision.name(),
         "inference_ms_median": median(&mut infer_ms),
+        "inference_cpu_ms_median": median(&mut infer_cpu_ms),
         "inference_iterations": iterations,
         "learner_samples_per_s_median": median(&mut samples_per_s),
+        "learner_samples_per_cpu_s_median": median(&mut samples_per_cpu_s),
         "learner_epochs": config.learner.epochs,
         "learner_batch_steps": batch_steps,
     }))
