@@ -105,7 +105,8 @@ pub fn refuse_occupied(config: &Config, resume: bool) -> Result<(), ProcessError
 
 /// The learner as every entry point builds it: the occupied-folder refusal, the
 /// fleet's CODs file (see [`resolve_cods_weights`]; the returned config names it), the policy
-/// on the best device with seeded initialization, and — with `options.resume` — the state of
+/// on the best device with seeded initialization, computing in `learner.precision` where the
+/// device supports it, and — with `options.resume` — the state of
 /// the newest whole checkpoint.
 pub fn build(
     config: &Config,
@@ -117,7 +118,13 @@ pub fn build(
     let device = pickfleet_nets::device::best_device();
     let spec = PolicySpec::from_config(config);
     // Seeded initialization: the same config starts from the same weights.
-    let policy = PolicyNet::new(spec, &cods, device, config.seed).map_err(LearnerError::from)?;
+    let mut policy =
+        PolicyNet::new(spec, &cods, device, config.seed).map_err(LearnerError::from)?;
+    policy.set_precision(pickfleet_nets::device::supported_precision(
+        config.learner.precision,
+        device,
+        "learner",
+    ));
     tracing::info!("policy on {device:?}: {}", policy.describe());
     let mut config = config.clone();
     config.policy.cods_weights = cods;

@@ -19,7 +19,9 @@ pub use cods::{
 pub use fleet::FleetConfig;
 pub use load::{ConfigError, load, load_str};
 pub use pipeline::PipelineConfig;
-pub use policy::{ActorConfig, EvalCell, EvalConfig, LearnerConfig, PolicyConfig, PolicyVariant};
+pub use policy::{
+    ActorConfig, EvalCell, EvalConfig, LearnerConfig, PolicyConfig, PolicyVariant, Precision,
+};
 pub use sections::{CheckpointConfig, MetricsConfig};
 pub use sim::SimConfig;
 pub use transport::{ShmConfig, TransportBackend, TransportConfig, ZenohConfig, ZenohMode};
@@ -94,6 +96,12 @@ impl Config {
                 return Err(InvalidValue::new(
                     "learner.lockstep",
                     "needs exactly one actor (fleet.actors = 1)",
+                ));
+            }
+            if self.actor.envs != 1 {
+                return Err(InvalidValue::new(
+                    "actor.envs",
+                    "must be 1 when learner.lockstep = true (lockstep plays one episode at a time)",
                 ));
             }
             if self.actor.chunk_steps < 2 {

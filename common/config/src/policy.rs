@@ -39,6 +39,29 @@ impl PolicyVariant {
     }
 }
 
+/// The arithmetic type of a network's forward passes. Parameters, gradients, Adam's state and
+/// outputs (logits, values) stay f32 either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// f32 throughout.
+    F32,
+    /// Convolutions and activations in bfloat16 (fp32 master weights, batch norm folded into the
+    /// convs): the AMX / AVX-512 BF16 units of recent x86 CPUs. Falls back to f32, with a log
+    /// line, on a CPU that has neither.
+    Bf16,
+}
+
+impl Precision {
+    /// The name used in config files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+}
+
 /// `[policy]`: the two-stream picking network. The CODs stream's shape is `[cods.net]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -117,6 +140,10 @@ pub struct LearnerConfig {
     /// a checkpoint is written after every update. Needs one actor, `broadcast_every` = 1 and
     /// `actor.chunk_steps` >= 2. Default false.
     pub lockstep: bool,
+    /// Arithmetic of the update's forward and backward passes (`f32` or `bf16`; the weights,
+    /// gradients and Adam's state stay f32). bf16 falls back to f32, with a log line, on a CPU
+    /// without AMX or AVX-512 BF16. Default f32.
+    pub precision: Precision,
 }
 
 impl Default for LearnerConfig {
@@ -139,6 +166,7 @@ impl Default for LearnerConfig {
             max_secs: 3600,
             broadcast_every: 1,
             lockstep: false,
+            precision: Precision::F32,
         }
     }
 }
@@ -153,11 +181,23 @@ pub struct ActorConfig {
     pub threads: usize,
     /// Pick the most likely pixel instead of sampling (training wants false). Default false.
     pub greedy: bool,
+    /// Environments each actor process steps in turn, with one batched policy inference for all
+    /// of them per step; each has its own episodes, RNG streams and chunks. At most
+    /// [`ActorConfig::MAX_ENVS`]; 1 in lockstep. Default 1.
+    pub envs: usize,
+    /// Arithmetic of the actor's policy inference (`f32` or `bf16`; falls back to f32, with a log
+    /// line, on a CPU without AMX or AVX-512 BF16). Default f32.
+    pub precision: Precision,
+}
+
+impl ActorConfig {
+    /// Most environments per actor (the environment index has 8 bits of the RNG stream labels).
+    pub const MAX_ENVS: usize = 256;
 }
 
 impl Default for ActorConfig {
     fn default() -> Self {
-        Self { chunk_steps: 32, threads: 1, greedy: false }
+        Self { chunk_steps: 32, threads: 1, greedy: false, envs: 1, precision: Precision::F32 }
     }
 }
 
@@ -305,7 +345,15 @@ impl ActorConfig {
     /// Checks ranges; keys are relative to `[actor]`.
     pub fn validate(&self) -> Result<(), InvalidValue> {
         at_least_one("chunk_steps", self.chunk_steps)?;
-        at_least_one("threads", self.threads)
+        at_least_one("threads", self.threads)?;
+        at_least_one("envs", self.envs)?;
+        if self.envs > Self::MAX_ENVS {
+            return Err(InvalidValue::new(
+                "envs",
+                format!("must be at most {}, got {}", Self::MAX_ENVS, self.envs),
+            ));
+        }
+        Ok(())
     }
 }
 

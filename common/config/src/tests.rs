@@ -43,7 +43,9 @@ fn default_toml_spells_out_every_builtin_default() {
 
 #[test]
 fn every_shipped_config_file_loads() {
-    for name in ["config/default.toml", "config/smoke.toml", "config/paper.toml"] {
+    for name in
+        ["config/default.toml", "config/smoke.toml", "config/paper.toml", "config/bench.toml"]
+    {
         let path = repo_file(name);
         if name == "config/paper.toml" && !path.exists() {
             continue;
@@ -132,6 +134,8 @@ fn lockstep_needs_one_actor_and_a_broadcast_every_update() {
     assert!(err.to_string().contains("`learner.broadcast_every`"), "{err}");
     let err = load(None, &sets(&["actor.chunk_steps=1"])).unwrap_err();
     assert!(err.to_string().contains("`actor.chunk_steps`"), "{err}");
+    let err = load(None, &sets(&["actor.envs=2"])).unwrap_err();
+    assert!(err.to_string().contains("`actor.envs`"), "{err}");
     let err = load(None, &["learner.broadcast_every=0".to_string()]).unwrap_err();
     assert!(err.to_string().contains("`learner.broadcast_every`"), "{err}");
 }
@@ -168,4 +172,45 @@ fn eval_cells_and_the_fleet_size_are_checked() {
     assert!(load(None, &sets).is_ok());
     let err = load(None, &["pipeline.dataset_views=1".to_string()]).unwrap_err();
     assert!(err.to_string().contains("`pipeline.dataset_views`"), "{err}");
+}
+
+#[test]
+fn envs_per_actor_and_precisions_are_checked() {
+    let set = |s: &str| load(None, &[s.to_string()]);
+    let config = set("actor.envs=8").unwrap();
+    assert_eq!(config.actor.envs, 8);
+    let err = set("actor.envs=0").unwrap_err();
+    assert!(err.to_string().contains("`actor.envs`"), "{err}");
+    let err = set("actor.envs=257").unwrap_err();
+    assert!(err.to_string().contains("`actor.envs`"), "{err}");
+    assert_eq!(set("learner.precision=\"bf16\"").unwrap().learner.precision, crate::Precision::Bf16);
+    assert_eq!(set("actor.precision=\"f32\"").unwrap().actor.precision, crate::Precision::F32);
+    let err = set("actor.precision=\"f16\"").unwrap_err();
+    assert!(err.to_string().contains("precision"), "{err}");
+}
+
+#[test]
+fn paper_toml_holds_the_papers_sizes() {
+    let paper = load(Some(&repo_file("config/paper.toml")), &[]).unwrap();
+    assert_eq!(paper.sim.camera.resolution, 256, "paper: 256 px input");
+    assert_eq!(paper.sim.action_map(), (128, 128), "paper: 128 x 128 action map");
+    assert_eq!(paper.cods.net.width, 1.0);
+    assert_eq!(paper.cods.dataset.resolution, 256);
+    assert_eq!((paper.policy.depth_width, paper.policy.decoder_width), (1.0, 1.0));
+}
+
+#[test]
+fn bench_toml_pins_the_sizes_the_pytorch_mirror_mirrors() {
+    // The defaults of ../shared/bench/peer_torch_policy.py (the network and update it times).
+    let bench = load(Some(&repo_file("config/bench.toml")), &[]).unwrap();
+    assert_eq!((bench.sim.camera.resolution, bench.sim.camera.action_stride), (128, 2));
+    assert_eq!((bench.cods.net.width, bench.cods.net.descriptor_dim), (0.25, 8));
+    assert_eq!(bench.cods.net.input, InputMode::Rgbd);
+    assert_eq!(bench.policy.variant, PolicyVariant::CodsDepth);
+    assert_eq!((bench.policy.depth_width, bench.policy.decoder_width), (0.125, 0.125));
+    assert_eq!(bench.policy.value_hidden, 64);
+    let l = &bench.learner;
+    assert_eq!((l.lr, l.clip_epsilon, l.entropy_coef, l.value_coef), (5e-4, 0.2, 0.001, 0.5));
+    assert_eq!((l.epochs, l.batch_steps, l.minibatch_steps), (3, 64, 16));
+    assert_eq!((l.max_grad_norm, l.threads, bench.actor.threads), (0.5, 1, 1));
 }

@@ -1,8 +1,10 @@
 //! The CODs descriptor network (DESIGN §5): ResNet34-8s — a ResNet34 whose layer3 and layer4
 //! keep stride 1 with dilation 2 and 4 (output stride 8), a 1×1 conv (`descriptor`) to D
 //! descriptor channels and bilinear upsampling back to the input size. Its forward pass also
-//! returns the conv1 and layer1–4 features, which the picking policy reuses.
+//! returns the conv1 and layer1–4 features; the picking policy reuses only those
+//! ([`CodsNet::levels`], without the descriptor head).
 
+use super::fold::{Exec, to_kind};
 use super::resnet::{Layer, LayerShape, Stem, scaled_channels};
 use super::seed::seeded;
 pub use pickfleet_config::{CodsNetSpec, InputMode};
@@ -95,15 +97,22 @@ impl CodsNet {
     pub fn forward_features(&self, xs: &Tensor, train: bool) -> CodsFeatures {
         let size = xs.size();
         let (height, width) = (size[2], size[3]);
-        let conv1 = xs.apply_t(&self.stem, train);
-        let pooled = conv1.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
-        let layer1 = pooled.apply_t(&self.layers[0], train);
-        let layer2 = layer1.apply_t(&self.layers[1], train);
-        let layer3 = layer2.apply_t(&self.layers[2], train);
-        let layer4 = layer3.apply_t(&self.layers[3], train);
+        let [conv1, layer1, layer2, layer3, layer4] = self.levels(xs, Exec::Plain { train });
         let descriptors =
             layer4.apply(&self.descriptor).upsample_bilinear2d([height, width], false, None, None);
         CodsFeatures { descriptors, conv1, layer1, layer2, layer3, layer4 }
+    }
+
+    /// The conv1 and layer1–4 features of `[N, C, H, W]` input, without the descriptor head,
+    /// in `exec.kind()` (the input is cast to it).
+    pub fn levels(&self, xs: &Tensor, exec: Exec) -> [Tensor; 5] {
+        let conv1 = self.stem.forward(&to_kind(xs, exec.kind()), exec);
+        let pooled = conv1.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
+        let layer1 = self.layers[0].forward(&pooled, exec);
+        let layer2 = self.layers[1].forward(&layer1, exec);
+        let layer3 = self.layers[2].forward(&layer2, exec);
+        let layer4 = self.layers[3].forward(&layer3, exec);
+        [conv1, layer1, layer2, layer3, layer4]
     }
 }
 

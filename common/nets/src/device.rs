@@ -3,8 +3,10 @@
 //! libtorch's CPU part alone is about 125 MB — and actors compute on the CPU. Processes that may
 //! use a GPU (the learner) load it at run time with [`load_cuda`] before asking torch for a
 //! device ([`best_device`]); the library is found through the binary's rpath. Every thread that
-//! runs torch work calls [`flush_denormals`] first.
+//! runs torch work calls [`flush_denormals`] first. [`supported_precision`] says whether bf16
+//! arithmetic is worth running here.
 
+use pickfleet_config::Precision;
 use std::ffi::CStr;
 
 const LIBTORCH_CUDA: &CStr = c"libtorch_cuda.so";
@@ -60,9 +62,55 @@ pub fn flush_denormals() {
     }
 }
 
+/// CPU flags that make bf16 convolutions fast (oneDNN uses AMX tiles or AVX-512 BF16 dot
+/// products); without them libtorch emulates bf16 and runs slower than f32.
+const BF16_FLAGS: [&str; 2] = ["amx_bf16", "avx512_bf16"];
+
+/// The bf16 flags `cpuinfo` (the text of /proc/cpuinfo) lists on its `flags` lines.
+pub fn bf16_flags(cpuinfo: &str) -> Vec<&'static str> {
+    let flags: std::collections::HashSet<&str> = cpuinfo
+        .lines()
+        .filter(|l| l.starts_with("flags"))
+        .flat_map(|l| l.split(':').nth(1).unwrap_or("").split_whitespace())
+        .collect();
+    BF16_FLAGS.into_iter().filter(|f| flags.contains(f)).collect()
+}
+
+/// The precision to run at when `requested` on `device`: bf16 on a GPU, or on a CPU whose
+/// /proc/cpuinfo lists `amx_bf16` or `avx512_bf16`; else f32, saying so in the log (`who`
+/// names the process part, e.g. "learner").
+pub fn supported_precision(requested: Precision, device: tch::Device, who: &str) -> Precision {
+    if requested == Precision::F32 || device.is_cuda() {
+        return requested;
+    }
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let flags = bf16_flags(&cpuinfo);
+    if flags.is_empty() {
+        tracing::warn!(
+            "{who}: precision bf16 requested, but this CPU has neither amx_bf16 nor avx512_bf16 \
+             (/proc/cpuinfo): computing in f32"
+        );
+        Precision::F32
+    } else {
+        tracing::info!("{who}: computing in bf16 ({} found)", flags.join(", "));
+        Precision::Bf16
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::flush_denormals;
+
+    #[test]
+    fn bf16_flags_are_read_from_the_flags_lines() {
+        let info = "processor\t: 0\nflags\t\t: fpu avx512f avx512_bf16 amx_tile amx_bf16\n\
+                    bugs\t\t: amx_bf16_fake\n";
+        assert_eq!(super::bf16_flags(info), vec!["amx_bf16", "avx512_bf16"]);
+        assert!(super::bf16_flags("flags\t: fpu sse avx2\n").is_empty());
+        assert!(super::bf16_flags("").is_empty());
+        let f32 = pickfleet_config::Precision::F32;
+        assert_eq!(super::supported_precision(f32, tch::Device::Cpu, "test"), f32);
+    }
 
     #[test]
     #[cfg(target_arch = "x86_64")]

@@ -10,6 +10,9 @@ pub mod checkpoint;
 pub mod cods;
 pub mod device;
 pub mod exchange;
+pub mod fold;
+#[cfg(test)]
+mod fold_tests;
 pub mod input;
 pub mod model_card;
 pub mod policy;

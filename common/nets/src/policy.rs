@@ -13,15 +13,16 @@
 //! and `trainable` (`depth.*`, `merge.N.*`, `decoder.*`, `value.*`, `logits.*`) — only the
 //! latter is optimized, broadcast and checkpointed.
 
-use super::cods::{CodsFeatures, CodsNet, CodsNetSpec, InputMode};
+use super::cods::{CodsNet, CodsNetSpec, InputMode};
+use super::fold::{ConvBn, ConvShape, Exec, to_kind};
 use super::policy_io::PolicyInput;
 use super::resnet::scaled_channels;
 use super::weights::{self, WeightsError};
-use pickfleet_config::PolicyVariant;
+use pickfleet_config::{PolicyVariant, Precision};
 use sha2::{Digest, Sha256};
 use std::path::Path;
 use tch::nn;
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// Channels of the five levels at full width (conv1, layer1–4 of ResNet34).
 const LEVEL_BASE: [i64; 5] = [64, 64, 128, 256, 512];
@@ -78,22 +79,16 @@ pub enum PolicyError {
 
 /// 3×3 conv (no bias) + batch norm + ReLU.
 #[derive(Debug)]
-struct ConvBnRelu {
-    conv: nn::Conv2D,
-    bn: nn::BatchNorm,
-}
+struct ConvBnRelu(ConvBn);
 
 impl ConvBnRelu {
     fn new(path: &nn::Path, c_in: i64, c_out: i64) -> Self {
-        let config = nn::ConvConfig { padding: 1, bias: false, ..Default::default() };
-        Self {
-            conv: nn::conv2d(path / "conv", c_in, c_out, 3, config),
-            bn: nn::batch_norm2d(path / "bn", c_out, Default::default()),
-        }
+        let shape = ConvShape { c_in, c_out, kernel: 3, stride: 1, padding: 1, dilation: 1 };
+        Self(ConvBn::new(path / "conv", path / "bn", shape))
     }
 
-    fn forward(&self, xs: &Tensor) -> Tensor {
-        xs.apply(&self.conv).apply_t(&self.bn, false).relu()
+    fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        self.0.forward_relu(xs, exec)
     }
 }
 
@@ -109,12 +104,12 @@ impl DoubleConv {
         )
     }
 
-    fn forward(&self, xs: &Tensor) -> Tensor {
-        self.1.forward(&self.0.forward(xs))
+    fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        self.1.forward(&self.0.forward(xs, exec), exec)
     }
 }
 
-/// The value head: conv, global average pool, two-layer MLP.
+/// The value head: conv, global average pool, two-layer MLP (the MLP in f32).
 #[derive(Debug)]
 struct ValueHead {
     conv: ConvBnRelu,
@@ -131,9 +126,9 @@ impl ValueHead {
         }
     }
 
-    fn forward(&self, bottleneck: &Tensor) -> Tensor {
-        let pooled = self.conv.forward(bottleneck).adaptive_avg_pool2d([1, 1]).flatten(1, -1);
-        pooled.apply(&self.fc1).relu().apply(&self.fc2).squeeze_dim(1)
+    fn forward(&self, bottleneck: &Tensor, exec: Exec) -> Tensor {
+        let pooled = self.conv.forward(bottleneck, exec).adaptive_avg_pool2d([1, 1]).flatten(1, -1);
+        to_kind(&pooled, Kind::Float).apply(&self.fc1).relu().apply(&self.fc2).squeeze_dim(1)
     }
 }
 
@@ -147,15 +142,12 @@ pub struct PolicyOutput {
 }
 
 /// The frozen CODs stream's five levels (conv1, layer1–4) for a batch, computed without a
-/// graph. The learner computes them once per update and reuses them in every epoch.
+/// graph (in the policy's precision). The learner computes them once per update and reuses them
+/// in every epoch.
 #[derive(Debug)]
 pub struct CodsLevels(pub [Tensor; 5]);
 
 impl CodsLevels {
-    fn of(features: &CodsFeatures) -> Self {
-        let f = features;
-        Self([&f.conv1, &f.layer1, &f.layer2, &f.layer3, &f.layer4].map(Tensor::shallow_clone))
-    }
 
     /// The rows `index` (`[k]` int64) of every level.
     pub fn select(&self, index: &Tensor) -> Self {
@@ -183,6 +175,7 @@ pub struct PolicyNet {
     up: [DoubleConv; 4],
     logits: nn::Conv2D,
     value: ValueHead,
+    precision: Precision,
 }
 
 /// SHA-256 of a file, as lowercase hex.
@@ -239,7 +232,20 @@ impl PolicyNet {
         ];
         let logits = nn::conv2d(&root / "logits", level[0], 1, 1, Default::default());
         let value = ValueHead::new(&(&root / "value"), level[4], spec.value_hidden);
-        Ok(Self { spec, frozen, trainable, cods, cods_hash, depth, merges, up, logits, value })
+        let precision = Precision::F32;
+        Ok(Self {
+            spec,
+            frozen,
+            trainable,
+            cods,
+            cods_hash,
+            depth,
+            merges,
+            up,
+            logits,
+            value,
+            precision,
+        })
     }
 
     /// The shape this network was built with.
@@ -300,51 +306,101 @@ impl PolicyNet {
         )
     }
 
+    /// The arithmetic type of the forward passes (f32 unless [`Self::set_precision`] said
+    /// otherwise). Parameters, gradients and outputs stay f32 whatever it is.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Runs convs and activations in `precision` from now on (the caller checks that the
+    /// device supports it: [`crate::device::supported_precision`]).
+    pub fn set_precision(&mut self, precision: Precision) {
+        self.precision = precision;
+    }
+
+    fn folded(&self, reuse: bool) -> Exec {
+        let kind = match self.precision {
+            Precision::F32 => Kind::Float,
+            Precision::Bf16 => Kind::BFloat16,
+        };
+        Exec::Folded { kind, reuse }
+    }
+
     /// Logits and values for a batch. Gradients flow into the trainable part only; the CODs
-    /// stream runs without building a graph.
+    /// stream runs without building a graph. Batch norm is folded into the convs.
     pub fn forward(&self, input: &PolicyInput) -> PolicyOutput {
         let cods = self.cods_levels(input);
         self.forward_with(input, cods.as_ref())
+    }
+
+    /// Like [`Self::forward`], for inference only (under no-grad): the folded weights of the
+    /// trainable part are reused until they change.
+    pub fn forward_inference(&self, input: &PolicyInput) -> PolicyOutput {
+        tch::no_grad(|| {
+            let cods = self.cods_levels(input);
+            self.forward_exec(input, cods.as_ref(), self.folded(true))
+        })
+    }
+
+    /// The unoptimized forward pass: every conv followed by its batch norm (running
+    /// statistics), in f32 — the reference the folded forward is tested against.
+    pub fn forward_reference(&self, input: &PolicyInput) -> PolicyOutput {
+        let exec = Exec::Plain { train: false };
+        let cods = self.cods.as_ref().map(|net| {
+            let xs = input.for_mode(self.spec.cods.input);
+            CodsLevels(tch::no_grad(|| net.levels(&xs, exec)))
+        });
+        self.forward_exec(input, cods.as_ref(), exec)
     }
 
     /// The frozen CODs stream's levels for `input` (no graph); `None` without a CODs stream.
     pub fn cods_levels(&self, input: &PolicyInput) -> Option<CodsLevels> {
         self.cods.as_ref().map(|net| {
             let xs = input.for_mode(self.spec.cods.input);
-            CodsLevels::of(&tch::no_grad(|| net.forward_features(&xs, false)))
+            CodsLevels(tch::no_grad(|| net.levels(&xs, self.folded(true))))
         })
     }
 
     /// Like [`Self::forward`], with the CODs levels of `input` computed before (by
     /// [`Self::cods_levels`]; `None` for the `depth_only` variant).
     pub fn forward_with(&self, input: &PolicyInput, cods: Option<&CodsLevels>) -> PolicyOutput {
-        let depth = self.depth.as_ref().map(|net| {
-            CodsLevels::of(&net.forward_features(&input.for_mode(InputMode::Depth), false))
-        });
-        let (c, d) = (cods.map(|l| &l.0), depth.as_ref().map(|l| &l.0));
+        self.forward_exec(input, cods, self.folded(false))
+    }
+
+    fn forward_exec(
+        &self,
+        input: &PolicyInput,
+        cods: Option<&CodsLevels>,
+        exec: Exec,
+    ) -> PolicyOutput {
+        let kind = exec.kind();
+        let depth =
+            self.depth.as_ref().map(|net| net.levels(&input.for_mode(InputMode::Depth), exec));
+        let (c, d) = (cods.map(|l| &l.0), depth.as_ref());
         let merged: Vec<Tensor> = (0..5)
             .map(|i| {
                 let parts: Vec<Tensor> =
-                    c.iter().chain(d.iter()).map(|l| l[i].shallow_clone()).collect();
-                self.merges[i].forward(&Tensor::cat(&parts, 1))
+                    c.iter().chain(d.iter()).map(|l| to_kind(&l[i], kind)).collect();
+                self.merges[i].forward(&Tensor::cat(&parts, 1), exec)
             })
             .collect();
-        let value = self.value.forward(&merged[4]);
+        let value = self.value.forward(&merged[4], exec);
         // Dilated levels 4, 3, 2 share one resolution: merge without upsampling.
-        let mut x = self.up[0].forward(&Tensor::cat(&[&merged[4], &merged[3]], 1));
-        x = self.up[1].forward(&Tensor::cat(&[&x, &merged[2]], 1));
+        let mut x = self.up[0].forward(&Tensor::cat(&[&merged[4], &merged[3]], 1), exec);
+        x = self.up[1].forward(&Tensor::cat(&[&x, &merged[2]], 1), exec);
         for (i, block) in [(1, &self.up[2]), (0, &self.up[3])] {
             let size = merged[i].size();
             let up = x.upsample_bilinear2d([size[2], size[3]], false, None, None);
-            x = block.forward(&Tensor::cat(&[&up, &merged[i]], 1));
+            x = block.forward(&Tensor::cat(&[&up, &merged[i]], 1), exec);
         }
-        let mut logits = x.apply(&self.logits);
+        let bias = self.logits.bs.as_ref().map(|b| to_kind(b, kind));
+        let mut logits = x.conv2d(&to_kind(&self.logits.ws, kind), bias.as_ref(), [1, 1], [0, 0], [1, 1], 1);
         let (h, w) = self.spec.action_size;
         let size = logits.size();
         if size[2] != h || size[3] != w {
             logits = logits.upsample_bilinear2d([h, w], false, None, None);
         }
-        PolicyOutput { logits: logits.flatten(1, -1), value }
+        PolicyOutput { logits: to_kind(&logits.flatten(1, -1), Kind::Float), value }
     }
 
     /// Saves the trainable part to a safetensors file.

@@ -121,7 +121,7 @@ impl PolicyNet {
         tch::no_grad(|| {
             let device = self.trainable().device();
             let input = PolicyInput::from_obs(obs, device);
-            let out = self.forward(&input);
+            let out = self.forward_inference(&input);
             let log_probs = masked_log_probs(&out.logits, &input.valid).to_device(Device::Cpu);
             let probs = log_probs.exp();
             let values =

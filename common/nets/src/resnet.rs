@@ -1,7 +1,9 @@
 //! ResNet building blocks (basic blocks, layers of blocks, the stem) as small tch builder
 //! functions. Parameter names follow torchvision (`conv1`, `bn1`, `layer1.0.conv1`,
-//! `layer1.0.downsample.0`, …) so checkpoints keep loading and map onto PyTorch models.
+//! `layer1.0.downsample.0`, …) so checkpoints keep loading and map onto PyTorch models. Every
+//! forward takes an [`Exec`]: conv + batch norm as built, or folded (and optionally bf16).
 
+use crate::fold::{ConvBn, ConvShape, Exec};
 use tch::Tensor;
 use tch::nn::{self, ModuleT};
 
@@ -10,26 +12,17 @@ pub fn scaled_channels(base: i64, width: f64) -> i64 {
     ((base as f64 * width).round() as i64).max(1)
 }
 
-fn conv3x3(path: nn::Path, c_in: i64, c_out: i64, stride: i64, dilation: i64) -> nn::Conv2D {
-    let config =
-        nn::ConvConfig { stride, padding: dilation, dilation, bias: false, ..Default::default() };
-    nn::conv2d(path, c_in, c_out, 3, config)
-}
-
-fn conv1x1(path: nn::Path, c_in: i64, c_out: i64, stride: i64) -> nn::Conv2D {
-    let config = nn::ConvConfig { stride, bias: false, ..Default::default() };
-    nn::conv2d(path, c_in, c_out, 1, config)
+fn shape(c_in: i64, c_out: i64, kernel: i64, stride: i64, padding: i64, dilation: i64) -> ConvShape {
+    ConvShape { c_in, c_out, kernel, stride, padding, dilation }
 }
 
 /// A ResNet basic block (two 3×3 convs with batch norm and a residual connection); a 1×1
 /// projection (`downsample.0`/`downsample.1`) when the shape changes.
 #[derive(Debug)]
 pub struct BasicBlock {
-    conv1: nn::Conv2D,
-    bn1: nn::BatchNorm,
-    conv2: nn::Conv2D,
-    bn2: nn::BatchNorm,
-    downsample: Option<(nn::Conv2D, nn::BatchNorm)>,
+    first: ConvBn,
+    second: ConvBn,
+    downsample: Option<ConvBn>,
 }
 
 impl BasicBlock {
@@ -44,31 +37,52 @@ impl BasicBlock {
         first_dilation: i64,
         dilation: i64,
     ) -> Self {
+        // Creation order (projection first) fixes the seeded initial weights: keep it.
         let downsample = (stride != 1 || c_in != c_out).then(|| {
-            (
-                conv1x1(path / "downsample" / "0", c_in, c_out, stride),
-                nn::batch_norm2d(path / "downsample" / "1", c_out, Default::default()),
+            ConvBn::new(
+                path / "downsample" / "0",
+                path / "downsample" / "1",
+                shape(c_in, c_out, 1, stride, 0, 1),
             )
         });
         Self {
-            conv1: conv3x3(path / "conv1", c_in, c_out, stride, first_dilation),
-            bn1: nn::batch_norm2d(path / "bn1", c_out, Default::default()),
-            conv2: conv3x3(path / "conv2", c_out, c_out, 1, dilation),
-            bn2: nn::batch_norm2d(path / "bn2", c_out, Default::default()),
+            first: ConvBn::new(
+                path / "conv1",
+                path / "bn1",
+                shape(c_in, c_out, 3, stride, first_dilation, first_dilation),
+            ),
+            second: ConvBn::new(
+                path / "conv2",
+                path / "bn2",
+                shape(c_out, c_out, 3, 1, dilation, dilation),
+            ),
             downsample,
+        }
+    }
+
+    /// The block's output for `xs`.
+    pub fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        let out = self.first.forward_relu(xs, exec);
+        let out = self.second.forward(&out, exec);
+        let shortcut = match &self.downsample {
+            Some(projection) => projection.forward(xs, exec),
+            None => xs.shallow_clone(),
+        };
+        match exec {
+            Exec::Plain { .. } => (out + shortcut).relu(),
+            // The second conv's output is not saved by any backward: add and clamp in place.
+            Exec::Folded { .. } => {
+                let mut out = out;
+                let _ = out.g_add_(&shortcut);
+                out.relu_()
+            }
         }
     }
 }
 
 impl ModuleT for BasicBlock {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        let out = xs.apply(&self.conv1).apply_t(&self.bn1, train).relu();
-        let out = out.apply(&self.conv2).apply_t(&self.bn2, train);
-        let shortcut = match &self.downsample {
-            Some((conv, bn)) => xs.apply(conv).apply_t(bn, train),
-            None => xs.shallow_clone(),
-        };
-        (out + shortcut).relu()
+        self.forward(xs, Exec::Plain { train })
     }
 }
 
@@ -112,11 +126,16 @@ impl Layer {
             .collect();
         Self { blocks }
     }
+
+    /// The layer's output for `xs`.
+    pub fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        self.blocks.iter().fold(xs.shallow_clone(), |x, block| block.forward(&x, exec))
+    }
 }
 
 impl ModuleT for Layer {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        self.blocks.iter().fold(xs.shallow_clone(), |x, block| x.apply_t(block, train))
+        self.forward(xs, Exec::Plain { train })
     }
 }
 
@@ -125,23 +144,23 @@ impl ModuleT for Layer {
 /// returned as the `conv1` feature.
 #[derive(Debug)]
 pub struct Stem {
-    conv1: nn::Conv2D,
-    bn1: nn::BatchNorm,
+    conv: ConvBn,
 }
 
 impl Stem {
     /// Builds the stem under `path` for `c_in` input channels.
     pub fn new(path: &nn::Path, c_in: i64, c_out: i64) -> Self {
-        let config = nn::ConvConfig { stride: 2, padding: 3, bias: false, ..Default::default() };
-        Self {
-            conv1: nn::conv2d(path / "conv1", c_in, c_out, 7, config),
-            bn1: nn::batch_norm2d(path / "bn1", c_out, Default::default()),
-        }
+        Self { conv: ConvBn::new(path / "conv1", path / "bn1", shape(c_in, c_out, 7, 2, 3, 1)) }
+    }
+
+    /// The stem's output for `xs`.
+    pub fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        self.conv.forward_relu(xs, exec)
     }
 }
 
 impl ModuleT for Stem {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        xs.apply(&self.conv1).apply_t(&self.bn1, train).relu()
+        self.forward(xs, Exec::Plain { train })
     }
 }

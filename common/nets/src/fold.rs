@@ -1,0 +1,157 @@
+//! A convolution followed by batch norm, and the two ways it runs ([`Exec`]): as built (conv,
+//! then batch norm) or with batch norm's running statistics folded into the convolution — one
+//! conv with a bias, optionally in bfloat16. Folding is exact algebra
+//! (`γ·(W∗x − μ)/√(σ²+ε) + β = (W·s)∗x + (β − μ·s)`, `s = γ/√(σ²+ε)`): only rounding differs.
+//!
+//! The folded weights are computed from the live parameters, inside the autograd graph, so
+//! gradients reach the f32 conv and batch-norm parameters through the fold (and through the cast
+//! to bf16: fp32 master weights, low-precision arithmetic). Under no-grad they may be reused
+//! ([`Exec::Folded`] `reuse`): each pair keeps its last fold and refolds only when a parameter's
+//! version counter moved (every in-place write — Adam's step, a weights import — bumps it).
+//!
+//! Parameter names and initialization order are those of a `nn::conv2d` at `conv_path` followed
+//! by a `nn::batch_norm2d` at `bn_path`, so checkpoints and seeded weights do not change.
+
+use std::cell::RefCell;
+use tch::{Kind, Tensor, nn};
+
+/// tch's default batch-norm epsilon, which every batch norm of this crate uses.
+const BN_EPS: f64 = 1e-5;
+
+/// How the conv + batch-norm pairs of a network run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exec {
+    /// Conv, then batch norm: batch statistics when `train`, else the running ones. CODs
+    /// training runs this way; it is also the reference the folded form is tested against.
+    Plain {
+        /// Batch statistics (and running-statistics updates) instead of the running ones.
+        train: bool,
+    },
+    /// Running statistics folded into the conv, computed in `kind` (`Float` or `BFloat16`).
+    Folded {
+        /// Arithmetic type of convs and activations.
+        kind: Kind,
+        /// Reuse the last fold while the parameters are unchanged. Only under no-grad: a
+        /// reused fold carries no graph.
+        reuse: bool,
+    },
+}
+
+impl Exec {
+    /// The arithmetic type activations run in.
+    pub fn kind(self) -> Kind {
+        match self {
+            Exec::Plain { .. } => Kind::Float,
+            Exec::Folded { kind, .. } => kind,
+        }
+    }
+}
+
+/// The last fold of a pair and what it was computed from.
+#[derive(Debug)]
+struct Fold {
+    kind: Kind,
+    versions: [i64; 5],
+    weight: Tensor,
+    bias: Tensor,
+}
+
+/// A bias-free convolution and the batch norm after it.
+#[derive(Debug)]
+pub struct ConvBn {
+    conv: nn::Conv2D,
+    bn: nn::BatchNorm,
+    stride: i64,
+    padding: i64,
+    dilation: i64,
+    last: RefCell<Option<Fold>>,
+}
+
+/// Shape of a [`ConvBn`]'s convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvShape {
+    pub c_in: i64,
+    pub c_out: i64,
+    pub kernel: i64,
+    pub stride: i64,
+    pub padding: i64,
+    pub dilation: i64,
+}
+
+impl ConvBn {
+    /// The conv's `weight` under `conv_path`, then the batch norm's `weight`, `bias`,
+    /// `running_mean`, `running_var` under `bn_path`.
+    pub fn new(conv_path: nn::Path, bn_path: nn::Path, shape: ConvShape) -> Self {
+        let ConvShape { c_in, c_out, kernel, stride, padding, dilation } = shape;
+        let config = nn::ConvConfig { stride, padding, dilation, bias: false, ..Default::default() };
+        Self {
+            conv: nn::conv2d(conv_path, c_in, c_out, kernel, config),
+            bn: nn::batch_norm2d(bn_path, c_out, Default::default()),
+            stride,
+            padding,
+            dilation,
+            last: RefCell::new(None),
+        }
+    }
+
+    /// Conv and batch norm of `xs` (no activation).
+    pub fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        match exec {
+            Exec::Plain { train } => xs.apply(&self.conv).apply_t(&self.bn, train),
+            Exec::Folded { kind, reuse } => {
+                let (weight, bias) = if reuse { self.reused_fold(kind) } else { self.fold(kind) };
+                let (s, p, d) = (self.stride, self.padding, self.dilation);
+                xs.conv2d(&weight, Some(&bias), [s, s], [p, p], [d, d], 1)
+            }
+        }
+    }
+
+    /// [`Self::forward`] then ReLU (in place where the graph allows: the conv's output is not
+    /// needed by its backward).
+    pub fn forward_relu(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        match exec {
+            Exec::Plain { .. } => self.forward(xs, exec).relu(),
+            Exec::Folded { .. } => self.forward(xs, exec).relu_(),
+        }
+    }
+
+    fn affine(&self) -> (&Tensor, &Tensor) {
+        let weight = self.bn.ws.as_ref().expect("batch norms of this crate are affine");
+        let bias = self.bn.bs.as_ref().expect("batch norms of this crate are affine");
+        (weight, bias)
+    }
+
+    /// `(W·s, β − μ·s)` in `kind`, from the live parameters (in the graph when grad is on).
+    fn fold(&self, kind: Kind) -> (Tensor, Tensor) {
+        let (gamma, beta) = self.affine();
+        let scale = gamma * (&self.bn.running_var + BN_EPS).rsqrt();
+        let weight = &self.conv.ws * scale.view([-1, 1, 1, 1]);
+        let bias = beta - &self.bn.running_mean * &scale;
+        (weight.to_kind(kind), bias.to_kind(kind))
+    }
+
+    fn versions(&self) -> [i64; 5] {
+        let (gamma, beta) = self.affine();
+        [&self.conv.ws, gamma, beta, &self.bn.running_mean, &self.bn.running_var]
+            .map(Tensor::internal_version)
+    }
+
+    fn reused_fold(&self, kind: Kind) -> (Tensor, Tensor) {
+        let versions = self.versions();
+        let mut last = self.last.borrow_mut();
+        match last.as_ref() {
+            Some(f) if f.kind == kind && f.versions == versions => {}
+            _ => {
+                let (weight, bias) = tch::no_grad(|| self.fold(kind));
+                *last = Some(Fold { kind, versions, weight, bias });
+            }
+        }
+        let f = last.as_ref().expect("just folded");
+        (f.weight.shallow_clone(), f.bias.shallow_clone())
+    }
+}
+
+/// `xs` in `kind` (a no-op when it already is).
+pub fn to_kind(xs: &Tensor, kind: Kind) -> Tensor {
+    if xs.kind() == kind { xs.shallow_clone() } else { xs.to_kind(kind) }
+}

@@ -1,0 +1,226 @@
+//! Tests of the optimized forward passes: the folded f32 forward (batch norm folded into the
+//! convs, no descriptor heads) equals the plain conv + batch norm forward within 1e-5 in outputs
+//! and gradients, with batch-norm statistics far from their 0/1 initialization; reused folds
+//! follow weight changes; bf16 stays close to f32 and trains f32 parameters; the trainable
+//! tensors keep the names and shapes checkpoints written before these changes hold.
+
+use super::cods::{CodsNet, CodsNetSpec, InputMode};
+use super::policy::{PolicyNet, PolicySpec};
+use super::policy_io::{PickObs, PolicyInput, masked_log_probs};
+use super::policy_tests::spec;
+use super::weights;
+use pickfleet_config::{PolicyVariant, Precision};
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+use tch::{Device, Kind, Tensor, nn};
+
+/// Gives every batch norm of `vs` statistics and affine parameters far from 0/1 (so a wrong
+/// fold shows), drawn from `seed`.
+fn perturb_batch_norms(vs: &nn::VarStore, seed: u64) {
+    super::seed::seeded(seed, || {
+        tch::no_grad(|| {
+            for (name, mut t) in vs.variables() {
+                let n = t.size()[0];
+                let u = Tensor::rand([n], (Kind::Float, Device::Cpu));
+                let value = if name.ends_with("running_mean") {
+                    u * 0.4 - 0.2
+                } else if name.ends_with("running_var") {
+                    u * 1.5 + 0.5
+                } else if name.contains(".bn.") || name.contains("bn1") || name.contains("bn2") {
+                    if name.ends_with("weight") { u + 0.5 } else { u * 0.4 - 0.2 }
+                } else if name.contains("downsample.1") {
+                    if name.ends_with("weight") { u + 0.5 } else { u * 0.4 - 0.2 }
+                } else {
+                    continue;
+                };
+                t.copy_(&value);
+            }
+        })
+    });
+}
+
+/// A CODs file of `spec` with perturbed batch norms.
+fn write_cods(dir: &Path, spec: CodsNetSpec) -> PathBuf {
+    let (vs, _net) = CodsNet::seeded(spec, 2);
+    perturb_batch_norms(&vs, 3);
+    let path = dir.join("cods.safetensors");
+    weights::save_var_store(&vs, &path).unwrap();
+    path
+}
+
+fn frames(n: usize, size: usize, map: usize) -> Vec<(Vec<u8>, Vec<f32>, Vec<bool>)> {
+    (0..n)
+        .map(|k| {
+            let rgb = (0..size * size * 3).map(|i| ((i * 37 + k * 11) % 256) as u8).collect();
+            let depth = (0..size * size)
+                .map(|i| if (i + k) % 17 == 0 { 0.0 } else { 0.4 + ((i * 13 + k) % 97) as f32 * 1e-3 })
+                .collect();
+            let valid = (0..map * map).map(|i| (i + k) % 3 != 0).collect();
+            (rgb, depth, valid)
+        })
+        .collect()
+}
+
+fn input(frames: &[(Vec<u8>, Vec<f32>, Vec<bool>)], size: usize) -> PolicyInput {
+    let obs: Vec<PickObs<'_>> = frames
+        .iter()
+        .map(|(rgb, depth, valid)| PickObs { width: size, height: size, rgb, depth, valid })
+        .collect();
+    PolicyInput::from_obs(&obs, Device::Cpu)
+}
+
+fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
+    (a - b).abs().max().double_value(&[])
+}
+
+/// A policy at the test sizes, every batch norm (frozen and trainable) perturbed.
+fn policy(dir: &Path, variant: PolicyVariant) -> PolicyNet {
+    let spec = PolicySpec {
+        cods: CodsNetSpec { input: InputMode::Rgbd, width: 0.125, descriptor_dim: 8 },
+        depth_width: 0.125,
+        decoder_width: 0.125,
+        ..spec(variant, (16, 16))
+    };
+    let cods = write_cods(dir, spec.cods);
+    let net = PolicyNet::new(spec, &cods, Device::Cpu, 1).unwrap();
+    perturb_batch_norms(net.trainable(), 4);
+    net
+}
+
+fn grads(net: &PolicyNet) -> Vec<(String, Tensor)> {
+    let mut out: Vec<(String, Tensor)> = net
+        .trainable()
+        .variables()
+        .into_iter()
+        .filter(|(_, t)| t.requires_grad())
+        .map(|(name, t)| {
+            let g = t.grad();
+            (name, if g.defined() { g.copy() } else { t.zeros_like() })
+        })
+        .collect();
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out
+}
+
+fn zero_grads(net: &PolicyNet) {
+    for mut t in net.trainable().trainable_variables() {
+        t.zero_grad();
+    }
+}
+
+#[test]
+fn the_folded_f32_forward_equals_the_plain_one_within_1e_5() {
+    let dir = tempfile::tempdir().unwrap();
+    for variant in [PolicyVariant::CodsDepth, PolicyVariant::DepthOnly, PolicyVariant::CodsOnly] {
+        let net = policy(dir.path(), variant);
+        let input = input(&frames(3, 32, 16), 32);
+        let plain = net.forward_reference(&input);
+        let folded = net.forward(&input);
+        let inference = net.forward_inference(&input);
+        let scale = plain.logits.abs().max().double_value(&[]);
+        assert!(scale > 1e-2, "{variant:?}: logits too small to test anything ({scale})");
+        let value_scale = plain.value.abs().max().double_value(&[]);
+        for (what, out) in [("folded", &folded), ("inference", &inference)] {
+            let d = max_diff(&plain.logits, &out.logits);
+            eprintln!("{variant:?} {what}: logits differ by {d:.3e} (largest |logit| {scale:.3})");
+            assert!(d < 1e-5 * scale.max(1.0), "{variant:?} {what}: logits differ by {d}");
+            let d = max_diff(&plain.value, &out.value);
+            eprintln!("{variant:?} {what}: values differ by {d:.3e} (largest |value| {value_scale:.3})");
+            assert!(d < 1e-5 * value_scale.max(1.0), "{variant:?} {what}: values differ by {d}");
+        }
+        assert_eq!(folded.logits.kind(), Kind::Float);
+
+        // The same gradients reach every trainable tensor (batch-norm affines included).
+        let loss = |out: &super::policy::PolicyOutput| {
+            masked_log_probs(&out.logits, &input.valid).select(1, 5).sum(Kind::Float)
+                + out.value.sum(Kind::Float)
+        };
+        zero_grads(&net);
+        loss(&net.forward_reference(&input)).backward();
+        let reference = grads(&net);
+        zero_grads(&net);
+        loss(&net.forward(&input)).backward();
+        for ((name, want), (_, got)) in reference.iter().zip(grads(&net)) {
+            let d = max_diff(want, &got);
+            let size = want.abs().max().double_value(&[]).max(1.0);
+            assert!(d < 1e-5 * size, "{variant:?}: gradient of `{name}` differs by {d}");
+        }
+    }
+}
+
+#[test]
+fn reused_folds_follow_every_weight_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut net = policy(dir.path(), PolicyVariant::CodsDepth);
+    let input = input(&frames(2, 32, 16), 32);
+    let before = net.forward_inference(&input);
+    // An in-place step on every trainable tensor (as Adam's), then an import of other weights.
+    tch::no_grad(|| {
+        for mut t in net.trainable().trainable_variables() {
+            let _ = t.g_mul_scalar_(0.9);
+        }
+    });
+    let stepped = net.forward_inference(&input);
+    assert!(max_diff(&before.logits, &stepped.logits) > 1e-4, "a stale fold was reused");
+    assert!(max_diff(&stepped.logits, &net.forward_reference(&input).logits) < 1e-5);
+    let cods = dir.path().join("cods.safetensors");
+    let other = PolicyNet::new(net.spec(), &cods, Device::Cpu, 9).unwrap();
+    net.import_trainable(&other.export_trainable().unwrap()).unwrap();
+    let imported = net.forward_inference(&input);
+    assert!(max_diff(&imported.logits, &net.forward_reference(&input).logits) < 1e-5);
+}
+
+#[test]
+fn bf16_stays_close_to_f32_and_trains_f32_parameters() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut net = policy(dir.path(), PolicyVariant::CodsDepth);
+    let input = input(&frames(2, 32, 16), 32);
+    let f32_out = net.forward(&input);
+    net.set_precision(Precision::Bf16);
+    let bf16_out = net.forward(&input);
+    assert_eq!(bf16_out.logits.kind(), Kind::Float);
+    assert_eq!(bf16_out.value.kind(), Kind::Float);
+    let p32 = masked_log_probs(&f32_out.logits, &input.valid).exp();
+    let p16 = masked_log_probs(&bf16_out.logits, &input.valid).exp();
+    // Total variation distance between the two action distributions, per observation.
+    let tv = (&p32 - &p16).abs().sum_dim_intlist(-1, false, Kind::Float) * 0.5;
+    let tv = tv.max().double_value(&[]);
+    assert!(tv < 0.05, "bf16 moves the action distribution by {tv}");
+    let scale = f32_out.value.abs().max().double_value(&[]).max(1.0);
+    assert!(max_diff(&f32_out.value, &bf16_out.value) < 0.05 * scale);
+    let inference = net.forward_inference(&input);
+    assert!(max_diff(&inference.logits, &bf16_out.logits) < 1e-3 * scale.max(1.0) + 1e-2);
+
+    zero_grads(&net);
+    bf16_out.logits.select(1, 3).sum(Kind::Float).backward();
+    let grad = net.trainable().variables()["depth.layer1.0.conv1.weight"].grad();
+    assert_eq!(grad.kind(), Kind::Float);
+    assert!(grad.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+    assert!(net.trainable().variables().values().all(|t| t.kind() == Kind::Float));
+}
+
+#[test]
+fn trainable_names_and_shapes_are_those_of_earlier_checkpoints() {
+    // SHA-256 of the sorted "name:[shape]" lines of weights.safetensors in a checkpoint that
+    // `pickfleet train --config config/smoke.toml` wrote before batch norm was folded and the
+    // descriptor heads were cut (258 tensors): such checkpoints keep loading.
+    const BEFORE: &str = "e5243d0cfe93c3da32fa68dbf9e28ac88385bb77ce863a1d38e0356d1ba79d8c";
+    let dir = tempfile::tempdir().unwrap();
+    let smoke = PolicySpec {
+        cods: CodsNetSpec { input: InputMode::Rgbd, width: 0.125, descriptor_dim: 8 },
+        ..spec(PolicyVariant::CodsDepth, (16, 16))
+    };
+    let cods = super::policy_tests::write_cods(dir.path(), smoke.cods);
+    let net = PolicyNet::new(smoke, &cods, Device::Cpu, 1).unwrap();
+    let mut lines: Vec<String> = net
+        .trainable()
+        .variables()
+        .into_iter()
+        .map(|(name, t)| format!("{name}:{:?}\n", t.size()))
+        .collect();
+    lines.sort();
+    assert_eq!(lines.len(), 258);
+    let digest = Sha256::digest(lines.concat().as_bytes());
+    let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(hex, BEFORE);
+}
