@@ -31,6 +31,31 @@ pub struct UpdateStats {
     pub minibatches: usize,
 }
 
+/// A batch's inputs and targets as tensors, one row per trained step.
+#[derive(Debug)]
+struct BatchTensors {
+    input: PolicyInput,
+    /// `[N]` int64 index of the taken action in the action map.
+    actions: Tensor,
+    old_log_probs: Tensor,
+    advantages: Tensor,
+    returns: Tensor,
+}
+
+impl BatchTensors {
+    /// The rows `index` (`[k]` int64).
+    fn select(&self, index: &Tensor) -> Self {
+        let rows = |t: &Tensor| t.index_select(0, index);
+        Self {
+            input: PolicyInput { rgbd: rows(&self.input.rgbd), valid: rows(&self.input.valid) },
+            actions: rows(&self.actions),
+            old_log_probs: rows(&self.old_log_probs),
+            advantages: rows(&self.advantages),
+            returns: rows(&self.returns),
+        }
+    }
+}
+
 /// The learner's trainable state: the policy and its optimizer.
 #[derive(Debug)]
 pub struct Trainer {
@@ -88,9 +113,11 @@ impl Trainer {
             value_coef: self.config.value_coef,
             entropy_coef: self.config.entropy_coef,
         };
-        // The frozen stream's features do not change during an update: computed once, reused
-        // by every epoch's minibatches.
-        let cods = self.cods_levels(batch, &samples);
+        // Nothing of the batch changes during an update: the normalized inputs, the targets and
+        // the frozen stream's features are computed once, and every epoch's minibatches take
+        // their rows.
+        let all = self.batch_tensors(batch, &samples);
+        let cods = self.cods_levels(&all.input);
         let device = self.policy.trainable().device();
         for _ in 0..self.config.epochs {
             let order = self.shuffled(samples.len());
@@ -98,11 +125,10 @@ impl Trainer {
                 if stop.load(Ordering::Relaxed) {
                     return None;
                 }
-                let picked: Vec<(usize, usize)> = minibatch.iter().map(|&i| samples[i]).collect();
                 let rows: Vec<i64> = minibatch.iter().map(|&i| i as i64).collect();
                 let rows = Tensor::from_slice(&rows).to_device(device);
                 let cods = cods.as_ref().map(|levels| levels.select(&rows));
-                let parts = self.minibatch_loss(batch, &picked, cods.as_ref(), weights);
+                let parts = self.minibatch_loss(&all.select(&rows), cods.as_ref(), weights);
                 self.adam.zero_grad();
                 parts.total.backward();
                 stats.grad_norm += clip_grad_norm(&params, self.config.max_grad_norm);
@@ -129,31 +155,11 @@ impl Trainer {
         Some(stats)
     }
 
-    /// The CODs levels of every sample of `batch` (in `samples` order), computed
-    /// `minibatch_steps` at a time.
-    fn cods_levels(&self, batch: &Batch, samples: &[(usize, usize)]) -> Option<CodsLevels> {
-        let device = self.policy.trainable().device();
-        let parts: Option<Vec<CodsLevels>> = samples
-            .chunks(self.config.minibatch_steps)
-            .map(|picked| {
-                let obs: Vec<PickObs<'_>> =
-                    picked.iter().map(|&(c, s)| step_obs(batch, c, s)).collect();
-                self.policy.cods_levels(&PolicyInput::from_obs(&obs, device))
-            })
-            .collect();
-        parts.map(|parts| CodsLevels::cat(&parts))
-    }
-
-    fn minibatch_loss(
-        &self,
-        batch: &Batch,
-        picked: &[(usize, usize)],
-        cods: Option<&CodsLevels>,
-        weights: LossWeights,
-    ) -> super::loss::LossParts {
-        let mut obs = Vec::with_capacity(picked.len());
+    /// Inputs and targets of every sample of `batch`, in `samples` order.
+    fn batch_tensors(&self, batch: &Batch, samples: &[(usize, usize)]) -> BatchTensors {
+        let mut obs = Vec::with_capacity(samples.len());
         let (mut actions, mut old, mut adv, mut ret) = (vec![], vec![], vec![], vec![]);
-        for &(c, s) in picked {
+        for &(c, s) in samples {
             let prepared = &batch.chunks[c];
             let chunk = &prepared.chunk;
             let map_w = chunk.dims.map_width as usize;
@@ -165,23 +171,54 @@ impl Trainer {
             ret.push(prepared.returns[s]);
         }
         let device = self.policy.trainable().device();
-        let input = PolicyInput::from_obs(&obs, device);
-        let out = self.policy.forward_with(&input, cods);
-        let log_probs = masked_log_probs(&out.logits, &input.valid);
-        let actions = Tensor::from_slice(&actions).to_device(device).unsqueeze(1);
-        let new_log_probs = log_probs.gather(1, &actions, false).squeeze_dim(1);
-        let entropy = masked_entropy(&log_probs, &input.valid);
         let to = |v: &[f32]| Tensor::from_slice(v).to_device(device);
-        let mut advantages = to(&adv);
+        BatchTensors {
+            input: PolicyInput::from_obs(&obs, device),
+            actions: Tensor::from_slice(&actions).to_device(device),
+            old_log_probs: to(&old),
+            advantages: to(&adv),
+            returns: to(&ret),
+        }
+    }
+
+    /// The CODs levels of every row of `input`, computed `minibatch_steps` rows at a time.
+    fn cods_levels(&self, input: &PolicyInput) -> Option<CodsLevels> {
+        let n = input.rgbd.size()[0];
+        let step = self.config.minibatch_steps.max(1) as i64;
+        let parts: Option<Vec<CodsLevels>> = (0..n)
+            .step_by(step as usize)
+            .map(|start| {
+                let len = step.min(n - start);
+                let part = PolicyInput {
+                    rgbd: input.rgbd.narrow(0, start, len),
+                    valid: input.valid.narrow(0, start, len),
+                };
+                self.policy.cods_levels(&part)
+            })
+            .collect();
+        parts.map(|parts| CodsLevels::cat(&parts))
+    }
+
+    fn minibatch_loss(
+        &self,
+        rows: &BatchTensors,
+        cods: Option<&CodsLevels>,
+        weights: LossWeights,
+    ) -> super::loss::LossParts {
+        let out = self.policy.forward_with(&rows.input, cods);
+        let log_probs = masked_log_probs(&out.logits, &rows.input.valid);
+        let new_log_probs = log_probs.gather(1, &rows.actions.unsqueeze(1), false).squeeze_dim(1);
+        let entropy = masked_entropy(&log_probs, &rows.input.valid);
+        let mut advantages = rows.advantages.shallow_clone();
         if self.config.normalize_advantages {
             advantages = normalize_advantages(&advantages);
         }
         clipped_loss(
             &new_log_probs,
-            &to(&old),
+            &rows.old_log_probs,
             &advantages,
             &out.value,
-            &to(&ret),
+            &rows.returns,
             &entropy,
             weights,
         )
