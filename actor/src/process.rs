@@ -7,6 +7,7 @@
 use crate::rollout::{ActorLoop, RolloutCounters, RolloutError};
 use pickfleet_config::Config;
 use pickfleet_metrics::{ActorMetrics, MetricsServer};
+use pickfleet_nets::device::supported_precision;
 use pickfleet_nets::{PolicyNet, PolicySpec};
 use pickfleet_sim::{Env, Split};
 use pickfleet_transport::{TransportFactory, TransportMetrics};
@@ -65,19 +66,25 @@ impl ActorTelemetry {
     }
 }
 
-/// Actor `actor_id` as every entry point builds it: a train-split environment,
-/// the policy network (seeded like the learner's; its weights arrive from the learner), the
-/// lockstep mode of `learner.lockstep`. Needs the fleet's CODs file in `policy.cods_weights`.
+/// Actor `actor_id` as every entry point builds it: `actor.envs` train-split environments,
+/// the policy network (seeded like the learner's; its weights arrive from the learner) computing
+/// in `actor.precision` where the CPU supports it, the lockstep mode of `learner.lockstep`.
+/// Needs the fleet's CODs file in `policy.cods_weights`.
 pub fn build(config: &Config, actor_id: u32) -> Result<ActorLoop, ProcessError> {
     let cods = &config.policy.cods_weights;
     if cods.as_os_str() == pickfleet_nets::model_card::UNTRAINED {
         return Err(ProcessError::NoCodsWeights);
     }
     pickfleet_nets::model_card::log_cods_source(&format!("actor {actor_id}"), cods);
-    let env = Env::new(&config.sim, Split::Train)?;
+    let envs = (0..config.actor.envs.max(1))
+        .map(|_| Env::new(&config.sim, Split::Train))
+        .collect::<Result<Vec<_>, _>>()?;
     let spec = PolicySpec::from_config(config);
-    let policy = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, config.seed)?;
-    Ok(ActorLoop::new(actor_id, env, policy, &config.actor, config.seed)
+    let device = tch::Device::Cpu;
+    let mut policy = PolicyNet::new(spec, &config.policy.cods_weights, device, config.seed)?;
+    let who = format!("actor {actor_id}");
+    policy.set_precision(supported_precision(config.actor.precision, device, &who));
+    Ok(ActorLoop::new(actor_id, envs, policy, &config.actor, config.seed)
         .with_lockstep(config.learner.lockstep))
 }
 

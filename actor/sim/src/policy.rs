@@ -26,12 +26,25 @@ pub type PolicyFailure = Box<dyn std::error::Error + Send + Sync>;
 pub mod stream {
     /// A policy's draws during an evaluation episode (sampling, heuristic tie-breaks).
     pub const EVAL_POLICY: u64 = 0xe7a1;
-    /// An actor's action sampler (`+ actor id`).
+    /// An actor's action sampler (`+ actor id`; see [`actor_sampler`]).
     pub const ACTOR_SAMPLER: u64 = 0xac70_0000;
     /// Multi-view capture: the camera poses of a static scene.
     pub const CAPTURE_POSES: u64 = 0x7e47;
     /// Multi-view capture: the textures of a static scene.
     pub const CAPTURE_TEXTURES: u64 = 0x51e3;
+
+    /// The action sampler of environment `env` of actor `actor` (environment 0: the stream a
+    /// single-environment actor always used). `env` < `ActorConfig::MAX_ENVS` (256) keeps the
+    /// streams of different environments apart.
+    pub fn actor_sampler(actor: u32, env: u32) -> u64 {
+        ACTOR_SAMPLER + u64::from(actor) + (u64::from(env) << 32)
+    }
+
+    /// The episode seed stream of environment `env` of actor `actor` at its `reset`-th reset
+    /// (environment 0: what a single-environment actor always used).
+    pub fn actor_episode(actor: u32, env: u32, reset: u64) -> u64 {
+        (u64::from(actor) << 40) ^ (u64::from(env) << 32) ^ reset
+    }
 }
 
 /// What a policy decided for one observation.

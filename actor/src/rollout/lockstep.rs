@@ -9,7 +9,9 @@
 //! was restarted lost it (the learner skips duplicates). The learner checkpoints every update in
 //! lockstep before it publishes, so a restarted one is never behind the actor's version.
 
-use super::{ActorLoop, Pending, RolloutCounters, RolloutError};
+use super::slot::Pending;
+use super::{ActorLoop, RolloutCounters, RolloutError};
+use pickfleet_sim::policy::Policy;
 use pickfleet_sim::SimRng;
 use pickfleet_transport::ActorTransport;
 use pickfleet_transport::wire::TrajectoryChunk;
@@ -60,32 +62,39 @@ impl ActorLoop {
     }
 
     /// The chunk of weights version `version`: a fresh episode and sampler seeded by (seed,
-    /// actor, version), played until it ends or `actor.chunk_steps` steps.
+    /// actor, version), played until it ends or `actor.chunk_steps` steps. Lockstep has one
+    /// environment (config validation refuses `actor.envs` > 1 with it).
     fn lockstep_chunk(&mut self, version: u64) -> Result<TrajectoryChunk, RolloutError> {
         let actor_stream = LOCKSTEP_STREAM + u64::from(self.actor_id);
         let mut seeds = SimRng::derive(SimRng::derive(self.seed, actor_stream).next_u64(), version);
-        self.sampler = SimRng::derive(seeds.next_u64(), 0);
-        let mut obs = loop {
-            let obs = self.env.reset(seeds.next_u64());
-            if !self.env.is_done() {
-                break obs;
+        self.samplers[0] = SimRng::derive(seeds.next_u64(), 0);
+        let slot = &mut self.slots[0];
+        loop {
+            slot.env.reset(seeds.next_u64());
+            if !slot.env.is_done() {
+                break;
             }
-        };
-        self.episode_return = 0.0;
-        let mut pending = Pending { version, ..Default::default() };
+        }
+        slot.episode_return = 0.0;
+        slot.episode_id = version;
+        slot.pending = Pending { version, ..Default::default() };
         // At least one step: actor.chunk_steps >= 2 in lockstep (config validation).
         for _ in 0..self.config.chunk_steps.max(1) {
             let step_started = Instant::now();
-            let step = self.act(&obs, version, &mut pending)?;
+            let slot = &self.slots[0];
+            let decision = self
+                .policy
+                .act(slot.env.observation(), &slot.env, &mut self.samplers[0])
+                .map_err(RolloutError::Policy)?;
+            let step = self.step(0, decision)?;
             if let Some(m) = &self.metrics {
                 m.step_seconds.observe(step_started.elapsed().as_secs_f64());
             }
             if step.done {
                 break;
             }
-            obs = step.obs;
         }
-        let chunk = self.take_chunk(&mut pending)?;
+        let chunk = self.slots[0].take_chunk(self.actor_id)?;
         Ok(chunk.expect("a lockstep chunk has at least one step"))
     }
 }

@@ -1,23 +1,29 @@
-//! The actor loop (DESIGN §1): a simulator environment, the local copy of the policy, inference
-//! under no-grad → trajectory chunks over an [`ActorTransport`]. Newer weights are swapped in
-//! between steps (never during one); a chunk records the weights version it started with (the
-//! oldest of its steps, so the learner's lag check is conservative) and every step's behaviour
-//! log-probability, so the learner's ratio is exact even across a swap.
+//! The actor loop (DESIGN §1): `actor.envs` simulator environments, the local copy of the
+//! policy, one batched inference under no-grad for all of them per step → trajectory chunks over
+//! an [`ActorTransport`]. The environments are stepped in turn; each has its own episodes, its
+//! own action sampler and its own chunks. Newer weights are swapped in between steps (never
+//! during one); a chunk records the weights version it started with (the oldest of its steps, so
+//! the learner's lag check is conservative) and every step's behaviour log-probability, so the
+//! learner's ratio is exact even across a swap.
 //!
-//! Episode seeds come from the actor's own stream (`seed`, actor id, episode number), and action
-//! sampling from a seeded RNG: one actor's run is reproducible for given weights. In lockstep
-//! ([`lockstep`]) both are derived from the weights version instead, so a whole run is.
+//! Episode seeds come from each environment's own stream (`seed`, actor id, environment, reset
+//! number; [`stream::actor_episode`]), and action sampling from a seeded RNG per environment
+//! ([`stream::actor_sampler`]): one actor's run is reproducible for given weights. In lockstep
+//! ([`lockstep`], one environment) both are derived from the weights version instead, so a whole
+//! run is.
 
 mod lockstep;
+mod slot;
 
 use crate::network::{NetworkPolicy, WeightsSource};
 use pickfleet_config::ActorConfig;
 use pickfleet_metrics::ActorMetrics;
 use pickfleet_nets::PolicyError;
-use pickfleet_sim::policy::{Policy, PolicyFailure, stream};
-use pickfleet_sim::{Env, Obs, SimError, SimRng};
-use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk, WireError};
+use pickfleet_sim::policy::{Decision, Policy, PolicyFailure, stream};
+use pickfleet_sim::{Env, SimError, SimRng};
+use pickfleet_transport::wire::{TrajectoryChunk, WireError};
 use pickfleet_transport::{ActorTransport, TransportError};
+use slot::EnvSlot;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -51,54 +57,49 @@ pub struct RolloutCounters {
     pub version: u64,
 }
 
-/// Steps collected for the next chunk.
-#[derive(Debug, Default)]
-struct Pending {
-    version: u64,
-    steps: Vec<StepRecord>,
-    rgb: Vec<u8>,
-    depth: Vec<f32>,
-    valid: Vec<bool>,
-}
-
-/// One actor: environment, policy, RNGs, counters.
+/// One actor: environments, policy, RNGs, counters.
 #[derive(Debug)]
 pub struct ActorLoop {
     actor_id: u32,
-    env: Env,
+    slots: Vec<EnvSlot>,
+    /// `samplers[k]` draws the actions of `slots[k]` (one slice, as `Policy::act_batch` takes).
+    samplers: Vec<SimRng>,
     policy: NetworkPolicy,
     config: ActorConfig,
     seed: u64,
-    sampler: SimRng,
     counters: RolloutCounters,
     has_weights: bool,
-    resets: u64,
-    episode_return: f64,
+    /// Episodes started so far: the next episode's id (unique within the actor).
+    next_episode_id: u64,
     lockstep: bool,
     metrics: Option<ActorMetrics>,
 }
 
 impl ActorLoop {
-    /// An actor over `env` with `net` (its trainable weights arrive from the learner), sampling
-    /// its actions (or greedy, `actor.greedy`).
+    /// An actor over `envs` (at least one; `actor.envs` of them) with `net` (its trainable
+    /// weights arrive from the learner), sampling its actions (or greedy, `actor.greedy`).
     pub fn new(
         actor_id: u32,
-        env: Env,
+        envs: Vec<Env>,
         net: pickfleet_nets::PolicyNet,
         config: &ActorConfig,
         seed: u64,
     ) -> Self {
+        assert!(!envs.is_empty(), "an actor needs at least one environment");
+        let samplers = (0..envs.len() as u32)
+            .map(|k| SimRng::derive(seed, stream::actor_sampler(actor_id, k)))
+            .collect();
+        let slots = envs.into_iter().enumerate().map(|(k, env)| EnvSlot::new(k as u32, env));
         Self {
             actor_id,
-            env,
+            slots: slots.collect(),
+            samplers,
             policy: NetworkPolicy::new(net, config.greedy, format!("actor {actor_id}")),
             config: config.clone(),
             seed,
-            sampler: SimRng::derive(seed, stream::ACTOR_SAMPLER + u64::from(actor_id)),
             counters: RolloutCounters::default(),
             has_weights: false,
-            resets: 0,
-            episode_return: 0.0,
+            next_episode_id: 0,
             lockstep: false,
             metrics: None,
         }
@@ -120,17 +121,21 @@ impl ActorLoop {
         self.counters
     }
 
-    /// Starts the next episode (seeded from the actor's stream), skipping any that end at once
-    /// (every object fell out of the basket).
-    fn reset(&mut self) -> Obs {
+    /// Starts the next episode of environment `k` (seeded from its stream), skipping any that
+    /// end at once (every object fell out of the basket).
+    fn reset(&mut self, k: usize) {
+        let slot = &mut self.slots[k];
         loop {
-            let stream = (u64::from(self.actor_id) << 40) ^ self.resets;
-            self.resets += 1;
-            let obs = self.env.reset(SimRng::derive(self.seed, stream).next_u64());
-            if !self.env.is_done() {
-                return obs;
+            let stream = stream::actor_episode(self.actor_id, slot.index, slot.resets);
+            slot.resets += 1;
+            slot.env.reset(SimRng::derive(self.seed, stream).next_u64());
+            if !slot.env.is_done() {
+                break;
             }
         }
+        slot.episode_id = self.next_episode_id;
+        slot.episode_return = 0.0;
+        self.next_episode_id += 1;
     }
 
     /// Swaps in the newest weights if there are any newer than ours (waits up to `timeout`).
@@ -157,38 +162,9 @@ impl ActorLoop {
         Ok(())
     }
 
-    /// The collected steps as a chunk (`None` when there are none); empties `pending`.
-    fn take_chunk(&self, pending: &mut Pending) -> Result<Option<TrajectoryChunk>, RolloutError> {
-        if pending.steps.is_empty() {
-            return Ok(None);
-        }
-        let obs = self.env.observation();
-        let (map_w, map_h) = self.env.action_size();
-        let dims = ImageDims {
-            height: obs.height as u32,
-            width: obs.width as u32,
-            map_height: map_h as u32,
-            map_width: map_w as u32,
-        };
-        let taken = std::mem::take(pending);
-        let chunk = TrajectoryChunk::new(
-            self.actor_id,
-            taken.version,
-            dims,
-            taken.steps,
-            taken.rgb,
-            taken.depth,
-            taken.valid,
-        )?;
-        Ok(Some(chunk))
-    }
-
-    fn send(
-        &mut self,
-        pending: &mut Pending,
-        transport: &mut dyn ActorTransport,
-    ) -> Result<(), RolloutError> {
-        match self.take_chunk(pending)? {
+    /// Sends environment `k`'s collected steps as a chunk, if it has any.
+    fn send(&mut self, k: usize, transport: &mut dyn ActorTransport) -> Result<(), RolloutError> {
+        match self.slots[k].take_chunk(self.actor_id)? {
             Some(chunk) => self.send_chunk(&chunk, transport),
             None => Ok(()),
         }
@@ -230,47 +206,29 @@ impl ActorLoop {
         out
     }
 
-    /// One environment step from `obs` with the local policy, recorded into `pending` (as part
-    /// of episode `episode_id`) and counted.
-    fn act(
+    /// Steps environment `k` with `decision`, records the step into its chunk and counts it.
+    fn step(
         &mut self,
-        obs: &Obs,
-        episode_id: u64,
-        pending: &mut Pending,
+        k: usize,
+        decision: Decision,
     ) -> Result<pickfleet_sim::Step, RolloutError> {
-        let d = self.policy.act(obs, &self.env, &mut self.sampler).map_err(RolloutError::Policy)?;
-        let step = self.env.step(d.pixel)?;
-        pending.rgb.extend_from_slice(&obs.rgb);
-        pending.depth.extend_from_slice(&obs.depth);
-        pending.valid.extend_from_slice(&obs.valid);
-        pending.steps.push(StepRecord {
-            episode_id,
-            action_x: d.pixel.x as u32,
-            action_y: d.pixel.y as u32,
-            // The network policy always reports both.
-            behaviour_log_prob: d.log_prob.unwrap_or_default(),
-            value: d.value.unwrap_or_default(),
-            reward: step.reward,
-            done: step.done,
-        });
+        let step = self.slots[k].step(decision)?;
         self.counters.env_steps += 1;
         self.counters.picks += u64::from(step.info.picked);
-        self.episode_return += f64::from(step.reward);
         if let Some(m) = &self.metrics {
             m.env_steps.inc();
             m.picks.inc();
             m.pick_successes.inc_by(u64::from(step.info.picked));
             if step.done {
                 m.episodes.inc();
-                m.episode_return.observe(self.episode_return);
-                let stats = self.env.episode_stats();
+                m.episode_return.observe(self.slots[k].episode_return);
+                let stats = self.slots[k].env.episode_stats();
                 m.objects_lost_in_drop.inc_by(stats.lost_in_drop as u64);
                 m.objects_lost_in_picking.inc_by(stats.lost_in_picking as u64);
             }
         }
         if step.done {
             self.counters.episodes += 1;
-            self.episode_return = 0.0;
         }
         Ok(step)
     }
@@ -295,8 +253,9 @@ impl ActorLoop {
         Ok(true)
     }
 
-    /// Steps episodes until `stop` is set (or `max_steps` steps, if given), sending a chunk at
-    /// every episode end and every `actor.chunk_steps` steps. Waits for the first weights.
+    /// Steps episodes until `stop` is set (or about `max_steps` steps, if given: the last batched
+    /// step may add up to `actor.envs` − 1 more), sending an environment's chunk at each of its
+    /// episode ends and every `actor.chunk_steps` of its steps. Waits for the first weights.
     pub fn run(
         &mut self,
         transport: &mut dyn ActorTransport,
@@ -309,54 +268,70 @@ impl ActorLoop {
         if self.lockstep {
             return self.run_lockstep(transport, stop, max_steps);
         }
-        let mut pending = Pending { version: self.counters.version, ..Default::default() };
-        let mut obs = self.reset();
-        let mut episode_id = self.counters.episodes;
-        while !stop.load(Ordering::Relaxed) && max_steps.is_none_or(|m| self.counters.env_steps < m)
+        for k in 0..self.slots.len() {
+            self.slots[k].pending.version = self.counters.version;
+            self.reset(k);
+        }
+        'run: while !stop.load(Ordering::Relaxed)
+            && max_steps.is_none_or(|m| self.counters.env_steps < m)
         {
             let step_started = Instant::now();
             self.timed_transport(|actor| actor.refresh_weights(transport, Duration::ZERO))?;
-            if pending.steps.is_empty() {
-                pending.version = self.counters.version;
+            for slot in &mut self.slots {
+                if slot.pending.steps.is_empty() {
+                    slot.pending.version = self.counters.version;
+                }
             }
-            let step = self.act(&obs, episode_id, &mut pending)?;
-            obs = step.obs;
-            let full = step.done || pending.steps.len() >= self.config.chunk_steps;
-            if full && !self.send_unless_stopping(&mut pending, transport, stop)? {
-                break;
-            }
-            if step.done {
-                obs = self.reset();
-                episode_id = self.counters.episodes;
+            // One inference for every environment.
+            let envs: Vec<&Env> = self.slots.iter().map(|s| &s.env).collect();
+            let decisions = self
+                .policy
+                .act_batch(&envs, &mut self.samplers)
+                .map_err(RolloutError::Policy)?;
+            for (k, decision) in decisions.into_iter().enumerate() {
+                let step = self.step(k, decision)?;
+                let full = step.done || self.slots[k].pending.steps.len() >= self.config.chunk_steps;
+                if full && !self.send_unless_stopping(k, transport, stop)? {
+                    break 'run;
+                }
+                if step.done {
+                    self.reset(k);
+                }
             }
             if let Some(m) = &self.metrics {
-                m.step_seconds.observe(step_started.elapsed().as_secs_f64());
+                let per_step = step_started.elapsed().as_secs_f64() / self.slots.len() as f64;
+                for _ in 0..self.slots.len() {
+                    m.step_seconds.observe(per_step);
+                }
             }
         }
         // Stopping, the learner may be gone already: the last steps are not sent (they would
         // wait for a learner that is not coming).
-        if !stop.load(Ordering::Relaxed)
-            && let Err(e) = self.send(&mut pending, transport)
-        {
-            tracing::warn!("actor {}: last chunk not sent: {e}", self.actor_id);
+        for k in 0..self.slots.len() {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            if let Err(e) = self.send(k, transport) {
+                tracing::warn!("actor {}: last chunk not sent: {e}", self.actor_id);
+            }
         }
         Ok(self.counters)
     }
 
-    /// Sends the pending chunk unless the actor is stopping; false when it is. A send that a
+    /// Sends environment `k`'s pending chunk unless the actor is stopping; false when it is. A send that a
     /// stop interrupts (Ctrl-C wakes a send blocked on the learner's full queue, which iceoryx2
     /// reports as an internal error), or that fails because the learner stopped first, is the
     /// fleet's orderly end, not an error: the chunk is dropped.
     fn send_unless_stopping(
         &mut self,
-        pending: &mut Pending,
+        k: usize,
         transport: &mut dyn ActorTransport,
         stop: &AtomicBool,
     ) -> Result<bool, RolloutError> {
         if stop.load(Ordering::Relaxed) {
             return Ok(false);
         }
-        match self.timed_transport(|actor| actor.send(pending, transport)) {
+        match self.timed_transport(|actor| actor.send(k, transport)) {
             Ok(()) => Ok(true),
             Err(e) if stop.load(Ordering::Relaxed) => {
                 tracing::debug!("actor {}: stopping; chunk dropped: {e}", self.actor_id);

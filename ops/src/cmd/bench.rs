@@ -31,6 +31,8 @@ enum BenchWhat {
     Transport(TransportArgs),
     /// A real fleet per actor count: env steps/s, transport share of step time, memory.
     Fleet(super::bench_fleet::FleetBenchArgs),
+    /// One actor's env steps/s with K environments per actor (batched inference).
+    Actor(super::bench_actor::ActorBenchArgs),
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -81,6 +83,7 @@ impl BenchCmd {
         match self.what {
             BenchWhat::Transport(args) => args.run(),
             BenchWhat::Fleet(args) => args.run(),
+            BenchWhat::Actor(args) => args.run(),
         }
     }
 }

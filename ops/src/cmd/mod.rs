@@ -1,6 +1,7 @@
 //! The subcommands. Only those that really work are listed; each lives in its own file.
 
 mod bench;
+mod bench_actor;
 mod bench_fleet;
 mod cods;
 mod config;

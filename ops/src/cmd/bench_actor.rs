@@ -1,0 +1,124 @@
+//! `pickfleet bench actor --envs 1,2,4,8 --json`: environment steps per second of one actor's
+//! loop (`pickfleet_actor::process::build`, the code an actor process runs) with `actor.envs` = K,
+//! for each K: K environments stepped in turn with one batched policy inference per step. The
+//! learner is a thread on the `mem` transport that publishes the weights once and then only
+//! takes the chunks (no updates), so the actor never waits for it. Rounds alternate over the K
+//! values; the report has every round, the median per K and its ratio to the first K.
+
+use crate::common_args::CommonArgs;
+use anyhow::{Result, anyhow};
+use clap::Args;
+use pickfleet_config::TransportBackend;
+use pickfleet_sim::stats::median;
+use pickfleet_transport::{TransportFactory, TransportMetrics};
+use serde_json::json;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Args)]
+pub struct ActorBenchArgs {
+    /// Environments per actor (`actor.envs`) to measure.
+    #[arg(long, value_delimiter = ',', default_values_t = [1usize, 2, 4, 8])]
+    envs: Vec<usize>,
+    /// Environment steps timed per round and K (the last batched step may add up to K − 1).
+    #[arg(long, default_value_t = 64)]
+    steps: u64,
+    /// Untimed environment steps before (first inference, first episodes).
+    #[arg(long, default_value_t = 16)]
+    warm_up_steps: u64,
+    /// Rounds over all K values.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+impl ActorBenchArgs {
+    pub fn run(self) -> Result<()> {
+        let mut config = self.common.load_config()?;
+        // The untrained CODs stream goes to a private temporary folder, removed at the end.
+        let dir = std::env::temp_dir().join(format!("pickfleet-bench-actor-{}", std::process::id()));
+        config.checkpoint.dir = dir.join("checkpoints");
+        let result = self.measure(config);
+        let _ = std::fs::remove_dir_all(&dir);
+        let report = result?;
+        tracing::info!("bench actor: {report}");
+        self.common.emit_json(&report);
+        Ok(())
+    }
+
+    fn measure(&self, mut config: pickfleet_config::Config) -> Result<serde_json::Value> {
+        config.transport.backend = TransportBackend::Mem;
+        config.transport.max_actors = 1;
+        config.learner.lockstep = false;
+        config.policy.cods_weights = pickfleet_learner::process::resolve_cods_weights(&config)?;
+        tch::set_num_threads(config.actor.threads as i32);
+        pickfleet_nets::device::flush_denormals();
+        let weights = {
+            let spec = pickfleet_nets::PolicySpec::from_config(&config);
+            let cods = &config.policy.cods_weights;
+            let net = pickfleet_nets::PolicyNet::new(spec, cods, tch::Device::Cpu, config.seed)?;
+            pickfleet_learner::broadcast::weights_message(&net, 1)?
+        };
+        let mut per_k: Vec<Vec<f64>> = vec![Vec::new(); self.envs.len()];
+        for round in 0..self.rounds.max(1) {
+            for (i, &k) in self.envs.iter().enumerate() {
+                let mut config = config.clone();
+                config.actor.envs = k;
+                config.validate().map_err(|e| anyhow!("actor.envs = {k}: {e}"))?;
+                let factory =
+                    TransportFactory::new(&config.transport, TransportMetrics::unregistered());
+                let mut learner = factory.learner()?;
+                let mut transport = factory.actor(0)?;
+                learner.publish_weights(&weights)?;
+                let stop = Arc::new(AtomicBool::new(false));
+                let drain_stop = Arc::clone(&stop);
+                let drain = std::thread::spawn(move || {
+                    while !drain_stop.load(Ordering::Relaxed) {
+                        if learner.recv_trajectory(Duration::from_millis(20)).is_err() {
+                            break;
+                        }
+                    }
+                });
+                let mut actor = pickfleet_actor::process::build(&config, 0)?;
+                let never = AtomicBool::new(false);
+                actor.run(transport.as_mut(), &never, Some(self.warm_up_steps))?;
+                let before = actor.counters().env_steps;
+                let started = Instant::now();
+                actor.run(transport.as_mut(), &never, Some(before + self.steps))?;
+                let secs = started.elapsed().as_secs_f64();
+                let steps = actor.counters().env_steps - before;
+                stop.store(true, Ordering::Relaxed);
+                drop(transport);
+                drain.join().map_err(|_| anyhow!("the draining thread panicked"))?;
+                let rate = steps as f64 / secs;
+                tracing::info!(round, envs = k, steps, secs, "bench actor: {rate:.2} env steps/s");
+                per_k[i].push(rate);
+            }
+        }
+        let medians: Vec<f64> = per_k.iter_mut().map(|v| median(&mut v.clone())).collect();
+        let rows: Vec<serde_json::Value> = self
+            .envs
+            .iter()
+            .zip(&per_k)
+            .zip(&medians)
+            .map(|((k, all), m)| {
+                json!({
+                    "envs": k,
+                    "env_steps_per_s_median": m,
+                    "env_steps_per_s": all,
+                    "ratio_to_first": m / medians[0],
+                })
+            })
+            .collect();
+        Ok(json!({
+            "resolution": config.sim.camera.resolution,
+            "threads": config.actor.threads,
+            "precision": config.actor.precision.name(),
+            "rounds": self.rounds.max(1),
+            "steps_per_round": self.steps,
+            "results": rows,
+        }))
+    }
+}
