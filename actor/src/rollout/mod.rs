@@ -283,7 +283,9 @@ impl ActorLoop {
                 return Ok(false);
             }
             match self.refresh_weights(transport, Duration::from_millis(200)) {
-                Err(RolloutError::Transport(_)) if stop.load(Ordering::Relaxed) => return Ok(false),
+                Err(RolloutError::Transport(_)) if stop.load(Ordering::Relaxed) => {
+                    return Ok(false);
+                }
                 other => other?,
             }
         }

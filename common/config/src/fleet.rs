@@ -23,7 +23,7 @@ pub struct FleetConfig {
     /// many seconds (0 = never). Default 10.
     pub status_every_secs: u64,
     /// Evaluator processes `launch` starts (`pickfleet evaluator`: the paper's metrics of the
-    /// newest weights on `eval.cells`). Default 1.
+    /// newest weights on `eval.cells`), at most 4. Default 1.
     pub evaluators: usize,
     /// How much lower the evaluators' CPU priority is than the rest of the fleet's (added to
     /// their nice value, 0–19). Default 10.
@@ -57,8 +57,8 @@ impl FleetConfig {
                 "must be at least restart_initial_ms, which must be at least 1",
             ));
         }
-        if self.evaluators > 16 {
-            return Err(InvalidValue::new("evaluators", "must be at most 16"));
+        if self.evaluators > 4 {
+            return Err(InvalidValue::new("evaluators", "must be at most 4"));
         }
         if !(0..=19).contains(&self.evaluator_nice) {
             return Err(InvalidValue::new("evaluator_nice", "must be between 0 and 19"));

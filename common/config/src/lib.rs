@@ -75,15 +75,6 @@ impl Config {
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
         self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
         self.pipeline.validate().map_err(|e| prefixed("pipeline", e))?;
-        if self.fleet.actors + self.fleet.evaluators > self.transport.max_actors {
-            return Err(InvalidValue::new(
-                "fleet.evaluators",
-                format!(
-                    "fleet.actors + fleet.evaluators must be at most transport.max_actors ({})",
-                    self.transport.max_actors
-                ),
-            ));
-        }
         if self.learner.lockstep {
             if self.fleet.actors != 1 {
                 return Err(InvalidValue::new(

@@ -162,10 +162,8 @@ fn eval_cells_and_the_fleet_size_are_checked() {
         let err = load(None, &[format!("eval.cells={bad}")]).unwrap_err();
         assert!(err.to_string().contains("`eval.cells`"), "{bad}: {err}");
     }
-    let sets = ["fleet.actors=4".to_string(), "fleet.evaluators=1".to_string()];
-    let err = load(None, &[&sets[..], &["transport.max_actors=4".to_string()]].concat());
-    assert!(err.unwrap_err().to_string().contains("`fleet.evaluators`"));
-    assert!(load(None, &sets).is_ok());
+    let err = load(None, &["fleet.evaluators=5".to_string()]).unwrap_err();
+    assert!(err.to_string().contains("`fleet.evaluators`"), "{err}");
     let err = load(None, &["pipeline.dataset_views=1".to_string()]).unwrap_err();
     assert!(err.to_string().contains("`pipeline.dataset_views`"), "{err}");
 }

@@ -34,6 +34,9 @@ type Svc = ipc_threadsafe::Service;
 type Frames = publish_subscribe::PortFactory<Svc, [u8], ()>;
 
 const BACKEND: &str = "iceoryx2";
+/// Evaluator endpoints the services have room for besides `max_actors` actors (the most
+/// `fleet.evaluators` allows).
+const EVALUATORS: usize = 4;
 /// Weights slots kept by the learner's publisher: history + one per reading actor in flight.
 const WEIGHTS_SLOTS: usize = 8;
 
@@ -71,7 +74,8 @@ impl Services {
             let full = format!("{prefix}/{suffix}");
             ServiceName::new(&full).map_err(|e| err(format!("service name `{full}`"), e))
         };
-        let actors = config.max_actors;
+        // Evaluators are actor endpoints that never send: room for EVALUATORS of them.
+        let actors = config.max_actors + EVALUATORS;
         let max_nodes = actors + 4;
         let trajectories = node
             .service_builder(&service("trajectories")?)

@@ -227,7 +227,7 @@ pub fn launch_fleet(
             args: args.clone(),
             restart_args: args,
             ends_fleet: false,
-                stop_first: true,
+            stop_first: true,
         });
     }
 
@@ -240,7 +240,7 @@ pub fn launch_fleet(
             args: args.clone(),
             restart_args: args,
             ends_fleet: false,
-                stop_first: false,
+            stop_first: false,
         });
     }
 
@@ -303,6 +303,13 @@ fn print_where_metrics_are(config: &pickfleet_config::Config) {
             "pickfleet launch: metrics — actor-{id} http://{}:{}/metrics",
             m.bind,
             pickfleet_actor::process::metrics_port(config, id)
+        );
+    }
+    for id in 0..config.fleet.evaluators as u32 {
+        eprintln!(
+            "pickfleet launch: metrics — evaluator-{id} http://{}:{}/metrics",
+            m.bind,
+            pickfleet_actor::evaluator::metrics_port(config, id)
         );
     }
     eprintln!(

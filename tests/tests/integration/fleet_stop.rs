@@ -3,7 +3,7 @@
 //! checkpoint (an update in progress may be abandoned). The time bound is loose on purpose (a
 //! busy CI machine); docs/pipeline.md has the measured stop times.
 
-use crate::fleet_support::{free_port, latest_state, launch_args};
+use crate::fleet_support::{free_port_run, latest_state, launch_args};
 use pickfleet_tests::Fleet;
 use std::time::{Duration, Instant};
 
@@ -14,7 +14,7 @@ fn ctrl_c_stops_a_fleet_with_an_evaluator_cleanly_after_status_lines() {
         "learner.total_env_steps=0".to_string(),
         "fleet.evaluators=1".to_string(),
         "fleet.status_every_secs=1".to_string(),
-        format!("metrics.port={}", free_port()),
+        format!("metrics.port={}", free_port_run(6)),
     ];
     let fleet = Fleet::start(&launch_args(dir.path(), "shm", 2, &extra));
     let line = fleet.wait_for_line("| eval v", Duration::from_secs(180));

@@ -9,6 +9,21 @@ pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port()
 }
 
+/// A port P on loopback with P + 1 … P + `more` free too (a fleet's metrics ports: the learner
+/// on P, actor i on P + 1 + i, evaluator k on P + 1 + transport.max_actors + k).
+pub fn free_port_run(more: u16) -> u16 {
+    loop {
+        let base = free_port();
+        let free = (1..=more).all(|i| {
+            base.checked_add(i)
+                .is_some_and(|p| std::net::TcpListener::bind(("127.0.0.1", p)).is_ok())
+        });
+        if free {
+            return base;
+        }
+    }
+}
+
 /// `launch` arguments for a smoke fleet of `actors` on `transport`, checkpointing into `dir`.
 pub fn launch_args(dir: &Path, transport: &str, actors: usize, extra: &[String]) -> Vec<String> {
     let name = unique_name("fleet");

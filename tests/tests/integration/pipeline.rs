@@ -3,7 +3,7 @@
 //! every stage is skipped; with `policy.cods_weights` naming a trained model, a new run goes
 //! straight to fleet training.
 
-use crate::fleet_support::{free_port, toml_str};
+use crate::fleet_support::{free_port_run, toml_str};
 use pickfleet_tests::{last_json, pickfleet_command, unique_name};
 use std::path::Path;
 
@@ -17,7 +17,7 @@ fn pipeline(runs: &Path, name: &str, extra: &[String]) -> (serde_json::Value, St
         format!("pipeline.runs_dir={}", toml_str(&runs.display().to_string())),
         "transport.backend=\"shm\"".to_string(),
         format!("transport.shm.service_prefix={}", toml_str(&unique_name("pipe"))),
-        format!("metrics.port={}", free_port()),
+        format!("metrics.port={}", free_port_run(6)),
         "fleet.status_every_secs=1".to_string(),
     ];
     for set in sets.iter().chain(extra) {
