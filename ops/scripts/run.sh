@@ -7,9 +7,10 @@ source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 cd "$pickfleet_root"
 cargo build --release --locked -p pickfleet --bins >&2
 if [ "$#" -eq 0 ]; then
-  # The main job: a fleet of one learner and `fleet.actors` actor processes on shared memory,
-  # continuing from its newest checkpoint when there is one. Ctrl-C checkpoints and stops it.
-  set -- launch --resume
+  # The main job: `pickfleet pipeline` in runs/default/ (with a trained CODs model in
+  # policy.cods_weights straight to fleet training), resuming what an earlier run left.
+  # Ctrl-C checkpoints and stops it.
+  set -- pipeline
 fi
 # torch's OpenMP threads sleep rather than spin while waiting: `train` and a fleet run more busy
 # threads than a small machine has cores (spinning made updates 5x slower on 2 cores).
