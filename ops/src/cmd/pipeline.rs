@@ -56,7 +56,7 @@ impl PipelineCmd {
 
         let given = &config.policy.cods_weights;
         let shipped = !given.as_os_str().is_empty();
-        if shipped && !given.is_file() {
+        if shipped && !self.from_scratch && !given.is_file() {
             bail!(
                 "policy.cods_weights = {} does not exist (unset it, or pass --from-scratch to train CODs in the run folder)",
                 given.display()
