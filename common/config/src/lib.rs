@@ -77,20 +77,6 @@ impl Config {
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
         self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
         self.pipeline.validate().map_err(|e| prefixed("pipeline", e))?;
-        // The fleet's processes share the shm/zenoh endpoints sized by max_actors; inside one
-        // process (`mem`, `pickfleet train`) there are no evaluator processes.
-        let fleet_endpoints = self.fleet.actors + self.fleet.evaluators;
-        if self.transport.backend != TransportBackend::Mem
-            && fleet_endpoints > self.transport.max_actors
-        {
-            return Err(InvalidValue::new(
-                "fleet.evaluators",
-                format!(
-                    "fleet.actors + fleet.evaluators must be at most transport.max_actors ({})",
-                    self.transport.max_actors
-                ),
-            ));
-        }
         if self.learner.lockstep {
             if self.fleet.actors != 1 {
                 return Err(InvalidValue::new(

@@ -305,6 +305,13 @@ fn print_where_metrics_are(config: &pickfleet_config::Config) {
             pickfleet_actor::process::metrics_port(config, id)
         );
     }
+    for id in 0..config.fleet.evaluators as u32 {
+        eprintln!(
+            "pickfleet launch: metrics — evaluator-{id} http://{}:{}/metrics",
+            m.bind,
+            pickfleet_actor::evaluator::metrics_port(config, id)
+        );
+    }
     eprintln!(
         "pickfleet launch: Prometheus: prometheus --config.file=ops/prometheus/prometheus.yml"
     );

@@ -58,7 +58,7 @@ impl PipelineCmd {
         // A trained model is configured (by default the shipped one); "untrained" means none.
         let shipped = given.as_os_str() != pickfleet_nets::model_card::UNTRAINED
             && !given.as_os_str().is_empty();
-        if shipped && !given.is_file() {
+        if shipped && !self.from_scratch && !given.is_file() {
             bail!(
                 "policy.cods_weights = {} does not exist (set it to \"untrained\", or pass --from-scratch to train CODs in the run folder)",
                 given.display()
