@@ -11,7 +11,7 @@ weights file. ``load_policy(checkpoint_dir)`` rebuilds it from a checkpoint as
     probs, value = policy.probabilities(obs)           # obs from pickfleet/ClutteredBin-v0
 """
 
-from .checkpoint import CheckpointError, load_policy, read_safetensors
+from .checkpoint import CheckpointError, UnsupportedFormat, load_policy, read_safetensors
 from .io import masked_log_probs, normalized_rgbd, policy_input
 from .nets import CodsNet, PolicyNet, PolicySpec
 
@@ -25,4 +25,5 @@ __all__ = [
     "normalized_rgbd",
     "policy_input",
     "read_safetensors",
+    "UnsupportedFormat",
 ]

@@ -29,10 +29,17 @@ else:  # pragma: no cover
 
 FILES = ("weights.safetensors", "optimizer.safetensors", "state.json", "config.toml")
 CHECKPOINT_DIR = re.compile(r"^ckpt-\d+$")
+# The format pickfleet records in MANIFEST.json ("format"); checkpoints without it are older and
+# have the same layout.
+FORMAT = "pickfleet-checkpoint/1"
 
 
 class CheckpointError(ValueError):
     """A checkpoint, CODs file or weights file that cannot be used; the message names it."""
+
+
+class UnsupportedFormat(CheckpointError):
+    """A whole checkpoint of a format this package does not read (not skipped as damaged)."""
 
 
 def _sha256(path: Path) -> str:
@@ -69,6 +76,9 @@ def _verify(directory: Path) -> None:
         manifest = json.loads(manifest_path.read_text())
     except (OSError, ValueError) as e:
         raise CheckpointError(f"damaged checkpoint {directory}: MANIFEST.json: {e}") from None
+    found = manifest.get("format")
+    if found is not None and found != FORMAT:
+        raise UnsupportedFormat(f"checkpoint {directory} has format `{found}`; this package reads `{FORMAT}`")
     for name in FILES:
         if name not in manifest:
             raise CheckpointError(f"damaged checkpoint {directory}: MANIFEST.json does not list {name}")
@@ -93,6 +103,8 @@ def resolve_checkpoint(path: str | Path) -> Path:
         try:
             _verify(candidate)
             return candidate
+        except UnsupportedFormat:
+            raise
         except CheckpointError as e:
             warnings.warn(f"skipped damaged checkpoint: {e}", stacklevel=3)
     raise CheckpointError(f"no checkpoint in {path}")

@@ -4,6 +4,7 @@ binary, tests/src/bin/policy_probs.rs, through `PolicyNet::act`), and the PyTorc
 `load_policy` rebuilds — same names, same shapes, same probabilities within 1e-4. Also the
 refusals: a changed CODs file, a damaged checkpoint, a folder without one."""
 
+import hashlib
 import json
 import shutil
 
@@ -42,6 +43,8 @@ def test_probabilities_equal_pickfleets_within_1e_4(smoke_checkpoints, variant):
         ours, our_value = policy.probabilities(obs)
         ours = ours[0].numpy()
         assert ours.shape == probs.shape == (got["action_map"][0] * got["action_map"][1],)
+        print(f"{variant} seed {seed}: max |p - p_rust| = {np.abs(ours - probs).max():.3g}, "
+              f"|v - v_rust| = {abs(float(our_value[0]) - float(value)):.3g}")
         assert np.abs(ours - probs).max() <= 1e-4, (seed, np.abs(ours - probs).max())
         assert abs(float(our_value[0]) - float(value)) <= 1e-4
         assert ours[~obs["valid"]].max(initial=0.0) == 0.0 and obs["valid"].any()
@@ -111,10 +114,74 @@ def test_refusals_name_what_is_wrong(smoke_checkpoints, tmp_path):
     shutil.copytree(source, other)
     config = (other / "config.toml").read_text().replace("value_hidden = 8", "value_hidden = 9")
     (other / "config.toml").write_text(config)
-    import hashlib
-
     manifest = json.loads((other / "MANIFEST.json").read_text())
     manifest["config.toml"] = hashlib.sha256((other / "config.toml").read_bytes()).hexdigest()
     (other / "MANIFEST.json").write_text(json.dumps(manifest))
     with pytest.raises(CheckpointError, match="tensor `value.conv.conv.weight` has shape"):
         load_policy(other)
+
+
+def test_a_checkpoint_of_another_format_is_refused_not_skipped(smoke_checkpoints, tmp_path):
+    from pickfleet_torch import UnsupportedFormat
+
+    source = resolve_checkpoint(smoke_checkpoints("cods_depth"))
+    other = tmp_path / "store" / source.name
+    shutil.copytree(source, other)
+    manifest = json.loads((other / "MANIFEST.json").read_text())
+    manifest["format"] = "pickfleet-checkpoint/9"
+    (other / "MANIFEST.json").write_text(json.dumps(manifest))
+    for path in (other, other.parent):
+        with pytest.raises(UnsupportedFormat, match="format `pickfleet-checkpoint/9`"):
+            load_policy(path)
+
+
+def write_safetensors(path, tensors):
+    """A safetensors file of F32 tensors (names sorted, as pickfleet writes them)."""
+    header, blobs, offset = {}, [], 0
+    for name in sorted(tensors):
+        raw = tensors[name].contiguous().numpy().astype("<f4").tobytes()
+        header[name] = {"dtype": "F32", "shape": list(tensors[name].shape),
+                        "data_offsets": [offset, offset + len(raw)]}
+        blobs.append(raw)
+        offset += len(raw)
+    text = json.dumps(header).encode()
+    text += b" " * (-len(text) % 8)
+    path.write_bytes(len(text).to_bytes(8, "little") + text + b"".join(blobs))
+
+
+@pytest.mark.parametrize("variant", ["cods_depth", "depth_only"])
+def test_probabilities_agree_for_random_weights_far_from_uniform(smoke_checkpoints, tmp_path, variant):
+    """A smoke checkpoint is nearly untrained (its distribution is almost flat over the valid
+    cells), so the same check on a checkpoint whose trainable weights were redrawn at a large
+    scale: pickfleet reads it (manifest rewritten), both must still agree within 1e-4."""
+    torch.set_num_threads(1)
+    source = resolve_checkpoint(smoke_checkpoints(variant))
+    ckpt = tmp_path / source.name
+    shutil.copytree(source, ckpt)
+    gen = torch.Generator().manual_seed(7)
+    tensors = {}
+    for name, t in read_safetensors(ckpt / "weights.safetensors").items():
+        noise = torch.randn(t.shape, generator=gen)
+        if name.endswith("running_var"):
+            tensors[name] = 1.0 + 0.5 * noise.abs()
+        elif name.endswith("weight") and t.dim() > 1:  # conv / linear: He-scaled
+            tensors[name] = noise * (2.0 / t[0].numel()) ** 0.5
+        elif name.endswith("weight"):  # batch-norm scale
+            tensors[name] = 1.0 + 0.2 * noise
+        else:  # biases, running means
+            tensors[name] = 0.2 * noise
+    tensors["logits.weight"] *= 50.0  # sharpen the action distribution
+    write_safetensors(ckpt / "weights.safetensors", tensors)
+    manifest = json.loads((ckpt / "MANIFEST.json").read_text())
+    manifest["weights.safetensors"] = hashlib.sha256((ckpt / "weights.safetensors").read_bytes()).hexdigest()
+    (ckpt / "MANIFEST.json").write_text(json.dumps(manifest))
+    policy = load_policy(ckpt)
+    obs, probs, value, _ = reference(ckpt, seed=3)
+    ours, our_value = policy.probabilities(obs)
+    ours = ours[0].numpy()
+    valid = obs["valid"]
+    assert probs[valid].max() > 3 * probs[valid].min() and probs.max() < 0.99, "neither flat nor one-hot"
+    print(f"{variant} random weights: max p = {probs.max():.3g}, "
+          f"max |p - p_rust| = {np.abs(ours - probs).max():.3g}")
+    assert np.abs(ours - probs).max() <= 1e-4
+    assert abs(float(our_value[0]) - float(value)) <= 1e-4 * max(1.0, abs(float(value)))
