@@ -10,8 +10,8 @@
 //! pickfleet_transport::conformance_tests!(my_backend, &MyBackend);
 //! ```
 
-use crate::wire::{Message, synthetic};
-use crate::{ActorTransport, LearnerTransport, PeerEvent, TransportMetrics};
+use crate::wire::{Command, Control, Message, synthetic};
+use crate::{ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportMetrics};
 use std::time::{Duration, Instant};
 
 /// Side of the synthetic images (pixels).
@@ -271,6 +271,67 @@ pub fn corrupted_bytes_are_refused_and_counted(backend: &dyn Backend) {
     assert_eq!(setup.metrics().decode_errors_total(), 4, "four frames refused and counted");
 }
 
+/// The handshake's messages: an actor's Hello reaches the learner ahead of the chunk sent after
+/// it, a Hello of another format version is refused and counted but names its sender, and the
+/// learner's answers reach the actor they are addressed to and no other.
+pub fn hellos_and_answers_reach_their_peer(backend: &dyn Backend) {
+    let setup = backend.open(&[]);
+    let mut learner = setup.learner();
+    let mut first = setup.actor(1);
+    let mut second = setup.actor(2);
+    let hello = synthetic::hello(1, synthetic::peer_spec(SIDE, "spec", "cods"));
+    let sent = hello.clone();
+    let sender = std::thread::spawn(move || {
+        first.send_hello(&sent).expect("send hello");
+        first.send_trajectory(&synthetic::trajectory(1, 0, SIDE, STEPS)).expect("send chunk");
+        first.send_frame(&synthetic::hello_frame_of_version(&sent, 0)).expect("send old hello");
+        first
+    });
+    let mut arrivals = Vec::new();
+    let deadline = Instant::now() + WAIT;
+    while arrivals.len() < 3 {
+        assert!(Instant::now() < deadline, "only {arrivals:?} within {WAIT:?}");
+        learner
+            .recv_with(Duration::from_millis(200), &mut |incoming| {
+                arrivals.push(match incoming {
+                    Incoming::Hello(h) => format!("hello {} {}", h.id, h == hello),
+                    Incoming::Chunk(view) => format!("chunk {}", view.actor_id),
+                    Incoming::OtherVersion { actor, version } => format!("v{version} {actor}"),
+                })
+            })
+            .expect("receive");
+    }
+    assert_eq!(arrivals, ["hello 1 true", "chunk 1", "v0 1"]);
+    assert_eq!(setup.metrics().decode_errors_total(), 1, "the old Hello is counted");
+    let mut first = sender.join().expect("sender");
+
+    // Answers: sent again until they arrive (a new actor's subscription may still be on its
+    // way to the learner, and answers are never waited for).
+    let answer = |learner: &mut dyn LearnerTransport,
+                  actor: &mut dyn ActorTransport,
+                  c: &Control| {
+        let deadline = Instant::now() + WAIT;
+        loop {
+            learner.send_control(c).expect("send control");
+            if let Some(got) = actor.recv_control(Duration::from_millis(100)).expect("receive") {
+                return got;
+            }
+            assert!(Instant::now() < deadline, "{c:?} did not arrive within {WAIT:?}");
+        }
+    };
+    let accepted = Control { to: 1, command: Command::Accepted };
+    assert_eq!(answer(learner.as_mut(), first.as_mut(), &accepted), accepted);
+    let refused = Control {
+        to: 2,
+        command: Command::Refused { reason: "cods".into(), detail: "another file".into() },
+    };
+    assert_eq!(answer(learner.as_mut(), second.as_mut(), &refused), refused);
+    // Actor 1 saw none of actor 2's answers (only repeats of its own, if any).
+    while let Some(got) = first.recv_control(Duration::from_millis(200)).expect("receive") {
+        assert_eq!(got, accepted, "actor 1 got a message for another actor");
+    }
+}
+
 /// One `#[test]` per check of the suite, in module `$module`, against `$backend` (an expression
 /// giving a `&dyn Backend`).
 #[macro_export]
@@ -305,6 +366,10 @@ macro_rules! conformance_tests {
             #[test]
             fn corrupted_bytes_are_refused_and_counted() {
                 suite::corrupted_bytes_are_refused_and_counted($backend);
+            }
+            #[test]
+            fn hellos_and_answers_reach_their_peer() {
+                suite::hellos_and_answers_reach_their_peer($backend);
             }
         }
     };

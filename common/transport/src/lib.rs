@@ -5,7 +5,12 @@
 //!   under back-pressure: a sender blocks (up to `transport.send_timeout_ms`) until there is room;
 //! - one-to-many weights (learner → actors) with latest-value semantics: an actor that joins late
 //!   gets the current weights at once, a slow actor skips versions instead of queueing them;
-//! - liveliness: the learner sees actors join and leave (also when killed) as [`PeerEvent`]s.
+//! - liveliness: the learner sees actors join and leave (also when killed) as [`PeerEvent`]s;
+//! - the handshake's messages: an actor's [`wire::Hello`] travels on its trajectory stream (so
+//!   it arrives before the chunks sent after it) and reaches the learner as [`Incoming::Hello`];
+//!   the learner's answers are [`wire::Control`] messages addressed to one actor
+//!   ([`LearnerTransport::send_control`], [`ActorTransport::recv_control`]). Whether a peer is
+//!   accepted is the learner's decision, not the transport's.
 //!
 //! Every frame is a [`crate::wire`] frame; received frames that do not decode are refused,
 //! counted in `pickfleet_transport_decode_errors_total` and skipped. Receives block with a
@@ -21,13 +26,14 @@ pub mod wire;
 mod zenoh;
 
 pub use mem::MemHub;
-pub use metrics::TransportMetrics;
+pub use metrics::{REFUSAL_REASONS, TransportMetrics};
 
 use crate::wire::{
-    MessageView, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView, WireError,
+    Control, Hello, MessageView, Role, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView,
+    WireError,
 };
 use pickfleet_config::{TransportBackend, TransportConfig};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// Why a transport operation failed.
 #[derive(Debug, thiserror::Error)]
@@ -72,15 +78,55 @@ pub enum PeerEvent {
     Left(u32),
 }
 
+/// What arrives on the trajectory stream.
+#[derive(Debug)]
+pub enum Incoming<'a> {
+    /// A trajectory chunk, its images borrowed from the transport's buffer.
+    Chunk(TrajectoryView<'a>),
+    /// An actor introducing itself.
+    Hello(Hello),
+    /// A Hello in another wire format version: refused by the decoder (and counted in
+    /// `pickfleet_transport_decode_errors_total{reason="version"}`), handed over so the learner
+    /// can refuse actor `actor` by name.
+    OtherVersion { actor: u32, version: u16 },
+}
+
 /// The learner's end: receives trajectories, broadcasts weights, watches actors come and go.
 pub trait LearnerTransport: Send {
+    /// Waits up to `timeout` for the next message from any actor — a chunk or a Hello — and
+    /// hands it to `f` (a chunk in place). `Ok(false)` on timeout.
+    fn recv_with(
+        &mut self,
+        timeout: Duration,
+        f: &mut dyn FnMut(Incoming<'_>),
+    ) -> Result<bool, TransportError>;
+
     /// Waits up to `timeout` for the next trajectory chunk from any actor and hands it to `f`
-    /// in place (the images borrowed from the transport's buffer). `Ok(false)` on timeout.
+    /// in place (the images borrowed from the transport's buffer); Hellos that come first are
+    /// skipped. `Ok(false)` on timeout.
     fn recv_trajectory_with(
         &mut self,
         timeout: Duration,
         f: &mut dyn FnMut(&TrajectoryView<'_>),
-    ) -> Result<bool, TransportError>;
+    ) -> Result<bool, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let mut chunk = false;
+            let left = deadline.saturating_duration_since(Instant::now());
+            let any = self.recv_with(left, &mut |incoming| {
+                if let Incoming::Chunk(view) = incoming {
+                    chunk = true;
+                    f(&view);
+                }
+            })?;
+            if chunk {
+                return Ok(true);
+            }
+            if !any || Instant::now() >= deadline {
+                return Ok(false);
+            }
+        }
+    }
 
     /// Like [`Self::recv_trajectory_with`], copying the chunk out.
     fn recv_trajectory(
@@ -97,6 +143,10 @@ pub trait LearnerTransport: Send {
 
     /// Joins and leaves since the last call (does not block).
     fn poll_peers(&mut self) -> Result<Vec<PeerEvent>, TransportError>;
+
+    /// Sends `control` to actor `control.to`. Never waits for a slow or absent actor: a message
+    /// that cannot be delivered at once is dropped (the actor asks again).
+    fn send_control(&mut self, control: &Control) -> Result<(), TransportError>;
 }
 
 /// An actor's end: sends trajectories, receives the newest weights.
@@ -110,6 +160,13 @@ pub trait ActorTransport: Send {
     /// Sends an already-encoded frame unchanged on the trajectory stream (relays, tests). The
     /// learner refuses and counts it if it does not decode.
     fn send_frame(&mut self, frame: &[u8]) -> Result<(), TransportError>;
+
+    /// Sends `hello` on the trajectory stream (before the chunks it announces).
+    fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError>;
+
+    /// Waits up to `timeout` (zero: just looks) for the next control message addressed to this
+    /// actor.
+    fn recv_control(&mut self, timeout: Duration) -> Result<Option<Control>, TransportError>;
 
     /// Waits up to `timeout` for weights with a version above `newer_than` (any version when
     /// `None`), hands the newest to `f` in place and returns its version; `Ok(None)` on timeout.
@@ -181,16 +238,23 @@ impl TransportFactory {
     }
 }
 
-/// Decodes a frame from the trajectory stream; refusals are counted and logged at debug level.
-pub(crate) fn deliver_trajectory(
+/// Decodes a frame from the trajectory stream (a chunk or a Hello) and hands it to `f`;
+/// refusals are counted and logged at debug level. A Hello of another format version is refused
+/// and counted, and still handed over as [`Incoming::OtherVersion`]. True when `f` was called.
+pub(crate) fn deliver_incoming(
     frame: &[u8],
     metrics: &TransportMetrics,
-    f: &mut dyn FnMut(&TrajectoryView<'_>),
+    f: &mut dyn FnMut(Incoming<'_>),
 ) -> bool {
     match wire::decode(frame) {
         Ok(MessageView::Trajectory(view)) => {
             metrics.received(wire::Kind::Trajectory, frame.len());
-            f(&view);
+            f(Incoming::Chunk(view));
+            true
+        }
+        Ok(MessageView::Hello(hello)) => {
+            metrics.received(wire::Kind::Hello, frame.len());
+            f(Incoming::Hello(hello));
             true
         }
         Ok(other) => {
@@ -198,8 +262,42 @@ pub(crate) fn deliver_trajectory(
             false
         }
         Err(error) => {
+            let sender = match error {
+                WireError::UnsupportedVersion { .. } => wire::hello_sender(frame),
+                _ => None,
+            };
             refuse(error, metrics);
-            false
+            match sender {
+                Some((version, Role::Actor, actor)) => {
+                    f(Incoming::OtherVersion { actor, version });
+                    true
+                }
+                _ => false,
+            }
+        }
+    }
+}
+
+/// Decodes a frame from the control stream: the control message if it is addressed to `actor`
+/// (messages for other actors, where a backend shows every actor every message, are skipped
+/// silently); anything else is refused and counted.
+pub(crate) fn deliver_control(
+    frame: &[u8],
+    actor: u32,
+    metrics: &TransportMetrics,
+) -> Option<Control> {
+    match wire::decode(frame) {
+        Ok(MessageView::Control(control)) => (control.to == actor).then(|| {
+            metrics.received(wire::Kind::Control, frame.len());
+            control
+        }),
+        Ok(other) => {
+            refuse(unexpected("control stream", &other), metrics);
+            None
+        }
+        Err(error) => {
+            refuse(error, metrics);
+            None
         }
     }
 }

@@ -1,14 +1,15 @@
 //! The `mem` backend: learner and actors in one process, sharing a [`MemHub`]. Frames are real
 //! wire frames (so refusals and byte counts behave as on the other backends); the trajectory
 //! queue is bounded (senders block when it is full), the weights slot holds the newest frame,
-//! shared by all actors without copying.
+//! shared by all actors without copying; each actor has a control inbox.
 
 use super::{
-    ActorTransport, LearnerTransport, PeerEvent, TransportError, TransportMetrics, check_size,
+    ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportError, TransportMetrics,
+    check_size,
 };
-use crate::wire::{Kind, Message, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView};
+use crate::wire::{Control, Hello, Kind, Message, TrajectoryChunk, WeightsBuffer, WeightsView};
 use pickfleet_config::TransportConfig;
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -27,7 +28,13 @@ struct Inner {
     weights: Mutex<Option<(u64, Arc<Vec<u8>>)>>,
     weights_changed: Condvar,
     events: Mutex<Vec<PeerEvent>>,
+    /// Control frames waiting for each actor.
+    controls: Mutex<HashMap<u32, VecDeque<Vec<u8>>>>,
+    control_arrived: Condvar,
 }
+
+/// Control frames an actor's inbox keeps; older ones are dropped (the learner never waits).
+const CONTROL_INBOX: usize = 16;
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panic while holding these locks leaves plain data behind; keep going.
@@ -45,6 +52,8 @@ impl MemHub {
                 weights: Mutex::new(None),
                 weights_changed: Condvar::new(),
                 events: Mutex::new(Vec::new()),
+                controls: Mutex::new(HashMap::new()),
+                control_arrived: Condvar::new(),
             }),
         }
     }
@@ -74,10 +83,10 @@ pub struct MemLearner {
 }
 
 impl LearnerTransport for MemLearner {
-    fn recv_trajectory_with(
+    fn recv_with(
         &mut self,
         timeout: Duration,
-        f: &mut dyn FnMut(&TrajectoryView<'_>),
+        f: &mut dyn FnMut(Incoming<'_>),
     ) -> Result<bool, TransportError> {
         let deadline = Instant::now() + timeout;
         loop {
@@ -100,7 +109,7 @@ impl LearnerTransport for MemLearner {
                 }
             };
             self.hub.inner.queue_not_full.notify_one();
-            if super::deliver_trajectory(&frame, &self.metrics, f) {
+            if super::deliver_incoming(&frame, &self.metrics, f) {
                 return Ok(true);
             }
         }
@@ -118,6 +127,20 @@ impl LearnerTransport for MemLearner {
 
     fn poll_peers(&mut self) -> Result<Vec<PeerEvent>, TransportError> {
         Ok(std::mem::take(&mut *lock(&self.hub.inner.events)))
+    }
+
+    fn send_control(&mut self, control: &Control) -> Result<(), TransportError> {
+        let frame = Message::Control(control).encode()?;
+        self.metrics.sent(Kind::Control, frame.len());
+        let mut controls = lock(&self.hub.inner.controls);
+        let inbox = controls.entry(control.to).or_default();
+        if inbox.len() >= CONTROL_INBOX {
+            inbox.pop_front();
+        }
+        inbox.push_back(frame);
+        drop(controls);
+        self.hub.inner.control_arrived.notify_all();
+        Ok(())
     }
 }
 
@@ -175,6 +198,33 @@ impl ActorTransport for MemActor {
     fn send_frame(&mut self, frame: &[u8]) -> Result<(), TransportError> {
         check_size(Kind::Trajectory, frame.len(), &self.hub.inner.config)?;
         self.push(Kind::Trajectory, frame.to_vec())
+    }
+
+    fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError> {
+        self.push(Kind::Hello, Message::Hello(hello).encode()?)
+    }
+
+    fn recv_control(&mut self, timeout: Duration) -> Result<Option<Control>, TransportError> {
+        let inner = &self.hub.inner;
+        let deadline = Instant::now() + timeout;
+        let mut controls = lock(&inner.controls);
+        loop {
+            while let Some(frame) = controls.get_mut(&self.actor_id).and_then(VecDeque::pop_front) {
+                if let Some(control) = super::deliver_control(&frame, self.actor_id, &self.metrics)
+                {
+                    return Ok(Some(control));
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            controls = inner
+                .control_arrived
+                .wait_timeout(controls, left)
+                .map(|(c, _)| c)
+                .unwrap_or_else(|p| p.into_inner().0);
+        }
     }
 
     fn recv_weights_with(

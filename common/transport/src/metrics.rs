@@ -1,5 +1,6 @@
-//! The transport's Prometheus metrics: bytes and messages each way, and refused frames by
-//! reason. Every endpoint of a process shares one [`TransportMetrics`] (cheap to clone).
+//! The transport's Prometheus metrics: bytes and messages each way, frames the decoder refused
+//! by reason, and messages the learner's handshake refused by reason. Every endpoint of a
+//! process shares one [`TransportMetrics`] (cheap to clone).
 
 use crate::wire::{Kind, WireError};
 use prometheus_client::encoding::EncodeLabelSet;
@@ -18,12 +19,28 @@ struct ReasonLabels {
     reason: &'static str,
 }
 
-/// Counters `pickfleet_transport_{bytes,messages,decode_errors}_total`.
+/// The `reason` labels of `pickfleet_transport_refused_total`: Hellos refused — `version`
+/// (another wire format), `image_size`, `action_size`, `policy` (variant or shape), `cods` (another
+/// CODs weights file) — and chunks dropped — `unannounced` (no accepted Hello from that actor),
+/// `refused_peer` (from an actor that was refused), `shape` (sizes other than the learner's).
+pub const REFUSAL_REASONS: &[&str] = &[
+    "version",
+    "image_size",
+    "action_size",
+    "policy",
+    "cods",
+    "unannounced",
+    "refused_peer",
+    "shape",
+];
+
+/// Counters `pickfleet_transport_{bytes,messages,decode_errors,refused}_total`.
 #[derive(Debug, Clone, Default)]
 pub struct TransportMetrics {
     bytes: Family<FlowLabels, Counter>,
     messages: Family<FlowLabels, Counter>,
     decode_errors: Family<ReasonLabels, Counter>,
+    refused: Family<ReasonLabels, Counter>,
 }
 
 impl TransportMetrics {
@@ -45,8 +62,17 @@ impl TransportMetrics {
             "Received frames refused by the decoder, by reason",
             metrics.decode_errors.clone(),
         );
+        registry.register(
+            "pickfleet_transport_refused",
+            "Messages that decoded but the learner's handshake refused (Hellos) or dropped \
+             (chunks), by reason",
+            metrics.refused.clone(),
+        );
         // Every reason is exported from the start (at 0), so rates and alerts see the series.
         metrics.decode_errors_total();
+        for reason in REFUSAL_REASONS {
+            let _ = metrics.refused.get_or_create(&ReasonLabels { reason });
+        }
         metrics
     }
 
@@ -71,6 +97,18 @@ impl TransportMetrics {
 
     pub(crate) fn refused(&self, error: &WireError) {
         self.decode_errors.get_or_create(&ReasonLabels { reason: error.reason() }).inc();
+    }
+
+    /// Counts one message refused by the learner's handshake, `reason` one of
+    /// [`REFUSAL_REASONS`].
+    pub fn refused_by_learner(&self, reason: &'static str) {
+        debug_assert!(REFUSAL_REASONS.contains(&reason), "unlisted refusal reason {reason}");
+        self.refused.get_or_create(&ReasonLabels { reason }).inc();
+    }
+
+    /// Messages refused by the learner's handshake so far with `reason`.
+    pub fn refused_by_learner_total(&self, reason: &'static str) -> u64 {
+        self.refused.get_or_create(&ReasonLabels { reason }).get()
     }
 
     /// Frames refused so far, all reasons.

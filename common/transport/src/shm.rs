@@ -1,20 +1,25 @@
 //! The `shm` backend: iceoryx2 shared memory on one machine.
 //!
-//! Four services under `{transport.shm.service_prefix}/`: `trajectories` (publish-subscribe of
-//! frames, one publisher per actor, no overflow, senders retry until delivered — nothing lost),
+//! Five services under `{transport.shm.service_prefix}/`: `trajectories` (publish-subscribe of
+//! frames, one publisher per actor, no overflow, senders retry until delivered — nothing lost;
+//! an actor's Hello travels here too, ahead of its chunks),
 //! `trajectories_ready` (an event the actors notify after each send, so the learner sleeps in
 //! `timed_wait` instead of polling), `weights` (history 1 and safe overflow: latest value, a
-//! late joiner receives the current frame when the learner next updates its connections) and
-//! `weights_ready`. Slots are sized from `max_trajectory_bytes` / `max_weights_bytes`; frames
+//! late joiner receives the current frame when the learner next updates its connections),
+//! `weights_ready` and `control` (the learner's answers, small frames addressed to one actor and
+//! seen by all, safe overflow: the learner never waits for an actor). Slots are sized from `max_trajectory_bytes` / `max_weights_bytes`; frames
 //! are encoded straight into the loaned slot and decoded in place. Actors run nodes named
 //! `{prefix}/actor/{id}`; the learner lists nodes to see actors join, leave or die (dead nodes'
 //! resources are removed, on start and when seen). Nodes use iceoryx2's built-in default
-//! config (no iceoryx2 config file is read).
+//! config (no iceoryx2 config file is read), except that a new node's removal of dead nodes is
+//! done here (and logged) rather than silently by iceoryx2: after a fleet was killed with
+//! SIGKILL its nodes' files stay in /dev/shm and /tmp/iceoryx2 until the next process starts.
 
 use super::{
-    ActorTransport, LearnerTransport, PeerEvent, TransportError, TransportMetrics, check_size,
+    ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportError, TransportMetrics,
+    check_size,
 };
-use crate::wire::{Kind, Message, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView};
+use crate::wire::{Control, Hello, Kind, Message, TrajectoryChunk, WeightsBuffer, WeightsView};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::ReceiveError;
@@ -36,6 +41,12 @@ type Frames = publish_subscribe::PortFactory<Svc, [u8], ()>;
 const BACKEND: &str = "iceoryx2";
 /// Weights slots kept by the learner's publisher: history + one per reading actor in flight.
 const WEIGHTS_SLOTS: usize = 8;
+/// Largest control frame (they are a few hundred bytes).
+const CONTROL_BYTES: usize = 16 << 10;
+/// Control frames an actor's subscriber keeps.
+const CONTROL_BUFFER: usize = 16;
+/// How often an actor waiting for a control message looks again.
+const CONTROL_POLL: Duration = Duration::from_millis(5);
 
 fn err(operation: impl Into<String>, reason: impl std::fmt::Debug) -> TransportError {
     TransportError::backend(BACKEND, operation, reason)
@@ -48,6 +59,7 @@ struct Services {
     trajectories_ready: iceoryx2::service::port_factory::event::PortFactory<Svc>,
     weights: Frames,
     weights_ready: iceoryx2::service::port_factory::event::PortFactory<Svc>,
+    control: Frames,
 }
 
 impl Services {
@@ -56,16 +68,28 @@ impl Services {
         let name =
             NodeName::new(node_name).map_err(|e| err(format!("node name `{node_name}`"), e))?;
         // An explicit config: every size that matters is set per service below, and without
-        // one iceoryx2 searches for a config file and warns on stderr when there is none.
+        // one iceoryx2 searches for a config file and warns on stderr when there is none. Dead
+        // nodes are removed just below, where it is logged.
+        let mut iceoryx_config = Config::default();
+        iceoryx_config.global.node.cleanup_dead_nodes_on_creation = false;
+        iceoryx_config.global.node.cleanup_dead_nodes_on_destruction = true;
+        iceoryx_config.global.service.cleanup_dead_nodes_on_open = true;
         let node = NodeBuilder::new()
             .name(&name)
-            .config(&Config::default())
+            .config(&iceoryx_config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .map_err(|e| err("creating the node", e))?;
         let cleaned = node.try_cleanup_dead_nodes();
         if cleaned.cleanups > 0 {
             tracing::info!("iceoryx2: removed the resources of {} dead nodes", cleaned.cleanups);
+        }
+        if cleaned.failed_cleanups > 0 {
+            // Typically another process removing the same nodes at the same moment.
+            tracing::debug!(
+                "iceoryx2: could not remove the resources of {} dead nodes",
+                cleaned.failed_cleanups
+            );
         }
         let service = |suffix: &str| {
             let full = format!("{prefix}/{suffix}");
@@ -113,7 +137,19 @@ impl Services {
             .max_nodes(max_nodes)
             .open_or_create()
             .map_err(|e| err("opening the weights_ready service", e))?;
-        Ok(Self { node, trajectories, trajectories_ready, weights, weights_ready })
+        let control = node
+            .service_builder(&service("control")?)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(2)
+            .max_subscribers(actors + 1)
+            .max_nodes(max_nodes)
+            .subscriber_max_buffer_size(CONTROL_BUFFER)
+            .subscriber_max_borrowed_samples(1)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| err("opening the control service", e))?;
+        Ok(Self { node, trajectories, trajectories_ready, weights, weights_ready, control })
     }
 }
 
@@ -183,6 +219,7 @@ pub struct ShmLearner {
     trajectories_ready: Listener<Svc>,
     weights: Publisher<Svc, [u8], ()>,
     weights_ready: Notifier<Svc>,
+    control: Publisher<Svc, [u8], ()>,
     metrics: TransportMetrics,
     alive: BTreeSet<u32>,
     last_connection_update: Instant,
@@ -224,6 +261,13 @@ impl ShmLearner {
             .notifier_builder()
             .create()
             .map_err(|e| err("creating the weights notifier", e))?;
+        let control = services
+            .control
+            .publisher_builder()
+            .initial_max_slice_len(CONTROL_BYTES)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| err("creating the control publisher", e))?;
         Ok(Self {
             config: config.clone(),
             services,
@@ -231,6 +275,7 @@ impl ShmLearner {
             trajectories_ready,
             weights,
             weights_ready,
+            control,
             metrics,
             alive: BTreeSet::new(),
             last_connection_update: Instant::now(),
@@ -296,10 +341,10 @@ fn actor_id_of(details: &Option<iceoryx2::node::NodeDetails>, prefix: &str) -> O
 }
 
 impl LearnerTransport for ShmLearner {
-    fn recv_trajectory_with(
+    fn recv_with(
         &mut self,
         timeout: Duration,
-        f: &mut dyn FnMut(&TrajectoryView<'_>),
+        f: &mut dyn FnMut(Incoming<'_>),
     ) -> Result<bool, TransportError> {
         let deadline = Instant::now() + timeout;
         let poll = Duration::from_millis(self.config.shm.liveness_poll_ms);
@@ -308,7 +353,7 @@ impl LearnerTransport for ShmLearner {
                 self.take_round()?;
             }
             while let Some(sample) = self.round.pop_front() {
-                if super::deliver_trajectory(sample.payload(), &self.metrics, f) {
+                if super::deliver_incoming(sample.payload(), &self.metrics, f) {
                     return Ok(true);
                 }
             }
@@ -346,6 +391,24 @@ impl LearnerTransport for ShmLearner {
         self.alive = now;
         Ok(events)
     }
+
+    fn send_control(&mut self, control: &Control) -> Result<(), TransportError> {
+        let msg = Message::Control(control);
+        let len = msg.encoded_len()?;
+        if len > CONTROL_BYTES {
+            return Err(TransportError::TooLarge {
+                kind: "control",
+                size: len,
+                max: CONTROL_BYTES,
+                key: "(fixed)",
+            });
+        }
+        send_with(&self.control, len, Kind::Control, &self.config, false, &mut |out| {
+            msg.encode_into(out).map_err(TransportError::from)
+        })?;
+        self.metrics.sent(Kind::Control, len);
+        Ok(())
+    }
 }
 
 /// An actor's end.
@@ -357,6 +420,7 @@ pub struct ShmActor {
     trajectories_ready: Notifier<Svc>,
     weights: Subscriber<Svc, [u8], ()>,
     weights_ready: Listener<Svc>,
+    control: Subscriber<Svc, [u8], ()>,
     metrics: TransportMetrics,
 }
 
@@ -406,6 +470,12 @@ impl ShmActor {
             .listener_builder()
             .create()
             .map_err(|e| err("creating the weights listener", e))?;
+        let control = services
+            .control
+            .subscriber_builder()
+            .buffer_size(CONTROL_BUFFER)
+            .create()
+            .map_err(|e| err("creating the control subscriber", e))?;
         Ok(Self {
             config: config.clone(),
             actor_id,
@@ -414,6 +484,7 @@ impl ShmActor {
             trajectories_ready,
             weights,
             weights_ready,
+            control,
             metrics,
         })
     }
@@ -465,6 +536,33 @@ impl ActorTransport for ShmActor {
         )?;
         self.metrics.sent(Kind::Trajectory, frame.len());
         self.notify()
+    }
+
+    fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError> {
+        self.wait_for_learner()?;
+        let len = send_message(&self.trajectories, &Message::Hello(hello), &self.config, true)?;
+        self.metrics.sent(Kind::Hello, len);
+        self.notify()
+    }
+
+    fn recv_control(&mut self, timeout: Duration) -> Result<Option<Control>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            while let Some(sample) =
+                self.control.receive().map_err(|e| err("receiving control messages", e))?
+            {
+                if let Some(control) =
+                    super::deliver_control(sample.payload(), self.actor_id, &self.metrics)
+                {
+                    return Ok(Some(control));
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            std::thread::sleep(left.min(CONTROL_POLL));
+        }
     }
 
     fn recv_weights_with(

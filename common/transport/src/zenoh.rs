@@ -5,8 +5,11 @@
 //! TCP pushes back and `CongestionControl::Block` makes the sender wait — nothing is dropped),
 //! `weights` (the learner's publisher, and a queryable on the same key answering with the newest
 //! frame: a late joiner queries it, then follows the publications; the actor keeps only the
-//! newest publication and the newest reply) and `alive/actor/{id}` (a liveliness token per actor,
-//! seen by the learner as joins and — when the session ends or the process dies — leaves).
+//! newest publication and the newest reply), `alive/actor/{id}` (a liveliness token per actor,
+//! seen by the learner as joins and — when the session ends or the process dies — leaves) and
+//! `control/{id}` (the learner's answers to actor `id`, put with `CongestionControl::Drop`: the
+//! learner never waits for one actor; an actor whose Hello got no answer sends it again). An
+//! actor's Hello is put on its `traj/{id}` key, ahead of its chunks.
 //!
 //! zenoh runs callbacks on its own receive threads, shared by every session of a process; a
 //! callback that blocks stops every link of the process from being read. So callbacks here only
@@ -21,9 +24,10 @@
 //! tokio runtime; this module uses its blocking API.
 
 use super::{
-    ActorTransport, LearnerTransport, PeerEvent, TransportError, TransportMetrics, check_size,
+    ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportError, TransportMetrics,
+    check_size,
 };
-use crate::wire::{Kind, Message, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView};
+use crate::wire::{Control, Hello, Kind, Message, TrajectoryChunk, WeightsBuffer, WeightsView};
 use pickfleet_config::{TransportConfig, ZenohMode};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
@@ -41,6 +45,8 @@ const BACKEND: &str = "zenoh";
 const TX_DATA_BATCHES: usize = 16;
 /// How often an actor without any weights asks the learner's queryable again.
 const WEIGHTS_REQUERY: Duration = Duration::from_millis(250);
+/// Control messages an actor's subscriber keeps.
+const CONTROL_BUFFER: usize = 16;
 
 fn err(operation: impl Into<String>, reason: impl std::fmt::Display) -> TransportError {
     TransportError::Backend {
@@ -195,10 +201,10 @@ fn spawn_weights_replier(
 }
 
 impl LearnerTransport for ZenohLearner {
-    fn recv_trajectory_with(
+    fn recv_with(
         &mut self,
         timeout: Duration,
-        f: &mut dyn FnMut(&TrajectoryView<'_>),
+        f: &mut dyn FnMut(Incoming<'_>),
     ) -> Result<bool, TransportError> {
         let deadline = Instant::now() + timeout;
         loop {
@@ -211,7 +217,7 @@ impl LearnerTransport for ZenohLearner {
                 return Ok(false);
             };
             let bytes = sample.payload().to_bytes();
-            if super::deliver_trajectory(&bytes, &self.metrics, f) {
+            if super::deliver_incoming(&bytes, &self.metrics, f) {
                 return Ok(true);
             }
         }
@@ -242,6 +248,18 @@ impl LearnerTransport for ZenohLearner {
             });
         }
         Ok(events)
+    }
+
+    fn send_control(&mut self, control: &Control) -> Result<(), TransportError> {
+        let frame = Message::Control(control).encode()?;
+        let len = frame.len();
+        self.session
+            .put(key(&self.config, &format!("control/{}", control.to)), frame)
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| err("sending a control message", e))?;
+        self.metrics.sent(Kind::Control, len);
+        Ok(())
     }
 }
 
@@ -288,6 +306,7 @@ pub struct ZenohActor {
     session: zenoh::Session,
     trajectories: Publisher<'static>,
     _weights: Subscriber<()>,
+    control: Subscriber<FifoChannelHandler<Sample>>,
     inbox: Arc<WeightsInbox>,
     /// True once any weights arrived (no more queries needed).
     have_weights: bool,
@@ -326,6 +345,11 @@ impl ZenohActor {
             })
             .wait()
             .map_err(|e| err("declaring the weights subscriber", e))?;
+        let control = session
+            .declare_subscriber(key(config, &format!("control/{actor_id}")))
+            .with(FifoChannel::new(CONTROL_BUFFER))
+            .wait()
+            .map_err(|e| err("declaring the control subscriber", e))?;
         let token = session
             .liveliness()
             .declare_token(key(config, &format!("alive/actor/{actor_id}")))
@@ -337,6 +361,7 @@ impl ZenohActor {
             session,
             trajectories,
             _weights: weights,
+            control,
             inbox,
             have_weights: false,
             last_query: None,
@@ -365,15 +390,15 @@ impl ZenohActor {
         }
     }
 
-    fn put(&mut self, frame: Vec<u8>) -> Result<(), TransportError> {
-        check_size(Kind::Trajectory, frame.len(), &self.config)?;
+    fn put(&mut self, kind: Kind, frame: Vec<u8>) -> Result<(), TransportError> {
+        check_size(kind, frame.len(), &self.config)?;
         self.wait_for_learner()?;
         let len = frame.len();
         self.trajectories
             .put(ZBytes::from(frame))
             .wait()
-            .map_err(|e| err("sending a trajectory", e))?;
-        self.metrics.sent(Kind::Trajectory, len);
+            .map_err(|e| err(format!("sending a {} frame", kind.name()), e))?;
+        self.metrics.sent(kind, len);
         Ok(())
     }
 
@@ -429,11 +454,33 @@ impl ActorTransport for ZenohActor {
 
     fn send_trajectory(&mut self, chunk: &TrajectoryChunk) -> Result<(), TransportError> {
         let frame = Message::Trajectory(chunk).encode()?;
-        self.put(frame)
+        self.put(Kind::Trajectory, frame)
     }
 
     fn send_frame(&mut self, frame: &[u8]) -> Result<(), TransportError> {
-        self.put(frame.to_vec())
+        self.put(Kind::Trajectory, frame.to_vec())
+    }
+
+    fn send_hello(&mut self, hello: &Hello) -> Result<(), TransportError> {
+        self.put(Kind::Hello, Message::Hello(hello).encode()?)
+    }
+
+    fn recv_control(&mut self, timeout: Duration) -> Result<Option<Control>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let sample = if left.is_zero() {
+                self.control.try_recv()
+            } else {
+                self.control.recv_timeout(left)
+            }
+            .map_err(|e| err("receiving control messages", e))?;
+            let Some(sample) = sample else { return Ok(None) };
+            let bytes = sample.payload().to_bytes();
+            if let Some(control) = super::deliver_control(&bytes, self.actor_id, &self.metrics) {
+                return Ok(Some(control));
+            }
+        }
     }
 
     fn recv_weights_with(

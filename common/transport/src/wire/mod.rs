@@ -17,7 +17,7 @@ mod weights;
 #[cfg(test)]
 mod tests;
 
-pub use control::{Control, Heartbeat, Hello, Role};
+pub use control::{Command, Control, Heartbeat, Hello, Mismatch, PeerSpec, Role};
 pub use error::WireError;
 pub use header::{FORMAT_VERSION, HEADER_LEN, Header, Kind, MAGIC, parse_header};
 pub use trajectory::{ImageDims, StepRecord, TrajectoryChunk, TrajectoryView};
@@ -139,6 +139,28 @@ fn parse_small<T: DeserializeOwned>(kind: Kind, payload: &[u8]) -> Result<T, Wir
 /// where the CPU has them (the `crc32c` crate picks them at run time).
 pub fn checksum(bytes: &[u8]) -> u32 {
     crc32c::crc32c(bytes)
+}
+
+/// For a Hello frame of another format version, which [`decode`] refuses: the version it
+/// speaks and the sender's role and id, read from what every version shares (the header layout,
+/// the checksum, and a Hello payload that starts with role and id). `None` for anything else: a
+/// frame of this version, another kind, a bad length or checksum. Never panics.
+pub fn hello_sender(frame: &[u8]) -> Option<(u16, Role, u32)> {
+    if frame.len() < HEADER_LEN || frame[0..4] != MAGIC || frame[6] != Kind::Hello as u8 {
+        return None;
+    }
+    let version = u16::from_le_bytes([frame[4], frame[5]]);
+    let payload_len = u64::from_le_bytes(frame[8..16].try_into().ok()?);
+    let crc = u32::from_le_bytes(frame[16..20].try_into().ok()?);
+    if version == FORMAT_VERSION
+        || payload_len != (frame.len() - HEADER_LEN) as u64
+        || header::frame_crc(frame) != crc
+    {
+        return None;
+    }
+    let ((role, id), _rest): ((Role, u32), _) =
+        postcard::take_from_bytes(&frame[HEADER_LEN..]).ok()?;
+    Some((version, role, id))
 }
 
 /// Decodes one frame: header checks, checksum, then the payload. Never panics.

@@ -1,7 +1,10 @@
 //! Deterministic synthetic messages for benchmarks and transport tests: the content is a pure
 //! function of (actor, sequence number), so a receiver can rebuild what it should have got.
 
-use super::{ImageDims, StepRecord, TrajectoryChunk, WeightsBuffer, WeightsBuilder};
+use super::{
+    FORMAT_VERSION, Hello, ImageDims, Message, PeerSpec, Role, StepRecord, TrajectoryChunk,
+    WeightsBuffer, WeightsBuilder, header,
+};
 
 /// Chunk number `seq` of actor `actor_id`: `steps` steps of `side`² RGB-D with a (`side`/2)²
 /// action map. `policy_version` and every step's `episode_id` carry `seq`.
@@ -49,4 +52,38 @@ pub fn weights(version: u64, total_bytes: usize) -> WeightsBuffer {
         index += 1;
     }
     builder.finish(version)
+}
+
+/// The spec of [`trajectory`]'s chunks of side `side` (policy and CODs hashes as given).
+pub fn peer_spec(side: u32, policy_spec_sha256: &str, cods_sha256: &str) -> PeerSpec {
+    let map = (side / 2).max(1);
+    PeerSpec {
+        image: (side, side),
+        action_map: (map, map),
+        policy_variant: "cods_depth".into(),
+        policy_spec_sha256: policy_spec_sha256.into(),
+        cods_sha256: cods_sha256.into(),
+    }
+}
+
+/// A Hello of actor `id` with `spec`, speaking this build's format version.
+pub fn hello(id: u32, spec: PeerSpec) -> Hello {
+    Hello {
+        role: Role::Actor,
+        id,
+        format_version: FORMAT_VERSION,
+        pid: std::process::id(),
+        host: "synthetic".into(),
+        spec,
+    }
+}
+
+/// `hello` encoded as a frame of format version `version` (header and checksum rewritten): what
+/// a peer of another version sends.
+pub fn hello_frame_of_version(hello: &Hello, version: u16) -> Vec<u8> {
+    let mut frame = Message::Hello(hello).encode().expect("a Hello encodes");
+    frame[4..6].copy_from_slice(&version.to_le_bytes());
+    let crc = header::frame_crc(&frame);
+    header::set_crc(&mut frame, crc);
+    frame
 }

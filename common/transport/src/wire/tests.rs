@@ -66,12 +66,13 @@ fn weights_round_trip_and_tensor_access() {
 
 #[test]
 fn small_messages_round_trip() {
-    let hello = Hello { role: Role::Actor, id: 5, pid: 1234, host: "box".into() };
+    let hello = synthetic::hello(5, synthetic::peer_spec(16, "ab", "cd"));
+    let stop = Control { to: 5, command: Command::Stop };
     let beat = Heartbeat { role: Role::Learner, id: 0, seq: 99 };
     for (msg, check) in [
         (Message::Hello(&hello), Kind::Hello),
         (Message::Heartbeat(&beat), Kind::Heartbeat),
-        (Message::Control(&Control::Stop), Kind::Control),
+        (Message::Control(&stop), Kind::Control),
     ] {
         let frame = msg.encode().unwrap();
         let view = decode(&frame).unwrap();
@@ -79,10 +80,43 @@ fn small_messages_round_trip() {
         match view {
             MessageView::Hello(h) => assert_eq!(h, hello),
             MessageView::Heartbeat(b) => assert_eq!(b, beat),
-            MessageView::Control(c) => assert_eq!(c, Control::Stop),
+            MessageView::Control(c) => assert_eq!(c, stop),
             _ => panic!("wrong kind"),
         }
     }
+}
+
+#[test]
+fn a_hello_of_another_version_is_refused_but_names_its_sender() {
+    let hello = synthetic::hello(6, synthetic::peer_spec(16, "ab", "cd"));
+    let old = synthetic::hello_frame_of_version(&hello, 0);
+    assert!(matches!(decode(&old), Err(WireError::UnsupportedVersion { found: 0, .. })));
+    assert_eq!(hello_sender(&old), Some((0, Role::Actor, 6)));
+    // This version's Hello decodes; it is not "another version".
+    let current = Message::Hello(&hello).encode().unwrap();
+    assert_eq!(hello_sender(&current), None);
+    // A damaged old Hello, or another kind of old frame, names no one.
+    let mut damaged = old.clone();
+    let last = damaged.len() - 1;
+    damaged[last] ^= 1;
+    assert_eq!(hello_sender(&damaged), None);
+    let mut chunk = frame();
+    chunk[4..6].copy_from_slice(&0u16.to_le_bytes());
+    assert_eq!(hello_sender(&chunk), None);
+}
+
+#[test]
+fn peer_specs_name_their_first_difference() {
+    let learner = synthetic::peer_spec(32, "spec", "cods");
+    assert_eq!(learner.mismatch(&learner), None);
+    let other_size = synthetic::peer_spec(48, "spec", "cods");
+    let m = other_size.mismatch(&learner).expect("differs");
+    assert_eq!(m.reason, "image_size");
+    assert!(m.detail.contains("48×48") && m.detail.contains("32×32"), "{}", m.detail);
+    let other_cods = synthetic::peer_spec(32, "spec", "other");
+    assert_eq!(other_cods.mismatch(&learner).expect("differs").reason, "cods");
+    let other_shape = synthetic::peer_spec(32, "wider", "cods");
+    assert_eq!(other_shape.mismatch(&learner).expect("differs").reason, "policy");
 }
 
 #[test]
@@ -170,10 +204,14 @@ fn valid_frames() -> Vec<Vec<u8>> {
     vec![
         frame(),
         Message::Weights(&sample_weights(3)).encode().unwrap(),
-        Message::Control(&Control::Pause).encode().unwrap(),
-        Message::Hello(&Hello { role: Role::Actor, id: 1, pid: 2, host: "h".into() })
-            .encode()
-            .unwrap(),
+        Message::Control(&Control { to: 1, command: Command::Pause }).encode().unwrap(),
+        Message::Control(&Control {
+            to: 2,
+            command: Command::Refused { reason: "cods".into(), detail: "differs".into() },
+        })
+        .encode()
+        .unwrap(),
+        Message::Hello(&synthetic::hello(1, synthetic::peer_spec(32, "a", "b"))).encode().unwrap(),
     ]
 }
 
