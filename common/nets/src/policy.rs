@@ -59,6 +59,28 @@ impl PolicySpec {
     }
 }
 
+impl PolicySpec {
+    /// SHA-256 (hex) of a canonical text of every field: two processes whose specs differ in
+    /// anything that shapes the parameters have different hashes (the fleet's handshake
+    /// compares them). Floats are written in Rust's shortest round-trip form.
+    pub fn sha256(&self) -> String {
+        let text = format!(
+            "pickfleet-policy-spec/1 variant={} cods.input={:?} cods.width={} \
+             cods.descriptor_dim={} depth_width={} decoder_width={} value_hidden={} action={}x{}",
+            self.variant.name(),
+            self.cods.input,
+            self.cods.width,
+            self.cods.descriptor_dim,
+            self.depth_width,
+            self.decoder_width,
+            self.value_hidden,
+            self.action_size.0,
+            self.action_size.1,
+        );
+        Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
+    }
+}
+
 /// Why a policy could not be built or given weights.
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {

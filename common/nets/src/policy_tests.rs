@@ -192,3 +192,27 @@ fn exported_weights_import_and_misfits_are_refused() {
     let error = c.import_trainable(&exported).unwrap_err().to_string();
     assert!(error.contains('`'), "{error}");
 }
+
+#[test]
+fn spec_hash_changes_with_every_shape_field() {
+    let base = spec(PolicyVariant::CodsDepth, (16, 16));
+    assert_eq!(base.sha256(), spec(PolicyVariant::CodsDepth, (16, 16)).sha256());
+    assert_eq!(base.sha256().len(), 64);
+    let mut variants =
+        vec![spec(PolicyVariant::DepthOnly, (16, 16)), spec(PolicyVariant::CodsDepth, (24, 24))];
+    let mut wider = base;
+    wider.depth_width *= 2.0;
+    variants.push(wider);
+    let mut decoder = base;
+    decoder.decoder_width *= 2.0;
+    variants.push(decoder);
+    let mut value = base;
+    value.value_hidden += 1;
+    variants.push(value);
+    let mut cods = base;
+    cods.cods.descriptor_dim += 1;
+    variants.push(cods);
+    for other in variants {
+        assert_ne!(base.sha256(), other.sha256(), "{other:?}");
+    }
+}

@@ -16,7 +16,7 @@ mod policy;
 mod store;
 
 pub use files::NamedTensor;
-pub use policy::{LoadError, LoadedPolicy, config_with_cods_hash, load_policy};
+pub use policy::{LoadError, LoadedPolicy, load_policy};
 pub use store::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore, Loaded};
 
 #[cfg(test)]

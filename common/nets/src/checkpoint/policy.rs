@@ -1,6 +1,8 @@
 //! A trained policy restored from its checkpoint: the network is rebuilt from the config stored
-//! in the checkpoint, its CODs file must still have the SHA-256 recorded at training time, and
-//! the trainable weights are assigned by name with every shape checked.
+//! in the checkpoint, its CODs file must still have the SHA-256 recorded at training time
+//! (`state.json`'s `cods_sha256`; checkpoints written before that field existed carry it as a
+//! `# cods_sha256 = …` comment atop `config.toml`, which is still read), and the trainable
+//! weights are assigned by name with every shape checked.
 
 use super::{CheckpointError, CheckpointState, CheckpointStore};
 use crate::{PolicyError, PolicyNet, PolicySpec, weights};
@@ -12,13 +14,13 @@ use tch::{Device, Tensor};
 /// Why a checkpoint's policy could not be restored.
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
-    #[error("checkpoint: {0}")]
+    #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
     #[error("no checkpoint in {0}")]
     NoCheckpoint(PathBuf),
-    #[error("the config stored in checkpoint {path} does not load: {source}")]
+    #[error("the config stored in checkpoint {path} does not load")]
     Config { path: PathBuf, source: ConfigError },
-    #[error("policy: {0}")]
+    #[error("policy")]
     Policy(#[from] PolicyError),
     #[error("checkpoint {path}: {reason}")]
     Weights { path: PathBuf, reason: String },
@@ -60,7 +62,8 @@ pub fn load_policy(path: &Path, device: Device) -> Result<LoadedPolicy, LoadErro
         .map_err(|source| LoadError::Config { path: dir.clone(), source })?;
     let spec = PolicySpec::from_config(&config);
     let policy = PolicyNet::new(spec, &config.policy.cods_weights, device, config.seed)?;
-    if let Some(expected) = checkpoint_cods_hash(&checkpoint.config_toml)
+    let recorded = Some(checkpoint.state.cods_sha256.clone()).filter(|h| !h.is_empty());
+    if let Some(expected) = recorded.or_else(|| legacy_cods_hash(&checkpoint.config_toml))
         && expected != policy.cods_hash()
     {
         return Err(LoadError::CodsChanged {
@@ -84,8 +87,9 @@ pub fn load_policy(path: &Path, device: Device) -> Result<LoadedPolicy, LoadErro
     Ok(LoadedPolicy { policy, config, state: checkpoint.state, path: dir })
 }
 
-/// The `# cods_sha256 = …` line `pickfleet train` puts at the top of the stored config.
-fn checkpoint_cods_hash(config_toml: &str) -> Option<String> {
+/// The `# cods_sha256 = …` line that checkpoints written before `CheckpointState::cods_sha256`
+/// existed have at the top of their stored config.
+fn legacy_cods_hash(config_toml: &str) -> Option<String> {
     config_toml
         .lines()
         .find_map(|l| l.strip_prefix("# cods_sha256 = "))
@@ -93,7 +97,63 @@ fn checkpoint_cods_hash(config_toml: &str) -> Option<String> {
         .filter(|h| !h.is_empty())
 }
 
-/// The config text to store in a checkpoint: `config` as TOML, headed by the CODs file's hash.
-pub fn config_with_cods_hash(config: &Config, cods_hash: &str) -> String {
-    format!("# cods_sha256 = {cods_hash}\n{}", config.to_toml())
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::checkpoint::{Checkpoint, NamedTensor};
+    use crate::{CodsNet, PolicyNet, PolicySpec};
+
+    /// A smoke-sized config whose CODs file lies in `dir`, and a checkpoint of its fresh
+    /// policy in `dir/ckpts` (with the hash as a state field, or only as the old comment).
+    fn checkpoint(dir: &Path, legacy: bool) -> (Config, PathBuf) {
+        let smoke = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/smoke.toml");
+        let mut config = pickfleet_config::load(Some(&smoke), &[]).expect("smoke config");
+        let cods = dir.join("cods.safetensors");
+        let (vs, _net) = CodsNet::seeded(config.cods.net.spec(), 1);
+        weights::save_var_store(&vs, &cods).expect("write CODs");
+        config.policy.cods_weights = cods;
+        let policy = PolicyNet::new(
+            PolicySpec::from_config(&config),
+            &config.policy.cods_weights,
+            Device::Cpu,
+            1,
+        )
+        .expect("policy");
+        let tensors = weights::named_variables(policy.trainable())
+            .into_iter()
+            .map(|(name, t)| NamedTensor {
+                name,
+                shape: t.size().iter().map(|&d| d as usize).collect(),
+                data: Vec::<f32>::try_from(&t.flatten(0, -1)).expect("f32"),
+            })
+            .collect();
+        let hash = policy.cods_hash().to_string();
+        let (cods_sha256, config_toml) = if legacy {
+            (String::new(), format!("# cods_sha256 = {hash}\n{}", config.to_toml()))
+        } else {
+            (hash, config.to_toml())
+        };
+        let store = CheckpointStore::new(dir.join("ckpts"), 2);
+        let mut state = CheckpointState { version: 4, ..Default::default() };
+        state.cods_sha256 = cods_sha256;
+        let path = store
+            .save(&Checkpoint { weights: tensors, optimizer: Vec::new(), state, config_toml })
+            .expect("save");
+        (config, path)
+    }
+
+    #[test]
+    fn the_cods_hash_is_checked_from_the_state_and_from_old_checkpoints_comment() {
+        for legacy in [false, true] {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let (config, path) = checkpoint(dir.path(), legacy);
+            let loaded = load_policy(&path, Device::Cpu).expect("the checkpoint loads");
+            assert_eq!(loaded.state.version, 4);
+            // Another CODs file under the same name: refused, naming both hashes.
+            let (vs, _net) = CodsNet::seeded(config.cods.net.spec(), 2);
+            weights::save_var_store(&vs, &config.policy.cods_weights).expect("overwrite CODs");
+            let error = load_policy(&path, Device::Cpu).expect_err("another CODs file");
+            assert!(matches!(error, LoadError::CodsChanged { .. }), "legacy {legacy}: {error}");
+        }
+    }
 }

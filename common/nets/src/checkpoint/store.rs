@@ -19,7 +19,7 @@ const PREFIX: &str = "ckpt-";
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// A file-system operation failed.
-    #[error("checkpoint I/O on {path}: {source}")]
+    #[error("checkpoint I/O on {path}")]
     Io { path: PathBuf, source: std::io::Error },
     /// A checkpoint directory exists but is not whole (missing file, hash mismatch, bad format).
     #[error("damaged checkpoint {path}: {message}")]
@@ -42,6 +42,12 @@ pub struct CheckpointState {
     pub counters: BTreeMap<String, u64>,
     /// The learner's RNG state, as opaque words.
     pub rng: Vec<u64>,
+    /// SHA-256 of the frozen CODs weights file the policy was trained with; empty without a
+    /// CODs stream, and in checkpoints written before this field existed, which carry it as a
+    /// `# cods_sha256 = …` comment atop `config.toml` instead (still read, see
+    /// [`super::load_policy`]).
+    #[serde(default)]
+    pub cods_sha256: String,
 }
 
 /// Everything one checkpoint holds.

@@ -19,6 +19,7 @@ fn sample(version: u64) -> Checkpoint {
             env_steps: version * 100,
             counters: [("samples_dropped".to_string(), 3)].into_iter().collect(),
             rng: vec![u64::MAX, 42],
+            cods_sha256: "ab".repeat(32),
         },
         config_toml: "seed = 1\n".into(),
     }
