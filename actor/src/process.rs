@@ -13,6 +13,12 @@ use pickfleet_transport::{TransportFactory, TransportMetrics};
 use prometheus_client::registry::Registry;
 use std::sync::atomic::AtomicBool;
 
+/// The exit code of `pickfleet actor` when the learner refused it (another image size, action
+/// size, policy shape, CODs file or wire format version): a permanent mismatch, so `pickfleet
+/// launch` does not restart an actor that exits with it. (1: another error, 2: a refused
+/// configuration.)
+pub const EXIT_REFUSED: u8 = 3;
+
 /// Why the actor process could not start or stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum ProcessError {
@@ -20,16 +26,23 @@ pub enum ProcessError {
         "policy.cods_weights is empty: an actor needs the fleet's CODs weights file (launch and the learner pass it on)"
     )]
     NoCodsWeights,
-    #[error("{0}")]
+    #[error(transparent)]
     Rollout(#[from] RolloutError),
-    #[error("metrics endpoint: {0}")]
+    #[error("metrics endpoint")]
     Metrics(#[from] pickfleet_metrics::ServeError),
-    #[error("transport: {0}")]
+    #[error("transport")]
     Transport(#[from] pickfleet_transport::TransportError),
-    #[error("policy: {0}")]
+    #[error("policy")]
     Policy(#[from] pickfleet_nets::PolicyError),
-    #[error("simulator: {0}")]
+    #[error("simulator")]
     Sim(#[from] pickfleet_sim::SimError),
+}
+
+impl ProcessError {
+    /// True when the learner refused this actor (exit with [`EXIT_REFUSED`]).
+    pub fn is_refusal(&self) -> bool {
+        matches!(self, ProcessError::Rollout(e) if e.is_refusal())
+    }
 }
 
 /// The metrics port of actor `actor_id`: `metrics.port + 1 + id`, or any free port when

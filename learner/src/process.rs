@@ -19,11 +19,11 @@ pub enum ProcessError {
         "checkpoint.dir {0} already holds checkpoints: pass --resume to continue from them, or set another checkpoint.dir"
     )]
     CheckpointsExist(PathBuf),
-    #[error("{0}")]
+    #[error(transparent)]
     Learner(#[from] LearnerError),
-    #[error("metrics endpoint: {0}")]
+    #[error("metrics endpoint")]
     Metrics(#[from] pickfleet_metrics::ServeError),
-    #[error("transport: {0}")]
+    #[error("transport")]
     Transport(#[from] pickfleet_transport::TransportError),
     #[error("CODs weights: {0}")]
     Cods(String),
@@ -167,8 +167,9 @@ pub fn run(
 ) -> Result<LearnerCounters, ProcessError> {
     tch::set_num_threads(config.learner.threads as i32);
     pickfleet_nets::device::flush_denormals();
-    let (mut learner, config) = build(config, options)?;
+    let (learner, config) = build(config, options)?;
     let telemetry = LearnerTelemetry::start(&config)?;
+    let mut learner = learner.with_transport_metrics(telemetry.transport.clone());
     let factory = TransportFactory::new(&config.transport, telemetry.transport.clone());
     let mut transport = factory.learner()?;
     let mut last = learner.counters();

@@ -1,6 +1,7 @@
 //! `pickfleet`: the one command-line binary. Each subcommand lives in `cmd/<name>.rs`; this file
-//! only parses arguments, sets up logging, and turns errors into one line on stderr and exit
-//! code 1 (2 for a refused configuration).
+//! only parses arguments, sets up logging, and turns errors into one line on stderr and an exit
+//! code: 1, or 2 for a refused configuration, or 3 ([`EXIT_REFUSED`]) for an actor the learner
+//! refused.
 
 mod cmd;
 mod common_args;
@@ -8,6 +9,7 @@ mod launch;
 mod plots;
 
 use clap::Parser;
+use pickfleet_actor::process::EXIT_REFUSED;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -26,21 +28,24 @@ fn main() -> std::process::ExitCode {
     match cmd::run(cli.command) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            // One line: the chain of causes, outermost first, each said once (library errors
-            // often already include their source in their own message).
-            let mut line = String::new();
-            for cause in error.chain() {
-                let text = cause.to_string();
-                if !line.contains(&text) {
-                    if !line.is_empty() {
-                        line.push_str(": ");
-                    }
-                    line.push_str(&text);
-                }
-            }
-            eprintln!("pickfleet: error: {}", line.replace('\n', " "));
+            // One line: the chain of causes, outermost first. Every error's own message leaves
+            // its cause to the chain, so each is said once.
+            eprintln!("pickfleet: error: {}", one_line(&error));
             let refused_config = error.chain().any(|c| c.is::<pickfleet_config::ConfigError>());
-            std::process::ExitCode::from(if refused_config { 2 } else { 1 })
+            let refused_actor = error
+                .downcast_ref::<pickfleet_actor::process::ProcessError>()
+                .is_some_and(|e| e.is_refusal());
+            std::process::ExitCode::from(match (refused_config, refused_actor) {
+                (true, _) => 2,
+                (_, true) => EXIT_REFUSED,
+                _ => 1,
+            })
         }
     }
+}
+
+/// `error` and its causes, outermost first, joined by `: ` on one line.
+fn one_line(error: &anyhow::Error) -> String {
+    let causes: Vec<String> = error.chain().map(|c| c.to_string()).collect();
+    causes.join(": ").replace('\n', " ")
 }

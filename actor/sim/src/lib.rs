@@ -99,7 +99,7 @@ impl std::str::FromStr for Split {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
     /// The configuration is out of range.
-    #[error("invalid sim config: {0}")]
+    #[error("invalid sim config")]
     Config(#[from] pickfleet_config::InvalidValue),
     /// An action outside the action map.
     #[error("pixel ({x}, {y}) is outside the {width} × {height} action map")]

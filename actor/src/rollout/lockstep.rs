@@ -42,7 +42,11 @@ impl ActorLoop {
                 }
                 let wait = Duration::from_millis(100);
                 self.timed_transport(|actor| actor.refresh_weights(transport, wait))?;
-                if self.counters.version == version && sent_at.elapsed() >= RESEND_AFTER {
+                // A restarted learner dropped the chunk and asked for a Hello: send it again
+                // now rather than after RESEND_AFTER.
+                let announced = self.timed_transport(|actor| actor.answer_learner(transport))?;
+                let resend = announced || sent_at.elapsed() >= RESEND_AFTER;
+                if self.counters.version == version && resend {
                     tracing::debug!(version, "lockstep: no newer weights; chunk sent again");
                     self.timed_transport(|actor| actor.send_chunk(&chunk, transport))?;
                     sent_at = Instant::now();

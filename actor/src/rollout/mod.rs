@@ -7,8 +7,13 @@
 //! Episode seeds come from the actor's own stream (`seed`, actor id, episode number), and action
 //! sampling from a seeded RNG: one actor's run is reproducible for given weights. In lockstep
 //! ([`lockstep`]) both are derived from the weights version instead, so a whole run is.
+//!
+//! Before its first chunk the actor introduces itself to the learner ([`handshake`]).
 
+mod handshake;
 mod lockstep;
+
+pub use handshake::HELLO_AGAIN;
 
 use crate::network::{NetworkPolicy, WeightsSource};
 use pickfleet_config::ActorConfig;
@@ -24,16 +29,27 @@ use std::time::{Duration, Instant};
 /// Why the actor loop stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum RolloutError {
-    #[error("transport: {0}")]
+    #[error("transport")]
     Transport(#[from] TransportError),
-    #[error("simulator: {0}")]
+    #[error("simulator")]
     Sim(#[from] SimError),
-    #[error("weights from the learner do not fit this policy: {0}")]
+    #[error("weights from the learner do not fit this policy")]
     Weights(#[from] PolicyError),
-    #[error("policy: {0}")]
-    Policy(PolicyFailure),
-    #[error("trajectory chunk: {0}")]
+    #[error("policy")]
+    Policy(#[source] PolicyFailure),
+    #[error("trajectory chunk")]
     Wire(#[from] WireError),
+    /// The learner refused this actor's Hello: a permanent mismatch (restarting the actor with
+    /// the same configuration would be refused again).
+    #[error("refused by the learner ({reason}): {detail}")]
+    Refused { reason: String, detail: String },
+}
+
+impl RolloutError {
+    /// True for [`RolloutError::Refused`].
+    pub fn is_refusal(&self) -> bool {
+        matches!(self, RolloutError::Refused { .. })
+    }
 }
 
 /// Totals of one actor's run.
@@ -295,7 +311,7 @@ impl ActorLoop {
         stop: &AtomicBool,
         max_steps: Option<u64>,
     ) -> Result<RolloutCounters, RolloutError> {
-        if !self.wait_for_first_weights(transport, stop)? {
+        if !self.wait_for_first_weights(transport, stop)? || !self.handshake(transport, stop)? {
             return Ok(self.counters);
         }
         if self.lockstep {
@@ -307,6 +323,7 @@ impl ActorLoop {
         while !stop.load(Ordering::Relaxed) && max_steps.is_none_or(|m| self.counters.env_steps < m)
         {
             let step_started = Instant::now();
+            self.timed_transport(|actor| actor.answer_learner(transport))?;
             self.timed_transport(|actor| actor.refresh_weights(transport, Duration::ZERO))?;
             if pending.steps.is_empty() {
                 pending.version = self.counters.version;
@@ -326,7 +343,12 @@ impl ActorLoop {
         }
         // The learner may be gone already (the fleet is stopping): the last steps are lost then.
         if let Err(e) = self.send(&mut pending, transport) {
-            tracing::warn!("actor {}: last chunk not sent while stopping: {e}", self.actor_id);
+            let e: &(dyn std::error::Error + 'static) = &e;
+            tracing::warn!(
+                error = e,
+                "actor {}: last chunk not sent while stopping",
+                self.actor_id
+            );
         }
         Ok(self.counters)
     }

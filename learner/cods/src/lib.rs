@@ -43,6 +43,6 @@ pub enum CodsError {
     #[error("checkpoint {path} does not fit: {reason}")]
     BadCheckpoint { path: PathBuf, reason: String },
     /// Reading or writing a run file failed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io { path: PathBuf, source: std::io::Error },
 }

@@ -1,27 +1,32 @@
-//! The learner loop over a [`LearnerTransport`]: trajectory chunks → batcher (lag check) →
+//! The learner loop over a [`LearnerTransport`]: Hellos answered and chunks checked by the
+//! [`Admission`], trajectory chunks → batcher (lag check) →
 //! update → versioned weights broadcast to every actor, checkpoints by count and by time, and a
 //! report per update for the caller (progress bar, evaluation, learning curve).
 
 use super::batch::{Batcher, Offer};
 use super::update::{Trainer, UpdateStats};
+use crate::admission::{Admission, ChunkVerdict, learner_spec};
 use pickfleet_config::Config;
 use pickfleet_nets::PolicyError;
 use pickfleet_nets::checkpoint::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore};
-use pickfleet_transport::{LearnerTransport, PeerEvent, TransportError};
+use pickfleet_transport::wire::{Control, TrajectoryChunk};
+use pickfleet_transport::{
+    Incoming, LearnerTransport, PeerEvent, TransportError, TransportMetrics,
+};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Why the learner loop stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
-    #[error("transport: {0}")]
+    #[error("transport")]
     Transport(#[from] TransportError),
-    #[error("checkpoint: {0}")]
+    #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
-    #[error("policy: {0}")]
+    #[error("policy")]
     Policy(#[from] PolicyError),
-    #[error("cannot restore checkpoint: {0}")]
-    Restore(String),
+    #[error("cannot restore checkpoint")]
+    Restore(#[source] pickfleet_nets::WeightsError),
 }
 
 /// Running totals of the loop.
@@ -66,13 +71,26 @@ pub struct LearnerLoop {
     store: CheckpointStore,
     counters: LearnerCounters,
     episode_returns: std::collections::BTreeMap<(u32, u64), f64>,
+    admission: Admission,
+}
+
+/// What one receive brought.
+enum Arrival {
+    /// A chunk the admission let through.
+    Chunk(TrajectoryChunk),
+    /// A Hello answered, or a chunk dropped with a request to send to its actor.
+    Answer(Control),
+    /// A chunk dropped.
+    Dropped,
 }
 
 impl LearnerLoop {
     /// A learner at version 0 writing checkpoints to `config.checkpoint.dir`.
     pub fn new(trainer: Trainer, config: &Config) -> Self {
         let l = &config.learner;
+        let spec = learner_spec(&trainer.policy, config.sim.camera.resolution);
         Self {
+            admission: Admission::new(spec, TransportMetrics::unregistered()),
             trainer,
             batcher: Batcher::new(l.gamma, l.gae_lambda, l.max_policy_lag),
             store: CheckpointStore::new(&config.checkpoint.dir, config.checkpoint.keep),
@@ -86,6 +104,52 @@ impl LearnerLoop {
         self.counters
     }
 
+    /// Counts the handshake's refusals into `metrics` (the process's registered families).
+    pub fn with_transport_metrics(mut self, metrics: TransportMetrics) -> Self {
+        self.admission.set_metrics(metrics);
+        self
+    }
+
+    /// Who may send chunks.
+    pub fn admission(&self) -> &Admission {
+        &self.admission
+    }
+
+    /// Waits up to `timeout` for a message: a Hello is answered, a chunk checked. Returns the
+    /// chunk to train on, if one came and passed.
+    fn receive(
+        &mut self,
+        transport: &mut dyn LearnerTransport,
+        timeout: Duration,
+    ) -> Result<Option<TrajectoryChunk>, LearnerError> {
+        let admission = &mut self.admission;
+        let mut arrival = None;
+        transport.recv_with(timeout, &mut |incoming| {
+            arrival = Some(match incoming {
+                Incoming::Chunk(view) => match admission.chunk(&view) {
+                    ChunkVerdict::Take => Arrival::Chunk(view.to_owned()),
+                    ChunkVerdict::Drop { answer: Some(answer) } => Arrival::Answer(answer),
+                    ChunkVerdict::Drop { answer: None } => Arrival::Dropped,
+                },
+                Incoming::Hello(hello) => Arrival::Answer(admission.hello(&hello)),
+                Incoming::OtherVersion { actor, version } => {
+                    Arrival::Answer(admission.other_version(actor, version))
+                }
+            });
+        })?;
+        match arrival {
+            Some(Arrival::Chunk(chunk)) => Ok(Some(chunk)),
+            Some(Arrival::Answer(answer)) => {
+                // The actor asks again when an answer does not arrive: not worth stopping for.
+                if let Err(e) = transport.send_control(&answer) {
+                    tracing::warn!("could not answer actor {}: {e}", answer.to);
+                }
+                Ok(None)
+            }
+            Some(Arrival::Dropped) | None => Ok(None),
+        }
+    }
+
     /// Resumes from the newest whole checkpoint in the store, if any; returns its path.
     pub fn resume(&mut self) -> Result<Option<std::path::PathBuf>, LearnerError> {
         let Some(loaded) = self.store.load_latest()? else { return Ok(None) };
@@ -97,7 +161,7 @@ impl LearnerLoop {
         let rng = ck.state.rng.first().copied().unwrap_or(0);
         self.trainer
             .restore(&loaded.path, &ck.weights, &ck.optimizer, counter("adam_step") as i64, rng)
-            .map_err(|e| LearnerError::Restore(e.to_string()))?;
+            .map_err(LearnerError::Restore)?;
         self.counters = LearnerCounters {
             version: ck.state.version,
             updates: ck.state.updates,
@@ -131,11 +195,9 @@ impl LearnerLoop {
                 env_steps: c.env_steps,
                 counters: counters.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
                 rng: vec![self.trainer.rng_state()],
+                cods_sha256: self.trainer.policy.cods_hash().to_string(),
             },
-            config_toml: pickfleet_nets::checkpoint::config_with_cods_hash(
-                &self.config,
-                self.trainer.policy.cods_hash(),
-            ),
+            config_toml: self.config.to_toml(),
         };
         Ok(self.store.save(&checkpoint)?)
     }
@@ -190,12 +252,13 @@ impl LearnerLoop {
                 tracing::debug!(?event, "actor");
                 match event {
                     PeerEvent::Joined(_) => self.counters.actors_alive += 1,
-                    PeerEvent::Left(_) => {
+                    PeerEvent::Left(id) => {
+                        self.admission.left(id);
                         self.counters.actors_alive = self.counters.actors_alive.saturating_sub(1)
                     }
                 }
             }
-            let Some(chunk) = transport.recv_trajectory(Duration::from_millis(100))? else {
+            let Some(chunk) = self.receive(transport, Duration::from_millis(100))? else {
                 continue;
             };
             if !self.wanted(&chunk) {

@@ -1,6 +1,7 @@
 //! [`Supervisor`]: a set of child processes kept running. State is explicit: one
 //! [`Supervised`] per child with its process, restart count and backoff.
 
+use pickfleet_actor::process::EXIT_REFUSED;
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus};
@@ -119,6 +120,15 @@ impl Supervisor {
                     if supervised.spec.ends_fleet {
                         return Ok(true);
                     }
+                    continue;
+                }
+                // Refused by the learner: the same arguments would be refused again.
+                if status.code() == Some(i32::from(EXIT_REFUSED)) {
+                    tracing::error!(
+                        "{name} was refused by the learner (exit code {EXIT_REFUSED}; its last \
+                         line says why): not restarted"
+                    );
+                    supervised.done = true;
                     continue;
                 }
                 if now.duration_since(supervised.started) >= self.backoff.healthy_after {
@@ -259,5 +269,36 @@ fn describe(status: ExitStatus) -> String {
         (Some(code), _) => format!("exit code {code}"),
         (None, Some(sig)) => format!("killed by signal {sig}"),
         _ => status.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn exits_with(name: &str, code: u8) -> ChildSpec {
+        let args: Vec<OsString> = vec!["-c".into(), format!("exit {code}").into()];
+        ChildSpec { name: name.into(), args: args.clone(), restart_args: args, ends_fleet: false }
+    }
+
+    #[test]
+    fn a_refused_child_is_not_restarted_and_a_crashed_one_is() {
+        let backoff = Backoff {
+            initial: Duration::from_millis(10),
+            max: Duration::from_millis(10),
+            healthy_after: Duration::from_secs(60),
+        };
+        let specs = vec![exits_with("refused", EXIT_REFUSED), exits_with("crashed", 1)];
+        let mut supervisor =
+            Supervisor::new(PathBuf::from("/bin/sh"), specs, backoff, Duration::from_secs(1));
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while supervisor.restarts()[1].1 < 3 {
+            assert!(Instant::now() < deadline, "restarts: {:?}", supervisor.restarts());
+            assert!(!supervisor.tick().expect("tick"), "no child ends the fleet");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let refused = &supervisor.children[0];
+        assert_eq!(refused.restarts, 0, "a refused child was restarted");
+        assert!(refused.done && refused.child.is_none() && refused.launched);
     }
 }

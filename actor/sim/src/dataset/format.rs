@@ -27,7 +27,7 @@ pub const FORMAT: &str = "pickfleet-cods/1";
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
     /// The file could not be opened, read or written.
-    #[error("dataset file {path}: {source}")]
+    #[error("dataset file {path}")]
     Io { path: PathBuf, source: std::io::Error },
     /// The file exists but its content is not what the format says.
     #[error("dataset file {path} is damaged: {reason}")]

@@ -17,7 +17,7 @@ pub enum DatasetError {
     #[error(transparent)]
     Format(#[from] FormatError),
     /// The simulator refused the scene.
-    #[error("cannot build scene {scene}: {source}")]
+    #[error("cannot build scene {scene}")]
     Sim { scene: PathBuf, source: SimError },
     /// A scene folder written with other settings (resuming would mix two datasets).
     #[error("{path} was written with other settings ({reason}); use another --out or delete it")]
