@@ -132,8 +132,8 @@ impl EvalCmd {
     ) -> Result<Chosen> {
         tch::set_num_threads(config.learner.threads as i32);
         let load = |dir: &Path| -> Result<LoadedPolicy> {
-            load_policy(dir, tch::Device::Cpu)
-                .with_context(|| format!("--policy {}", dir.display()))
+            // Every LoadError names the checkpoint itself.
+            load_policy(dir, tch::Device::Cpu).context("loading the --policy checkpoint")
         };
         let loaded = load(dir)?;
         tracing::info!(

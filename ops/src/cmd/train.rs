@@ -154,7 +154,10 @@ impl TrainCmd {
             match outcome {
                 Ok(c) => actor_steps += c.env_steps,
                 // After the learner stops, an actor's send may fail: not worth failing the run.
-                Err(e) => tracing::debug!(actor = id, "actor stopped: {e}"),
+                Err(e) => {
+                    let e: &(dyn std::error::Error + 'static) = &e;
+                    tracing::debug!(actor = id, error = e, "actor stopped");
+                }
             }
         }
         let counters = result?;

@@ -57,3 +57,50 @@ fn config_prints_the_effective_configuration() {
     assert_eq!(json["seed"], 11);
     assert_eq!(json["sim"]["num_objects"], 3);
 }
+
+/// The error line of a failed run: one line, exit code `code`, and each of `once` in it exactly
+/// once (a cause is not repeated by the error that wraps it).
+fn error_line(args: &[&str], code: i32, once: &[&str]) -> String {
+    let out = pickfleet(args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with("pickfleet: error: "))
+        .unwrap_or_else(|| panic!("no error line in {stderr}"))
+        .to_string();
+    assert_eq!(out.status.code(), Some(code), "{stderr}");
+    for text in once {
+        assert_eq!(line.matches(text).count(), 1, "{text:?} not exactly once in: {line}");
+    }
+    line
+}
+
+#[test]
+fn a_missing_file_or_a_bad_checkpoint_prints_each_cause_once() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let missing = dir.path().join("missing.toml");
+    let missing = missing.to_str().expect("utf-8 path");
+    error_line(&["config", "--config", missing], 2, &[missing, "No such file or directory"]);
+
+    // An actor whose CODs file is missing: actor → policy → CODs stream → weights file → OS.
+    let cods = dir.path().join("no-cods.safetensors");
+    let cods = cods.to_str().expect("utf-8 path");
+    let set = format!("policy.cods_weights='{cods}'");
+    let line = error_line(
+        &["actor", "--id", "0", "--config", "config/smoke.toml", "--set", &set],
+        1,
+        &[cods, "No such file or directory", "CODs stream"],
+    );
+    assert!(line.contains("policy: "), "{line}");
+
+    // A checkpoint whose manifest is not JSON.
+    let ckpt = dir.path().join("ckpt-00000001");
+    std::fs::create_dir(&ckpt).expect("mkdir");
+    std::fs::write(ckpt.join("MANIFEST.json"), "not json").expect("write");
+    let ckpt = ckpt.to_str().expect("utf-8 path");
+    error_line(
+        &["eval", "--policy", ckpt, "--config", "config/smoke.toml", "--episodes", "1"],
+        1,
+        &[ckpt, "MANIFEST.json", "expected"],
+    );
+}
