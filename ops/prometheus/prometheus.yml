@@ -5,6 +5,11 @@ global:
   scrape_interval: 5s
   evaluation_interval: 5s
 
+# Alerts (learner down or stalled, an actor down, decode errors, refused peers, policy lag,
+# memory growth): see docs/security.md. Paths are relative to this file.
+rule_files:
+  - alerts.yml
+
 scrape_configs:
   - job_name: pickfleet-learner
     static_configs:

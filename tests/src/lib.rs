@@ -185,6 +185,11 @@ impl Fleet {
             .find_map(|l| l.rsplit("pid ").next().and_then(|p| p.trim().parse().ok()))
     }
 
+    /// The process id (of `pickfleet launch`, the supervisor).
+    pub fn pid(&self) -> u32 {
+        self.child.0.id()
+    }
+
     /// Sends SIGINT (Ctrl-C) to the process.
     pub fn interrupt(&self) {
         // SAFETY: kill(2) on our own child, not yet reaped.
@@ -226,4 +231,11 @@ pub fn process_alive(pid: u32) -> bool {
 /// Scrapes `url` and reads `name` (0 when the endpoint is not up yet or lacks it).
 pub fn scrape(url: &str, name: &str) -> f64 {
     http_get(url).ok().and_then(|(_, body)| metric_value(&body, name)).unwrap_or(0.0)
+}
+
+/// The first `program` on `PATH`, if any.
+pub fn which(program: &str) -> Option<PathBuf> {
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths).map(|p| p.join(program)).find(|p| p.is_file())
+    })
 }

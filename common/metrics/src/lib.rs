@@ -1,9 +1,11 @@
 //! pickfleet-metrics: a [`prometheus_client`] registry per process and the HTTP server that exposes it as
 //! OpenMetrics text on `/metrics` ([`scrape`] reads it back). Metric families themselves are
 //! registered by the subsystem that owns them (actor, learner, transport) into the registry this
-//! module serves.
+//! module serves; [`process`] adds the process's own memory, file descriptors and threads to
+//! every endpoint that [`serve_configured`] starts.
 
 mod families;
+pub mod process;
 pub mod scrape;
 mod server;
 

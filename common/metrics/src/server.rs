@@ -56,10 +56,11 @@ pub fn render(registry: &Registry) -> String {
     text
 }
 
-/// Serves `registry` on `config.bind:port` when `config.enabled` (port 0 = any free port),
-/// logging where `who`'s metrics are; `None` when metrics are disabled.
+/// Serves `registry`, with the [`crate::process`] samples added, on `config.bind:port` when
+/// `config.enabled` (port 0 = any free port), logging where `who`'s metrics are; `None` when
+/// metrics are disabled.
 pub fn serve_configured(
-    registry: Registry,
+    mut registry: Registry,
     config: &pickfleet_config::MetricsConfig,
     port: u16,
     who: &str,
@@ -67,6 +68,7 @@ pub fn serve_configured(
     if !config.enabled {
         return Ok(None);
     }
+    crate::process::register(&mut registry);
     let server = serve(Arc::new(registry), &config.bind, port)?;
     tracing::info!("{who} metrics at {}", server.url());
     Ok(Some(server))

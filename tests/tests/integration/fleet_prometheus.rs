@@ -3,7 +3,7 @@
 //! shipped Grafana dashboard names a metric the fleet really exports.
 
 use crate::fleet_support::{free_port, launch_args};
-use pickfleet_tests::{ChildGuard, Fleet, http_get, repo_root};
+use pickfleet_tests::{ChildGuard, Fleet, http_get, repo_root, which};
 use std::collections::BTreeSet;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -129,10 +129,4 @@ fn prometheus_scrapes_a_running_fleet_and_every_dashboard_query_is_exported() {
     fleet.interrupt();
     let (status, _) = fleet.wait(Duration::from_secs(90));
     assert!(status.success());
-}
-
-fn which(program: &str) -> Option<std::path::PathBuf> {
-    std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths).map(|p| p.join(program)).find(|p| p.is_file())
-    })
 }
