@@ -6,9 +6,12 @@
 //!   CHUNKS chunks and exits 0.
 //! - `transport-peer netns-learner CHUNKS WEIGHTS_BYTES [--set k=v]…` — publishes weights,
 //!   receives CHUNKS chunks from actor 1 and checks each, waits for the actor to leave, exits 0.
+//! - `transport-peer old-actor ID VERSION [--set k=v]…` — an actor of another build: sends a
+//!   Hello of wire format VERSION until the learner answers; prints `refused REASON: DETAIL`
+//!   and exits 3 when refused, exits 1 when accepted or after 60 s without an answer.
 
 use anyhow::{Context, Result, bail, ensure};
-use pickfleet_transport::wire::synthetic;
+use pickfleet_transport::wire::{Command, synthetic};
 use pickfleet_transport::{PeerEvent, TransportFactory, TransportMetrics};
 use std::io::Write;
 use std::time::{Duration, Instant};
@@ -95,8 +98,30 @@ fn main() -> Result<()> {
             println!("learner: {received} chunks checked, actor joined and left");
             Ok(())
         }
+        [mode, id, version] if mode == "old-actor" => {
+            let id: u32 = id.parse()?;
+            let mut actor = factory.actor(id)?;
+            let hello = synthetic::hello(id, synthetic::peer_spec(SIDE, "", ""));
+            let frame = synthetic::hello_frame_of_version(&hello, version.parse()?);
+            let deadline = Instant::now() + DEADLINE;
+            while Instant::now() < deadline {
+                actor.send_frame(&frame)?;
+                match actor.recv_control(Duration::from_secs(1))?.map(|c| c.command) {
+                    Some(Command::Refused { reason, detail }) => {
+                        println!("refused {reason}: {detail}");
+                        std::io::stdout().flush()?;
+                        std::process::exit(3);
+                    }
+                    Some(Command::Accepted) => {
+                        bail!("the learner accepted a Hello of version {version}")
+                    }
+                    _ => {}
+                }
+            }
+            bail!("no answer from the learner within {DEADLINE:?}")
+        }
         _ => bail!(
-            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES, then --set k=v…"
+            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES | old-actor ID VERSION, then --set k=v…"
         ),
     }
 }

@@ -3,11 +3,14 @@
 mod cli_basics;
 mod cods_cli;
 mod crate_graph;
+mod fleet_alerts;
 mod fleet_faults;
+mod fleet_handshake;
 mod fleet_netns;
 mod fleet_prometheus;
 mod fleet_resume;
 mod fleet_run;
+mod fleet_shm_cleanup;
 mod fleet_support;
 mod proof_iceoryx2;
 mod proof_metrics;
