@@ -155,10 +155,10 @@ impl Admission {
             self.metrics.refused_by_learner("shape");
             if self.shape_logged.insert(id) {
                 tracing::warn!(
-                    "dropped a chunk of actor {id}: sizes {:?}, the learner's are {:?} (further ones \
-                     are counted in pickfleet_transport_refused_total{{reason=\"shape\"}})",
-                    chunk.dims,
-                    self.dims
+                    "dropped a chunk of actor {id}: {}, the learner's are {} (further ones are \
+                     counted in pickfleet_transport_refused_total{{reason=\"shape\"}})",
+                    sizes(&chunk.dims),
+                    sizes(&self.dims)
                 );
             }
             return ChunkVerdict::Drop { answer: None };
@@ -172,6 +172,11 @@ impl Admission {
         self.refused.remove(&id);
         self.asked.remove(&id);
     }
+}
+
+/// `H×W image, h×w action map`.
+fn sizes(d: &ImageDims) -> String {
+    format!("{}×{} image, {}×{} action map", d.height, d.width, d.map_height, d.map_width)
 }
 
 fn version_mismatch(found: u16) -> Mismatch {

@@ -6,7 +6,7 @@
 //!   CHUNKS chunks and exits 0.
 //! - `transport-peer netns-learner CHUNKS WEIGHTS_BYTES [--set k=v]…` — publishes weights,
 //!   receives CHUNKS chunks from actor 1 and checks each, waits for the actor to leave, exits 0.
-//! - `transport-peer old-actor ID VERSION [--set k=v]…` — an actor of another build: sends a
+//! - `transport-peer old-actor ID VERSION [--config FILE] [--set k=v]…` — an actor of another build: sends a
 //!   Hello of wire format VERSION until the learner answers; prints `refused REASON: DETAIL`
 //!   and exits 3 when refused, exits 1 when accepted or after 60 s without an answer.
 
@@ -23,8 +23,11 @@ const DEADLINE: Duration = Duration::from_secs(60);
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let (positional, overrides) = split_overrides(&args)?;
-    let config = pickfleet_config::load_str("", "transport-peer", &overrides)?;
+    let (positional, overrides, file) = split_overrides(&args)?;
+    let config = match file {
+        Some(file) => pickfleet_config::load(Some(std::path::Path::new(&file)), &overrides)?,
+        None => pickfleet_config::load_str("", "transport-peer", &overrides)?,
+    };
     let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
     match positional.as_slice() {
         [mode, id, chunks] if mode == "actor" => {
@@ -126,16 +129,20 @@ fn main() -> Result<()> {
     }
 }
 
-fn split_overrides(args: &[String]) -> Result<(Vec<String>, Vec<String>)> {
+/// Positional arguments, `--set` overrides and the `--config` file, if any.
+fn split_overrides(args: &[String]) -> Result<(Vec<String>, Vec<String>, Option<String>)> {
     let mut positional = Vec::new();
     let mut overrides = Vec::new();
+    let mut file = None;
     let mut it = args.iter();
     while let Some(arg) = it.next() {
         if arg == "--set" {
             overrides.push(it.next().context("--set needs key=value")?.clone());
+        } else if arg == "--config" {
+            file = Some(it.next().context("--config needs a file")?.clone());
         } else {
             positional.push(arg.clone());
         }
     }
-    Ok((positional, overrides))
+    Ok((positional, overrides, file))
 }

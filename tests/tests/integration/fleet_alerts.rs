@@ -2,7 +2,7 @@
 //! shipped prometheus.yml loads them, and in a real Prometheus (Debian's `prometheus`, 1 s
 //! scrapes and evaluations) scraping a real fleet, stopping an actor (SIGSTOP: its endpoint no
 //! longer answers, and `launch` does not restart a live process) fires `PickfleetActorDown` for
-//! that actor alone.
+//! that actor alone, after the rule's 30 s.
 
 use crate::fleet_support::{free_port, launch_args};
 use pickfleet_tests::{ChildGuard, Fleet, http_get, repo_root, send_signal, which};
@@ -119,15 +119,22 @@ fn a_stopped_actor_fires_the_actor_down_alert_in_a_real_prometheus() {
     }
     // A few seconds of history with the actors up, then actor 0 stops.
     std::thread::sleep(Duration::from_secs(3));
-    assert!(alerts(&web).is_empty(), "alerts before anything happened: {:?}", alerts(&web));
+    // (Other alerts may be pending: a smoke fleet's policy lag is high, for one.)
+    let actor_down = |web: &str| {
+        alerts(web)
+            .into_iter()
+            .filter(|(name, _, _)| name == "PickfleetActorDown")
+            .collect::<Vec<_>>()
+    };
+    assert!(actor_down(&web).is_empty(), "an actor down before any stopped: {:?}", alerts(&web));
     let pid = fleet.pid_of("actor-0").expect("actor-0 pid");
     send_signal(pid, libc::SIGSTOP);
     let stopped = Instant::now();
     let firing = |web: &str| {
-        alerts(web).into_iter().filter(|(_, _, state)| state == "firing").collect::<Vec<_>>()
+        actor_down(web).into_iter().filter(|(_, _, state)| state == "firing").collect::<Vec<_>>()
     };
     let deadline = Instant::now() + 2 * minute;
-    while !firing(&web).iter().any(|(name, _, _)| name == "PickfleetActorDown") {
+    while firing(&web).is_empty() {
         assert!(Instant::now() < deadline, "no PickfleetActorDown firing: {:?}", alerts(&web));
         std::thread::sleep(Duration::from_millis(500));
     }

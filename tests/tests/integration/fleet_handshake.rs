@@ -138,7 +138,8 @@ fn old_wire_versions_garbage_unannounced_and_misfit_chunks_are_refused_and_count
 
     // Another process speaking wire format version 0.
     let old = Process::new(env!("CARGO_BIN_EXE_transport-peer"))
-        .args(["old-actor", "3", "0"])
+        .args(["old-actor", "3", "0", "--config"])
+        .arg(pickfleet_tests::repo_root().join("config/smoke.toml"))
         .args(sets.iter().flat_map(|s| ["--set", s.as_str()]))
         .stderr(Stdio::inherit())
         .output()
