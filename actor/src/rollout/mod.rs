@@ -11,9 +11,14 @@
 //! ([`stream::actor_sampler`]): one actor's run is reproducible for given weights. In lockstep
 //! ([`lockstep`], one environment) both are derived from the weights version instead, so a whole
 //! run is.
+//!
+//! Before its first chunk the actor introduces itself to the learner ([`handshake`]).
 
+mod handshake;
 mod lockstep;
 mod slot;
+
+pub use handshake::HELLO_AGAIN;
 
 use crate::network::{NetworkPolicy, WeightsSource};
 use pickfleet_config::ActorConfig;
@@ -30,16 +35,27 @@ use std::time::{Duration, Instant};
 /// Why the actor loop stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum RolloutError {
-    #[error("transport: {0}")]
+    #[error("transport")]
     Transport(#[from] TransportError),
-    #[error("simulator: {0}")]
+    #[error("simulator")]
     Sim(#[from] SimError),
-    #[error("weights from the learner do not fit this policy: {0}")]
+    #[error("weights from the learner do not fit this policy")]
     Weights(#[from] PolicyError),
-    #[error("policy: {0}")]
-    Policy(PolicyFailure),
-    #[error("trajectory chunk: {0}")]
+    #[error("policy")]
+    Policy(#[source] PolicyFailure),
+    #[error("trajectory chunk")]
     Wire(#[from] WireError),
+    /// The learner refused this actor's Hello: a permanent mismatch (restarting the actor with
+    /// the same configuration would be refused again).
+    #[error("refused by the learner ({reason}): {detail}")]
+    Refused { reason: String, detail: String },
+}
+
+impl RolloutError {
+    /// True for [`RolloutError::Refused`].
+    pub fn is_refusal(&self) -> bool {
+        matches!(self, RolloutError::Refused { .. })
+    }
 }
 
 /// Totals of one actor's run.
@@ -207,11 +223,7 @@ impl ActorLoop {
     }
 
     /// Steps environment `k` with `decision`, records the step into its chunk and counts it.
-    fn step(
-        &mut self,
-        k: usize,
-        decision: Decision,
-    ) -> Result<pickfleet_sim::Step, RolloutError> {
+    fn step(&mut self, k: usize, decision: Decision) -> Result<pickfleet_sim::Step, RolloutError> {
         let step = self.slots[k].step(decision)?;
         self.counters.env_steps += 1;
         self.counters.picks += u64::from(step.info.picked);
@@ -262,7 +274,7 @@ impl ActorLoop {
         stop: &AtomicBool,
         max_steps: Option<u64>,
     ) -> Result<RolloutCounters, RolloutError> {
-        if !self.wait_for_first_weights(transport, stop)? {
+        if !self.wait_for_first_weights(transport, stop)? || !self.handshake(transport, stop)? {
             return Ok(self.counters);
         }
         if self.lockstep {
@@ -276,6 +288,7 @@ impl ActorLoop {
             && max_steps.is_none_or(|m| self.counters.env_steps < m)
         {
             let step_started = Instant::now();
+            self.timed_transport(|actor| actor.answer_learner(transport))?;
             self.timed_transport(|actor| actor.refresh_weights(transport, Duration::ZERO))?;
             for slot in &mut self.slots {
                 if slot.pending.steps.is_empty() {
@@ -284,13 +297,12 @@ impl ActorLoop {
             }
             // One inference for every environment.
             let envs: Vec<&Env> = self.slots.iter().map(|s| &s.env).collect();
-            let decisions = self
-                .policy
-                .act_batch(&envs, &mut self.samplers)
-                .map_err(RolloutError::Policy)?;
+            let decisions =
+                self.policy.act_batch(&envs, &mut self.samplers).map_err(RolloutError::Policy)?;
             for (k, decision) in decisions.into_iter().enumerate() {
                 let step = self.step(k, decision)?;
-                let full = step.done || self.slots[k].pending.steps.len() >= self.config.chunk_steps;
+                let full =
+                    step.done || self.slots[k].pending.steps.len() >= self.config.chunk_steps;
                 if full && !self.send_unless_stopping(k, transport, stop)? {
                     break 'run;
                 }
@@ -312,7 +324,8 @@ impl ActorLoop {
                 break;
             }
             if let Err(e) = self.send(k, transport) {
-                tracing::warn!("actor {}: last chunk not sent: {e}", self.actor_id);
+                let e: &(dyn std::error::Error + 'static) = &e;
+                tracing::warn!(error = e, "actor {}: last chunk not sent", self.actor_id);
             }
         }
         Ok(self.counters)

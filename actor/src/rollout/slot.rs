@@ -32,7 +32,14 @@ pub(super) struct EnvSlot {
 
 impl EnvSlot {
     pub fn new(index: u32, env: Env) -> Self {
-        Self { index, env, resets: 0, episode_id: 0, episode_return: 0.0, pending: Pending::default() }
+        Self {
+            index,
+            env,
+            resets: 0,
+            episode_id: 0,
+            episode_return: 0.0,
+            pending: Pending::default(),
+        }
     }
 
     /// Steps the environment at `decision` from its current observation and records the step

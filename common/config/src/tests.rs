@@ -181,7 +181,10 @@ fn envs_per_actor_and_precisions_are_checked() {
     assert!(err.to_string().contains("`actor.envs`"), "{err}");
     let err = set("actor.envs=257").unwrap_err();
     assert!(err.to_string().contains("`actor.envs`"), "{err}");
-    assert_eq!(set("learner.precision=\"bf16\"").unwrap().learner.precision, crate::Precision::Bf16);
+    assert_eq!(
+        set("learner.precision=\"bf16\"").unwrap().learner.precision,
+        crate::Precision::Bf16
+    );
     assert_eq!(set("actor.precision=\"f32\"").unwrap().actor.precision, crate::Precision::F32);
     let err = set("actor.precision=\"f16\"").unwrap_err();
     assert!(err.to_string().contains("precision"), "{err}");

@@ -83,7 +83,8 @@ impl ConvBn {
     /// `running_mean`, `running_var` under `bn_path`.
     pub fn new(conv_path: nn::Path, bn_path: nn::Path, shape: ConvShape) -> Self {
         let ConvShape { c_in, c_out, kernel, stride, padding, dilation } = shape;
-        let config = nn::ConvConfig { stride, padding, dilation, bias: false, ..Default::default() };
+        let config =
+            nn::ConvConfig { stride, padding, dilation, bias: false, ..Default::default() };
         Self {
             conv: nn::conv2d(conv_path, c_in, c_out, kernel, config),
             bn: nn::batch_norm2d(bn_path, c_out, Default::default()),

@@ -52,9 +52,16 @@ fn frames(n: usize, size: usize, map: usize) -> Vec<(Vec<u8>, Vec<f32>, Vec<bool
     (0..n)
         .map(|k| {
             let rgb = (0..size * size * 3).map(|i| ((i * 37 + k * 11) % 256) as u8).collect();
-            let depth = (0..size * size)
-                .map(|i| if (i + k) % 17 == 0 { 0.0 } else { 0.4 + ((i * 13 + k) % 97) as f32 * 1e-3 })
-                .collect();
+            let depth =
+                (0..size * size)
+                    .map(|i| {
+                        if (i + k) % 17 == 0 {
+                            0.0
+                        } else {
+                            0.4 + ((i * 13 + k) % 97) as f32 * 1e-3
+                        }
+                    })
+                    .collect();
             let valid = (0..map * map).map(|i| (i + k) % 3 != 0).collect();
             (rgb, depth, valid)
         })
@@ -125,7 +132,9 @@ fn the_folded_f32_forward_equals_the_plain_one_within_1e_5() {
             eprintln!("{variant:?} {what}: logits differ by {d:.3e} (largest |logit| {scale:.3})");
             assert!(d < 1e-5 * scale.max(1.0), "{variant:?} {what}: logits differ by {d}");
             let d = max_diff(&plain.value, &out.value);
-            eprintln!("{variant:?} {what}: values differ by {d:.3e} (largest |value| {value_scale:.3})");
+            eprintln!(
+                "{variant:?} {what}: values differ by {d:.3e} (largest |value| {value_scale:.3})"
+            );
             assert!(d < 1e-5 * value_scale.max(1.0), "{variant:?} {what}: values differ by {d}");
         }
         assert_eq!(folded.logits.kind(), Kind::Float);

@@ -60,6 +60,28 @@ impl PolicySpec {
     }
 }
 
+impl PolicySpec {
+    /// SHA-256 (hex) of a canonical text of every field: two processes whose specs differ in
+    /// anything that shapes the parameters have different hashes (the fleet's handshake
+    /// compares them). Floats are written in Rust's shortest round-trip form.
+    pub fn sha256(&self) -> String {
+        let text = format!(
+            "pickfleet-policy-spec/1 variant={} cods.input={:?} cods.width={} \
+             cods.descriptor_dim={} depth_width={} decoder_width={} value_hidden={} action={}x{}",
+            self.variant.name(),
+            self.cods.input,
+            self.cods.width,
+            self.cods.descriptor_dim,
+            self.depth_width,
+            self.decoder_width,
+            self.value_hidden,
+            self.action_size.0,
+            self.action_size.1,
+        );
+        Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
+    }
+}
+
 /// Why a policy could not be built or given weights.
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {
@@ -148,7 +170,6 @@ pub struct PolicyOutput {
 pub struct CodsLevels(pub [Tensor; 5]);
 
 impl CodsLevels {
-
     /// The rows `index` (`[k]` int64) of every level.
     pub fn select(&self, index: &Tensor) -> Self {
         Self(std::array::from_fn(|i| self.0[i].index_select(0, index)))
@@ -394,7 +415,8 @@ impl PolicyNet {
             x = block.forward(&Tensor::cat(&[&up, &merged[i]], 1), exec);
         }
         let bias = self.logits.bs.as_ref().map(|b| to_kind(b, kind));
-        let mut logits = x.conv2d(&to_kind(&self.logits.ws, kind), bias.as_ref(), [1, 1], [0, 0], [1, 1], 1);
+        let mut logits =
+            x.conv2d(&to_kind(&self.logits.ws, kind), bias.as_ref(), [1, 1], [0, 0], [1, 1], 1);
         let (h, w) = self.spec.action_size;
         let size = logits.size();
         if size[2] != h || size[3] != w {

@@ -12,7 +12,14 @@ pub fn scaled_channels(base: i64, width: f64) -> i64 {
     ((base as f64 * width).round() as i64).max(1)
 }
 
-fn shape(c_in: i64, c_out: i64, kernel: i64, stride: i64, padding: i64, dilation: i64) -> ConvShape {
+fn shape(
+    c_in: i64,
+    c_out: i64,
+    kernel: i64,
+    stride: i64,
+    padding: i64,
+    dilation: i64,
+) -> ConvShape {
     ConvShape { c_in, c_out, kernel, stride, padding, dilation }
 }
 

@@ -38,7 +38,8 @@ impl ActorBenchArgs {
     pub fn run(self) -> Result<()> {
         let mut config = self.common.load_config()?;
         // The untrained CODs stream goes to a private temporary folder, removed at the end.
-        let dir = std::env::temp_dir().join(format!("pickfleet-bench-actor-{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("pickfleet-bench-actor-{}", std::process::id()));
         config.checkpoint.dir = dir.join("checkpoints");
         let result = self.measure(config);
         let _ = std::fs::remove_dir_all(&dir);

@@ -170,7 +170,8 @@ impl EvalCmd {
 }
 
 fn load_checkpoint(dir: &Path) -> Result<LoadedPolicy> {
-    load_policy(dir, tch::Device::Cpu).with_context(|| format!("--policy {}", dir.display()))
+    // Every LoadError names the checkpoint itself.
+    load_policy(dir, tch::Device::Cpu).context("loading the --policy checkpoint")
 }
 
 /// A loaded checkpoint as the policy of the rows (each row loads it again).

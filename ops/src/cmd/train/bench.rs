@@ -43,11 +43,7 @@ fn observations(config: &Config, steps: usize) -> Result<Vec<Obs>> {
 }
 
 /// Runs the benchmark and returns its JSON report.
-pub fn run(
-    mut policy: PolicyNet,
-    config: &Config,
-    iterations: usize,
-) -> Result<serde_json::Value> {
+pub fn run(mut policy: PolicyNet, config: &Config, iterations: usize) -> Result<serde_json::Value> {
     let batch_steps = config.learner.batch_steps;
     let device = policy.trainable().device();
     let inference_precision = supported_precision(config.actor.precision, device, "inference");
