@@ -20,7 +20,8 @@ pub use fleet::FleetConfig;
 pub use load::{ConfigError, load, load_str};
 pub use pipeline::PipelineConfig;
 pub use policy::{
-    ActorConfig, EvalCell, EvalConfig, LearnerConfig, PolicyConfig, PolicyVariant, Precision,
+    ActorConfig, EvalCell, EvalConfig, LearnerConfig, PolicyConfig, PolicyNorm, PolicyVariant,
+    Precision,
 };
 pub use sections::{CheckpointConfig, MetricsConfig};
 pub use sim::SimConfig;

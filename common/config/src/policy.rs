@@ -39,6 +39,31 @@ impl PolicyVariant {
     }
 }
 
+/// The normalization after every conv of the policy's trainable part (depth stream, merges,
+/// decoder, value head); the frozen CODs stream keeps its batch norm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyNorm {
+    /// Batch norm with its running statistics, which keep their initial 0 and 1: actor and
+    /// learner compute the same log-probabilities, but nothing is normalized (the folded convs
+    /// of inference are plain convs with a bias).
+    Batch,
+    /// Group norm (groups of 4 channels), statistics of each sample: the same in actor and
+    /// learner, and a normalized network (the reference code uses instance norm in its depth
+    /// stream).
+    Group,
+}
+
+impl PolicyNorm {
+    /// The name used in config files.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyNorm::Batch => "batch",
+            PolicyNorm::Group => "group",
+        }
+    }
+}
+
 /// The arithmetic type of a network's forward passes. Parameters, gradients, Adam's state and
 /// outputs (logits, values) stay f32 either way.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -82,6 +107,9 @@ pub struct PolicyConfig {
     pub decoder_width: f64,
     /// Hidden units of the value head's MLP. Default 64.
     pub value_hidden: i64,
+    /// Normalization of the trainable part: `batch` (running statistics, frozen at 0/1) or
+    /// `group` (per-sample group norm). Default `batch`.
+    pub norm: PolicyNorm,
 }
 
 impl Default for PolicyConfig {
@@ -92,6 +120,7 @@ impl Default for PolicyConfig {
             depth_width: 0.125,
             decoder_width: 0.125,
             value_hidden: 64,
+            norm: PolicyNorm::Batch,
         }
     }
 }

@@ -4,7 +4,7 @@
 //! returns the conv1 and layer1–4 features; the picking policy reuses only those
 //! ([`CodsNet::levels`], without the descriptor head).
 
-use super::fold::{Exec, to_kind};
+use super::fold::{Exec, Norm, to_kind};
 use super::resnet::{Layer, LayerShape, Stem, scaled_channels};
 use super::seed::seeded;
 pub use pickfleet_config::{CodsNetSpec, InputMode};
@@ -53,8 +53,13 @@ impl CodsNet {
     }
 
     /// Builds the network's parameters under `path` (`conv1`, `bn1`, `layer1.0.conv1`, …,
-    /// `descriptor`).
+    /// `descriptor`), with batch norm.
     pub fn new(path: &nn::Path, spec: CodsNetSpec) -> Self {
+        Self::with_norm(path, spec, Norm::Batch)
+    }
+
+    /// Like [`Self::new`], every conv followed by `norm` (the policy's trainable depth stream).
+    pub fn with_norm(path: &nn::Path, spec: CodsNetSpec, norm: Norm) -> Self {
         let stem_channels = scaled_channels(64, spec.width);
         let stage = [64, 128, 256, 512].map(|c| scaled_channels(c, spec.width));
         let shapes = [
@@ -71,12 +76,13 @@ impl CodsNet {
                 stage[i],
                 RESNET34_BLOCKS[i],
                 shapes[i],
+                norm,
             )
         });
         let head = nn::ConvConfig { bias: true, ..Default::default() };
         Self {
             spec,
-            stem: Stem::new(path, spec.input.channels(), stem_channels),
+            stem: Stem::new(path, spec.input.channels(), stem_channels, norm),
             layers,
             descriptor: nn::conv2d(path / "descriptor", stage[3], spec.descriptor_dim, 1, head),
             channels: [stem_channels, stage[0], stage[1], stage[2], stage[3]],

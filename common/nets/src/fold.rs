@@ -11,6 +11,10 @@
 //!
 //! Parameter names and initialization order are those of a `nn::conv2d` at `conv_path` followed
 //! by a `nn::batch_norm2d` at `bn_path`, so checkpoints and seeded weights do not change.
+//!
+//! A pair may normalize with group norm instead ([`Norm::Group`]): statistics of each sample, so
+//! a network in inference computes what it computes in training, and there is nothing to fold
+//! (the conv and the group norm run as they are, in the exec's arithmetic type).
 
 use std::cell::RefCell;
 use tch::{Kind, Tensor, nn};
@@ -47,6 +51,34 @@ impl Exec {
     }
 }
 
+/// The normalization after a conv.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Norm {
+    /// Batch norm: batch or running statistics ([`Exec::Plain`]), or folded ([`Exec::Folded`]).
+    #[default]
+    Batch,
+    /// Group norm over groups of about [`GROUP_CHANNELS`] channels, with a learnt per-channel
+    /// scale and shift (`weight`, `bias` under the batch norm's path).
+    Group,
+}
+
+/// Channels per group of [`Norm::Group`] (fewer groups when the channel count is not divisible).
+pub const GROUP_CHANNELS: i64 = 4;
+
+/// Groups of a [`Norm::Group`] over `channels`: the most groups of at least [`GROUP_CHANNELS`]
+/// channels that divide `channels` evenly (at least one).
+pub fn group_count(channels: i64) -> i64 {
+    let most = (channels / GROUP_CHANNELS).max(1);
+    (1..=most).rev().find(|g| channels % g == 0).unwrap_or(1)
+}
+
+/// The normalization layer of a [`ConvBn`].
+#[derive(Debug)]
+enum NormLayer {
+    Batch(nn::BatchNorm),
+    Group(nn::GroupNorm),
+}
+
 /// The last fold of a pair and what it was computed from.
 #[derive(Debug)]
 struct Fold {
@@ -56,11 +88,12 @@ struct Fold {
     bias: Tensor,
 }
 
-/// A bias-free convolution and the batch norm after it.
+/// A bias-free convolution and the normalization (batch norm unless built with
+/// [`ConvBn::with_norm`]) after it.
 #[derive(Debug)]
 pub struct ConvBn {
     conv: nn::Conv2D,
-    bn: nn::BatchNorm,
+    norm: NormLayer,
     stride: i64,
     padding: i64,
     dilation: i64,
@@ -82,23 +115,35 @@ impl ConvBn {
     /// The conv's `weight` under `conv_path`, then the batch norm's `weight`, `bias`,
     /// `running_mean`, `running_var` under `bn_path`.
     pub fn new(conv_path: nn::Path, bn_path: nn::Path, shape: ConvShape) -> Self {
+        Self::with_norm(conv_path, bn_path, shape, Norm::Batch)
+    }
+
+    /// Like [`Self::new`], normalized by `norm` (group norm: `weight`, `bias` under `bn_path`).
+    pub fn with_norm(conv_path: nn::Path, bn_path: nn::Path, shape: ConvShape, norm: Norm) -> Self {
         let ConvShape { c_in, c_out, kernel, stride, padding, dilation } = shape;
         let config =
             nn::ConvConfig { stride, padding, dilation, bias: false, ..Default::default() };
-        Self {
-            conv: nn::conv2d(conv_path, c_in, c_out, kernel, config),
-            bn: nn::batch_norm2d(bn_path, c_out, Default::default()),
-            stride,
-            padding,
-            dilation,
-            last: RefCell::new(None),
-        }
+        let conv = nn::conv2d(conv_path, c_in, c_out, kernel, config);
+        let norm = match norm {
+            Norm::Batch => NormLayer::Batch(nn::batch_norm2d(bn_path, c_out, Default::default())),
+            Norm::Group => NormLayer::Group(nn::group_norm(
+                bn_path,
+                group_count(c_out),
+                c_out,
+                Default::default(),
+            )),
+        };
+        Self { conv, norm, stride, padding, dilation, last: RefCell::new(None) }
     }
 
     /// Conv and batch norm of `xs` (no activation).
     pub fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        let bn = match &self.norm {
+            NormLayer::Batch(bn) => bn,
+            NormLayer::Group(gn) => return self.group_normed(gn, xs, exec.kind()),
+        };
         match exec {
-            Exec::Plain { train } => xs.apply(&self.conv).apply_t(&self.bn, train),
+            Exec::Plain { train } => xs.apply(&self.conv).apply_t(bn, train),
             Exec::Folded { kind, reuse } => {
                 let (weight, bias) = if reuse { self.reused_fold(kind) } else { self.fold(kind) };
                 let (s, p, d) = (self.stride, self.padding, self.dilation);
@@ -116,24 +161,45 @@ impl ConvBn {
         }
     }
 
+    /// Conv then group norm, both in `kind` (the learnt scale and shift cast to it).
+    fn group_normed(&self, gn: &nn::GroupNorm, xs: &Tensor, kind: Kind) -> Tensor {
+        let (s, p, d) = (self.stride, self.padding, self.dilation);
+        let weight = to_kind(&self.conv.ws, kind);
+        let ys = xs.conv2d(&weight, None::<&Tensor>, [s, s], [p, p], [d, d], 1);
+        let gamma = gn.ws.as_ref().map(|t| to_kind(t, kind));
+        let beta = gn.bs.as_ref().map(|t| to_kind(t, kind));
+        ys.group_norm(gn.num_groups, gamma.as_ref(), beta.as_ref(), BN_EPS, false)
+    }
+
+    /// The batch norm (folding is only ever asked of batch-normed pairs).
+    fn bn(&self) -> &nn::BatchNorm {
+        match &self.norm {
+            NormLayer::Batch(bn) => bn,
+            NormLayer::Group(_) => unreachable!("group-normed pairs are never folded"),
+        }
+    }
+
     fn affine(&self) -> (&Tensor, &Tensor) {
-        let weight = self.bn.ws.as_ref().expect("batch norms of this crate are affine");
-        let bias = self.bn.bs.as_ref().expect("batch norms of this crate are affine");
+        let bn = self.bn();
+        let weight = bn.ws.as_ref().expect("batch norms of this crate are affine");
+        let bias = bn.bs.as_ref().expect("batch norms of this crate are affine");
         (weight, bias)
     }
 
     /// `(W·s, β − μ·s)` in `kind`, from the live parameters (in the graph when grad is on).
     fn fold(&self, kind: Kind) -> (Tensor, Tensor) {
         let (gamma, beta) = self.affine();
-        let scale = gamma * (&self.bn.running_var + BN_EPS).rsqrt();
+        let bn = self.bn();
+        let scale = gamma * (&bn.running_var + BN_EPS).rsqrt();
         let weight = &self.conv.ws * scale.view([-1, 1, 1, 1]);
-        let bias = beta - &self.bn.running_mean * &scale;
+        let bias = beta - &bn.running_mean * &scale;
         (weight.to_kind(kind), bias.to_kind(kind))
     }
 
     fn versions(&self) -> [i64; 5] {
         let (gamma, beta) = self.affine();
-        [&self.conv.ws, gamma, beta, &self.bn.running_mean, &self.bn.running_var]
+        let bn = self.bn();
+        [&self.conv.ws, gamma, beta, &bn.running_mean, &bn.running_var]
             .map(Tensor::internal_version)
     }
 

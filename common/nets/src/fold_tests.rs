@@ -233,3 +233,37 @@ fn trainable_names_and_shapes_are_those_of_earlier_checkpoints() {
     let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
     assert_eq!(hex, BEFORE);
 }
+
+#[test]
+fn a_group_normed_policy_computes_each_sample_alike_in_actor_and_learner() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = PolicySpec {
+        cods: CodsNetSpec { input: InputMode::Rgbd, width: 0.125, descriptor_dim: 8 },
+        depth_width: 0.125,
+        decoder_width: 0.125,
+        norm: pickfleet_config::PolicyNorm::Group,
+        ..spec(PolicyVariant::CodsDepth, (16, 16))
+    };
+    let cods = write_cods(dir.path(), spec.cods);
+    let net = PolicyNet::new(spec, &cods, Device::Cpu, 1).unwrap();
+    let vars = net.trainable().variables();
+    assert!(vars.contains_key("depth.bn1.weight") && vars.contains_key("merge.0.bn.bias"));
+    assert!(!vars.keys().any(|k| k.contains("running_")), "group norm keeps no running statistics");
+    let all = frames(3, 32, 16);
+    let batch = input(&all, 32);
+    let learner = net.forward(&batch);
+    let actor = net.forward_inference(&batch);
+    let scale = learner.logits.abs().max().double_value(&[]).max(1.0);
+    assert!(max_diff(&learner.logits, &actor.logits) < 1e-5 * scale);
+    assert!(max_diff(&learner.value, &actor.value) < 1e-5 * scale);
+    // Per-sample statistics: a sample's output does not depend on the rest of its batch.
+    let alone = net.forward_inference(&input(&all[1..2], 32));
+    let d = max_diff(&alone.logits, &actor.logits.narrow(0, 1, 1));
+    assert!(d < 1e-5 * scale, "sample 1 alone differs from sample 1 in a batch by {d}");
+    // Gradients reach the group norms' scales.
+    let loss = masked_log_probs(&learner.logits, &batch.valid).select(1, 5).sum(Kind::Float)
+        + learner.value.sum(Kind::Float);
+    loss.backward();
+    let g = vars["depth.layer1.0.bn2.weight"].grad();
+    assert!(g.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+}

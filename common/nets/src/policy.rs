@@ -7,18 +7,19 @@
 //!
 //! Batch norm of the trainable part always runs with its running statistics (`train = false`),
 //! in the actors and in the learner alike: the learner's log-probabilities then equal the
-//! actors' for the same weights, which the clipped ratio relies on.
+//! actors' for the same weights, which the clipped ratio relies on. With `policy.norm = "group"`
+//! the trainable part uses group norm instead (per-sample statistics: equal in both too).
 //!
 //! Parameters live in two var stores: `frozen` (the CODs stream, names as in its weights file)
 //! and `trainable` (`depth.*`, `merge.N.*`, `decoder.*`, `value.*`, `logits.*`) — only the
 //! latter is optimized, broadcast and checkpointed.
 
 use super::cods::{CodsNet, CodsNetSpec, InputMode};
-use super::fold::{ConvBn, ConvShape, Exec, to_kind};
+use super::fold::{ConvBn, ConvShape, Exec, Norm, to_kind};
 use super::policy_io::PolicyInput;
 use super::resnet::scaled_channels;
 use super::weights::{self, WeightsError};
-use pickfleet_config::{PolicyVariant, Precision};
+use pickfleet_config::{PolicyNorm, PolicyVariant, Precision};
 use sha2::{Digest, Sha256};
 use std::path::Path;
 use tch::nn;
@@ -41,6 +42,8 @@ pub struct PolicySpec {
     pub value_hidden: i64,
     /// Action map `(height, width)` (the simulator's `action_size()`).
     pub action_size: (i64, i64),
+    /// Normalization of the trainable part.
+    pub norm: PolicyNorm,
 }
 
 impl PolicySpec {
@@ -56,6 +59,7 @@ impl PolicySpec {
             decoder_width: config.policy.decoder_width,
             value_hidden: config.policy.value_hidden,
             action_size,
+            norm: config.policy.norm,
         }
     }
 }
@@ -67,7 +71,8 @@ impl PolicySpec {
     pub fn sha256(&self) -> String {
         let text = format!(
             "pickfleet-policy-spec/1 variant={} cods.input={:?} cods.width={} \
-             cods.descriptor_dim={} depth_width={} decoder_width={} value_hidden={} action={}x{}",
+             cods.descriptor_dim={} depth_width={} decoder_width={} value_hidden={} action={}x{} \
+             norm={}",
             self.variant.name(),
             self.cods.input,
             self.cods.width,
@@ -77,6 +82,7 @@ impl PolicySpec {
             self.value_hidden,
             self.action_size.0,
             self.action_size.1,
+            self.norm.name(),
         );
         Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
     }
@@ -104,9 +110,9 @@ pub enum PolicyError {
 struct ConvBnRelu(ConvBn);
 
 impl ConvBnRelu {
-    fn new(path: &nn::Path, c_in: i64, c_out: i64) -> Self {
+    fn new(path: &nn::Path, c_in: i64, c_out: i64, norm: Norm) -> Self {
         let shape = ConvShape { c_in, c_out, kernel: 3, stride: 1, padding: 1, dilation: 1 };
-        Self(ConvBn::new(path / "conv", path / "bn", shape))
+        Self(ConvBn::with_norm(path / "conv", path / "bn", shape, norm))
     }
 
     fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
@@ -119,10 +125,10 @@ impl ConvBnRelu {
 struct DoubleConv(ConvBnRelu, ConvBnRelu);
 
 impl DoubleConv {
-    fn new(path: &nn::Path, c_in: i64, c_out: i64) -> Self {
+    fn new(path: &nn::Path, c_in: i64, c_out: i64, norm: Norm) -> Self {
         Self(
-            ConvBnRelu::new(&(path / "0"), c_in, c_out),
-            ConvBnRelu::new(&(path / "1"), c_out, c_out),
+            ConvBnRelu::new(&(path / "0"), c_in, c_out, norm),
+            ConvBnRelu::new(&(path / "1"), c_out, c_out, norm),
         )
     }
 
@@ -140,9 +146,9 @@ struct ValueHead {
 }
 
 impl ValueHead {
-    fn new(path: &nn::Path, c_in: i64, hidden: i64) -> Self {
+    fn new(path: &nn::Path, c_in: i64, hidden: i64, norm: Norm) -> Self {
         Self {
-            conv: ConvBnRelu::new(&(path / "conv"), c_in, hidden),
+            conv: ConvBnRelu::new(&(path / "conv"), c_in, hidden, norm),
             fc1: nn::linear(path / "fc1", hidden, hidden, Default::default()),
             fc2: nn::linear(path / "fc2", hidden, 1, Default::default()),
         }
@@ -232,27 +238,34 @@ impl PolicyNet {
         };
         let trainable = nn::VarStore::new(device);
         let root = trainable.root();
+        let norm = match spec.norm {
+            PolicyNorm::Batch => Norm::Batch,
+            PolicyNorm::Group => Norm::Group,
+        };
         let depth_spec =
             CodsNetSpec { input: InputMode::Depth, width: spec.depth_width, descriptor_dim: 1 };
-        let depth = spec.variant.has_depth().then(|| CodsNet::new(&(&root / "depth"), depth_spec));
+        let depth = spec
+            .variant
+            .has_depth()
+            .then(|| CodsNet::with_norm(&(&root / "depth"), depth_spec, norm));
         let stream_channels = |net: &Option<CodsNet>| net.as_ref().map(|n| n.feature_channels());
         let (cods_ch, depth_ch) = (stream_channels(&cods), stream_channels(&depth));
         let level: [i64; 5] = LEVEL_BASE.map(|c| scaled_channels(c, spec.decoder_width));
         let merges = (0..5)
             .map(|i| {
                 let c_in = cods_ch.map_or(0, |c| c[i]) + depth_ch.map_or(0, |c| c[i]);
-                ConvBnRelu::new(&(&root / "merge" / i), c_in, level[i])
+                ConvBnRelu::new(&(&root / "merge" / i), c_in, level[i], norm)
             })
             .collect();
         let dec = &root / "decoder";
         let up = [
-            DoubleConv::new(&(&dec / "up3"), level[4] + level[3], level[3]),
-            DoubleConv::new(&(&dec / "up2"), level[3] + level[2], level[2]),
-            DoubleConv::new(&(&dec / "up1"), level[2] + level[1], level[1]),
-            DoubleConv::new(&(&dec / "up0"), level[1] + level[0], level[0]),
+            DoubleConv::new(&(&dec / "up3"), level[4] + level[3], level[3], norm),
+            DoubleConv::new(&(&dec / "up2"), level[3] + level[2], level[2], norm),
+            DoubleConv::new(&(&dec / "up1"), level[2] + level[1], level[1], norm),
+            DoubleConv::new(&(&dec / "up0"), level[1] + level[0], level[0], norm),
         ];
         let logits = nn::conv2d(&root / "logits", level[0], 1, 1, Default::default());
-        let value = ValueHead::new(&(&root / "value"), level[4], spec.value_hidden);
+        let value = ValueHead::new(&(&root / "value"), level[4], spec.value_hidden, norm);
         let precision = Precision::F32;
         Ok(Self {
             spec,

@@ -28,6 +28,7 @@ pub(crate) fn spec(variant: PolicyVariant, action: (i64, i64)) -> PolicySpec {
         decoder_width: 0.0625,
         value_hidden: 8,
         action_size: action,
+        norm: pickfleet_config::PolicyNorm::Batch,
     }
 }
 

@@ -1,9 +1,10 @@
 //! ResNet building blocks (basic blocks, layers of blocks, the stem) as small tch builder
 //! functions. Parameter names follow torchvision (`conv1`, `bn1`, `layer1.0.conv1`,
 //! `layer1.0.downsample.0`, …) so checkpoints keep loading and map onto PyTorch models. Every
-//! forward takes an [`Exec`]: conv + batch norm as built, or folded (and optionally bf16).
+//! forward takes an [`Exec`]: conv + batch norm as built, or folded (and optionally bf16). Every
+//! builder takes the [`Norm`] its convs are followed by.
 
-use crate::fold::{ConvBn, ConvShape, Exec};
+use crate::fold::{ConvBn, ConvShape, Exec, Norm};
 use tch::Tensor;
 use tch::nn::{self, ModuleT};
 
@@ -41,27 +42,30 @@ impl BasicBlock {
         c_in: i64,
         c_out: i64,
         stride: i64,
-        first_dilation: i64,
-        dilation: i64,
+        (first_dilation, dilation): (i64, i64),
+        norm: Norm,
     ) -> Self {
         // Creation order (projection first) fixes the seeded initial weights: keep it.
         let downsample = (stride != 1 || c_in != c_out).then(|| {
-            ConvBn::new(
+            ConvBn::with_norm(
                 path / "downsample" / "0",
                 path / "downsample" / "1",
                 shape(c_in, c_out, 1, stride, 0, 1),
+                norm,
             )
         });
         Self {
-            first: ConvBn::new(
+            first: ConvBn::with_norm(
                 path / "conv1",
                 path / "bn1",
                 shape(c_in, c_out, 3, stride, first_dilation, first_dilation),
+                norm,
             ),
-            second: ConvBn::new(
+            second: ConvBn::with_norm(
                 path / "conv2",
                 path / "bn2",
                 shape(c_out, c_out, 3, 1, dilation, dilation),
+                norm,
             ),
             downsample,
         }
@@ -113,7 +117,14 @@ pub struct LayerShape {
 
 impl Layer {
     /// Builds `blocks` basic blocks under `path` (`path.0`, `path.1`, …).
-    pub fn new(path: &nn::Path, c_in: i64, c_out: i64, blocks: usize, shape: LayerShape) -> Self {
+    pub fn new(
+        path: &nn::Path,
+        c_in: i64,
+        c_out: i64,
+        blocks: usize,
+        shape: LayerShape,
+        norm: Norm,
+    ) -> Self {
         let blocks = (0..blocks)
             .map(|i| {
                 let block_path = path / i;
@@ -123,11 +134,18 @@ impl Layer {
                         c_in,
                         c_out,
                         shape.stride,
-                        shape.first_dilation,
-                        shape.dilation,
+                        (shape.first_dilation, shape.dilation),
+                        norm,
                     )
                 } else {
-                    BasicBlock::new(&block_path, c_out, c_out, 1, shape.dilation, shape.dilation)
+                    BasicBlock::new(
+                        &block_path,
+                        c_out,
+                        c_out,
+                        1,
+                        (shape.dilation, shape.dilation),
+                        norm,
+                    )
                 }
             })
             .collect();
@@ -156,8 +174,9 @@ pub struct Stem {
 
 impl Stem {
     /// Builds the stem under `path` for `c_in` input channels.
-    pub fn new(path: &nn::Path, c_in: i64, c_out: i64) -> Self {
-        Self { conv: ConvBn::new(path / "conv1", path / "bn1", shape(c_in, c_out, 7, 2, 3, 1)) }
+    pub fn new(path: &nn::Path, c_in: i64, c_out: i64, norm: Norm) -> Self {
+        let shape = shape(c_in, c_out, 7, 2, 3, 1);
+        Self { conv: ConvBn::with_norm(path / "conv1", path / "bn1", shape, norm) }
     }
 
     /// The stem's output for `xs`.

@@ -26,6 +26,7 @@ fn policy(dir: &Path) -> PolicyNet {
         decoder_width: 0.0625,
         value_hidden: 8,
         action_size: (16, 16),
+        norm: pickfleet_config::PolicyNorm::Batch,
     };
     PolicyNet::new(spec, &path, Device::Cpu, 1).unwrap()
 }
