@@ -29,13 +29,13 @@ pub enum EvaluatorError {
     NoCodsWeights,
     #[error("eval.cells: {0}")]
     Cells(String),
-    #[error("metrics endpoint: {0}")]
+    #[error("metrics endpoint")]
     Metrics(#[from] pickfleet_metrics::ServeError),
-    #[error("transport: {0}")]
+    #[error("transport")]
     Transport(#[from] pickfleet_transport::TransportError),
-    #[error("policy: {0}")]
+    #[error("policy")]
     Policy(#[from] pickfleet_nets::PolicyError),
-    #[error("evaluating {cell}: {source}")]
+    #[error("evaluating {cell}")]
     Eval { cell: String, source: EvalError },
 }
 

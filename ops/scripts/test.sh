@@ -30,6 +30,6 @@ if [ "$#" -gt 0 ]; then
   exit 0
 fi
 cargo test --release --locked --workspace
-# The Python side (the Gymnasium env pickfleet_sim and the PyTorch policy pickfleet_torch) has its
-# own command for now, `ops/scripts/test-python.sh`, run after this one: it is not yet verified
-# against everything on main, so it does not gate the Rust suite.
+# The Python side: the Gymnasium env pickfleet_sim and the PyTorch policy pickfleet_torch, against
+# the binaries just built.
+bash ops/scripts/test-python.sh

@@ -1,8 +1,9 @@
 """Restoring a policy from a pickfleet checkpoint (``common/nets/src/checkpoint``).
 
 A checkpoint directory holds ``weights.safetensors`` (the trainable tensors), ``optimizer``,
-``state.json``, ``config.toml`` (the training run's whole config, headed by
-``# cods_sha256 = …``) and ``MANIFEST.json`` (SHA-256 of each, written last). ``load_policy``
+``state.json`` (counters, and the SHA-256 of the CODs weights it trained with, ``cods_sha256``),
+``config.toml`` (the training run's whole config; older checkpoints headed it by
+``# cods_sha256 = …`` instead) and ``MANIFEST.json`` (SHA-256 of each, written last). ``load_policy``
 verifies the manifest, rebuilds the network from the stored config, loads the CODs weights
 file that config names after checking its SHA-256 against the recorded one, and loads the
 trainable weights by name with every shape checked — the steps ``pickfleet eval --policy``
@@ -129,6 +130,19 @@ def _assign(targets: dict[str, torch.Tensor], tensors: dict[str, torch.Tensor], 
             target.copy_(tensors[name])
 
 
+def _recorded_cods_sha256(directory: Path, config_text: str) -> str | None:
+    """The CODs SHA-256 a checkpoint records: ``state.json``'s ``cods_sha256``, else (older
+    checkpoints) the ``# cods_sha256 = …`` line atop ``config.toml``."""
+    try:
+        state = json.loads((directory / "state.json").read_text())
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"{directory / 'state.json'} does not read: {e}") from None
+    if isinstance(state, dict) and state.get("cods_sha256"):
+        return str(state["cods_sha256"])
+    match = re.search(r"^# cods_sha256 = *([0-9a-f]+)\s*$", config_text, re.MULTILINE)
+    return match.group(1) if match else None
+
+
 def load_policy(checkpoint: str | Path, cods_weights: str | Path | None = None,
                 device: str | torch.device = "cpu") -> PolicyNet:
     """The policy of a checkpoint directory (or of the newest whole one in a checkpoint folder),
@@ -150,12 +164,12 @@ def load_policy(checkpoint: str | Path, cods_weights: str | Path | None = None,
         cods = Path(cods_weights) if cods_weights is not None else Path(config["policy"]["cods_weights"])
         if not cods.is_file():
             raise CheckpointError(f"CODs weights file {cods} (named by {directory}) does not exist")
-        match = re.search(r"^# cods_sha256 = *([0-9a-f]+)\s*$", text, re.MULTILINE)
+        recorded = _recorded_cods_sha256(directory, text)
         found = _sha256(cods)
-        if match and match.group(1) != found:
+        if recorded and recorded != found:
             raise CheckpointError(
                 f"checkpoint {directory} was trained with CODs weights of SHA-256 "
-                f"{match.group(1)}, but {cods} now has {found}")
+                f"{recorded}, but {cods} now has {found}")
         frozen = {k[len("cods."):]: v for k, v in policy.state_dict().items() if k.startswith("cods.")}
         _assign(frozen, read_safetensors(cods), cods)
     weights = directory / "weights.safetensors"

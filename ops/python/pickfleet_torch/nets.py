@@ -9,7 +9,8 @@
   head (``value.conv``, ``value.fc1``, ``value.fc2``).
 
 Batch norm always uses its running statistics, as pickfleet's policy does in actors and learner
-alike, and has no ``num_batches_tracked`` (libtorch through tch stores none), so the state dict
+alike (with ``policy.norm = "group"`` the trainable part has group norm instead: groups of 4
+channels, ``fold.rs`` ``group_count``), and has no ``num_batches_tracked`` (libtorch through tch stores none), so the state dict
 of everything outside ``cods.`` has exactly the checkpoint's tensor names.
 """
 
@@ -53,21 +54,40 @@ class BatchNorm2d(nn.Module):
         )
 
 
+GROUP_CHANNELS = 4
+
+
+def group_count(channels: int) -> int:
+    """``fold.rs`` ``group_count``: the most groups of at least 4 channels dividing evenly."""
+    most = max(channels // GROUP_CHANNELS, 1)
+    return next(g for g in range(most, 0, -1) if channels % g == 0)
+
+
+def norm2d(channels: int, norm: str) -> nn.Module:
+    """The normalization after a conv: ``batch`` (running statistics) or ``group``."""
+    if norm == "batch":
+        return BatchNorm2d(channels)
+    if norm == "group":
+        return nn.GroupNorm(group_count(channels), channels, eps=1e-5)
+    raise ValueError(f"policy.norm `{norm}` is not batch or group")
+
+
 def conv(c_in: int, c_out: int, k: int, stride: int = 1, padding: int = 0, dilation: int = 1,
          bias: bool = False) -> nn.Conv2d:
     return nn.Conv2d(c_in, c_out, k, stride, padding, dilation, bias=bias)
 
 
 class BasicBlock(nn.Module):
-    def __init__(self, c_in: int, c_out: int, stride: int, first_dilation: int, dilation: int):
+    def __init__(self, c_in: int, c_out: int, stride: int, first_dilation: int, dilation: int,
+                 norm: str = "batch"):
         super().__init__()
         self.conv1 = conv(c_in, c_out, 3, stride, first_dilation, first_dilation)
-        self.bn1 = BatchNorm2d(c_out)
+        self.bn1 = norm2d(c_out, norm)
         self.conv2 = conv(c_out, c_out, 3, 1, dilation, dilation)
-        self.bn2 = BatchNorm2d(c_out)
+        self.bn2 = norm2d(c_out, norm)
         self.downsample = None
         if stride != 1 or c_in != c_out:
-            self.downsample = nn.Sequential(conv(c_in, c_out, 1, stride), BatchNorm2d(c_out))
+            self.downsample = nn.Sequential(conv(c_in, c_out, 1, stride), norm2d(c_out, norm))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out = F.relu(self.bn1(self.conv1(x)))
@@ -82,16 +102,17 @@ class CodsNet(nn.Module):
     # (stride, dilation of the first 3×3 conv, dilation of the others) per layer
     SHAPES = ((1, 1, 1), (2, 1, 1), (1, 1, 2), (1, 2, 4))
 
-    def __init__(self, in_channels: int, width: float, descriptor_dim: int) -> None:
+    def __init__(self, in_channels: int, width: float, descriptor_dim: int,
+                 norm: str = "batch") -> None:
         super().__init__()
         stem = scaled_channels(64, width)
         stage = [scaled_channels(c, width) for c in (64, 128, 256, 512)]
         self.conv1 = conv(in_channels, stem, 7, 2, 3)
-        self.bn1 = BatchNorm2d(stem)
+        self.bn1 = norm2d(stem, norm)
         inputs = [stem] + stage[:3]
         for i, (stride, first, dil) in enumerate(self.SHAPES):
-            blocks = [BasicBlock(inputs[i], stage[i], stride, first, dil)]
-            blocks += [BasicBlock(stage[i], stage[i], 1, dil, dil)
+            blocks = [BasicBlock(inputs[i], stage[i], stride, first, dil, norm)]
+            blocks += [BasicBlock(stage[i], stage[i], 1, dil, dil, norm)
                        for _ in range(RESNET34_BLOCKS[i] - 1)]
             self.add_module(f"layer{i + 1}", nn.Sequential(*blocks))
         self.descriptor = conv(stage[3], descriptor_dim, 1, bias=True)
@@ -112,23 +133,23 @@ class CodsNet(nn.Module):
 
 
 class ConvBnRelu(nn.Module):
-    def __init__(self, c_in: int, c_out: int) -> None:
+    def __init__(self, c_in: int, c_out: int, norm: str = "batch") -> None:
         super().__init__()
         self.conv = conv(c_in, c_out, 3, padding=1)
-        self.bn = BatchNorm2d(c_out)
+        self.bn = norm2d(c_out, norm)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.relu(self.bn(self.conv(x)))
 
 
-def double_conv(c_in: int, c_out: int) -> nn.Sequential:
-    return nn.Sequential(ConvBnRelu(c_in, c_out), ConvBnRelu(c_out, c_out))
+def double_conv(c_in: int, c_out: int, norm: str) -> nn.Sequential:
+    return nn.Sequential(ConvBnRelu(c_in, c_out, norm), ConvBnRelu(c_out, c_out, norm))
 
 
 class ValueHead(nn.Module):
-    def __init__(self, c_in: int, hidden: int) -> None:
+    def __init__(self, c_in: int, hidden: int, norm: str) -> None:
         super().__init__()
-        self.conv = ConvBnRelu(c_in, hidden)
+        self.conv = ConvBnRelu(c_in, hidden, norm)
         self.fc1 = nn.Linear(hidden, hidden)
         self.fc2 = nn.Linear(hidden, 1)
 
@@ -138,12 +159,12 @@ class ValueHead(nn.Module):
 
 
 class Decoder(nn.Module):
-    def __init__(self, level: list[int]) -> None:
+    def __init__(self, level: list[int], norm: str) -> None:
         super().__init__()
-        self.up3 = double_conv(level[4] + level[3], level[3])
-        self.up2 = double_conv(level[3] + level[2], level[2])
-        self.up1 = double_conv(level[2] + level[1], level[1])
-        self.up0 = double_conv(level[1] + level[0], level[0])
+        self.up3 = double_conv(level[4] + level[3], level[3], norm)
+        self.up2 = double_conv(level[3] + level[2], level[2], norm)
+        self.up1 = double_conv(level[2] + level[1], level[1], norm)
+        self.up0 = double_conv(level[1] + level[0], level[0], norm)
 
     def forward(self, merged: list[torch.Tensor]) -> torch.Tensor:
         # Levels 4, 3, 2 share one resolution (dilated): merged without upsampling.
@@ -167,6 +188,7 @@ class PolicySpec:
     decoder_width: float = 0.125
     value_hidden: int = 64
     action_size: tuple[int, int] = (64, 64)
+    norm: str = "batch"
 
     @classmethod
     def from_config(cls, config: dict) -> "PolicySpec":
@@ -190,6 +212,8 @@ class PolicySpec:
             decoder_width=float(key("policy.decoder_width")),
             value_hidden=int(key("policy.value_hidden")),
             action_size=(side, side),
+            # Checkpoints written before `policy.norm` existed have batch norm.
+            norm=str(config.get("policy", {}).get("norm", "batch")),
         )
 
     @property
@@ -218,14 +242,15 @@ class PolicyNet(nn.Module):
                                 spec.descriptor_dim)
             self.cods.requires_grad_(False)
         if spec.has_depth:
-            self.depth = CodsNet(1, spec.depth_width, 1)
+            self.depth = CodsNet(1, spec.depth_width, 1, spec.norm)
         level = [scaled_channels(c, spec.decoder_width) for c in LEVEL_BASE]
         streams = [s for s in (self.cods, self.depth) if s is not None]
         self.merge = nn.ModuleList(
-            ConvBnRelu(sum(s.channels[i] for s in streams), level[i]) for i in range(5))
-        self.decoder = Decoder(level)
+            ConvBnRelu(sum(s.channels[i] for s in streams), level[i], spec.norm)
+            for i in range(5))
+        self.decoder = Decoder(level, spec.norm)
         self.logits = conv(level[0], 1, 1, bias=True)
-        self.value = ValueHead(level[4], spec.value_hidden)
+        self.value = ValueHead(level[4], spec.value_hidden, spec.norm)
 
     def trainable_state_dict(self) -> dict[str, torch.Tensor]:
         """The tensors a checkpoint's ``weights.safetensors`` holds (everything but ``cods.``)."""

@@ -9,20 +9,21 @@ from torch_support import rust_binary, run_json
 
 @pytest.fixture(scope="session")
 def smoke_checkpoints(tmp_path_factory):
-    """variant -> checkpoint folder of a `pickfleet train --config config/smoke.toml` run."""
+    """(variant, norm) -> checkpoint folder of a `pickfleet train --config config/smoke.toml` run."""
     made = {}
 
-    def make(variant: str) -> Path:
-        if variant not in made:
-            out = tmp_path_factory.mktemp(f"train-{variant}")
+    def make(variant: str, norm: str = "batch") -> Path:
+        if (variant, norm) not in made:
+            out = tmp_path_factory.mktemp(f"train-{variant}-{norm}")
             ckpt = out / "ckpt"
             summary = run_json([
                 rust_binary("pickfleet"), "train", "--config", "config/smoke.toml",
                 "--set", f"checkpoint.dir={ckpt}", "--set", f"policy.variant={variant}",
+                "--set", f"policy.norm={norm}",
                 "--out", out, "--json",
             ])
             assert summary["updates"] >= 1, summary
-            made[variant] = ckpt
-        return made[variant]
+            made[(variant, norm)] = ckpt
+        return made[(variant, norm)]
 
     return make

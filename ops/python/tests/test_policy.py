@@ -31,12 +31,12 @@ def reference(ckpt, seed, objects=3, split="test"):
     return obs, np.array(got["probs"], np.float32), np.float32(got["value"]), got
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_probabilities_equal_pickfleets_within_1e_4(smoke_checkpoints, variant):
+@pytest.mark.parametrize("variant,norm", [(v, "batch") for v in VARIANTS] + [("cods_depth", "group")])
+def test_probabilities_equal_pickfleets_within_1e_4(smoke_checkpoints, variant, norm):
     torch.set_num_threads(1)
-    ckpt = smoke_checkpoints(variant)
+    ckpt = smoke_checkpoints(variant, norm)
     policy = load_policy(ckpt)
-    assert policy.spec.variant == variant
+    assert policy.spec.variant == variant and policy.spec.norm == norm
     for seed in (0, 1, 2):
         obs, probs, value, got = reference(ckpt, seed)
         assert got["checkpoint"] == str(policy.checkpoint_path)

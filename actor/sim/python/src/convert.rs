@@ -3,7 +3,7 @@
 //! per-pixel Python work), and the step and episode counters as dictionaries.
 
 use pickfleet_config::Config;
-use pickfleet_sim::metrics::EpisodeStats;
+use pickfleet_sim::metrics::{EndCause, EpisodeStats};
 use pickfleet_sim::{Obs, SimError, StepInfo};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
@@ -81,6 +81,18 @@ pub fn info_dict<'py>(py: Python<'py>, info: &StepInfo) -> PyResult<Bound<'py, P
     Ok(d)
 }
 
+/// The serialized (snake_case) name of an episode's end.
+fn end_name(end: EndCause) -> &'static str {
+    match end {
+        EndCause::Completed => "completed",
+        EndCause::Collision => "collision",
+        EndCause::IkFailure => "ik_failure",
+        EndCause::ObjectLost => "object_lost",
+        EndCause::BudgetSpent => "budget_spent",
+        EndCause::EmptyAfterDrop => "empty_after_drop",
+    }
+}
+
 /// An episode's counters, named as in `EpisodeStats`.
 pub fn episode_dict<'py>(py: Python<'py>, s: &EpisodeStats) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
@@ -92,5 +104,9 @@ pub fn episode_dict<'py>(py: Python<'py>, s: &EpisodeStats) -> PyResult<Bound<'p
     d.set_item("lost", s.lost)?;
     d.set_item("episode_return", s.episode_return)?;
     d.set_item("completed", s.completed)?;
+    d.set_item("lost_in_drop", s.lost_in_drop)?;
+    d.set_item("lost_in_picking", s.lost_in_picking)?;
+    // Why the episode ended, named as the Rust side serializes it; None while it runs.
+    d.set_item("end", s.end.map(end_name))?;
     Ok(d)
 }
