@@ -21,7 +21,7 @@ pub use load::{ConfigError, load, load_str};
 pub use pipeline::PipelineConfig;
 pub use policy::{
     ActorConfig, EvalCell, EvalConfig, LearnerConfig, PolicyConfig, PolicyNorm, PolicyVariant,
-    Precision,
+    Precision, StreamInput,
 };
 pub use sections::{CheckpointConfig, MetricsConfig};
 pub use sim::SimConfig;

@@ -6,7 +6,8 @@ use crate::InvalidValue;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
-/// Which input streams the policy has (the paper's ablations).
+/// Which input streams the policy has: the paper's method, its ablations and its baselines
+/// (paper §Baselines).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PolicyVariant {
@@ -16,26 +17,80 @@ pub enum PolicyVariant {
     DepthOnly,
     /// The frozen CODs stream only (the merge convs, decoder and value head still train).
     CodsOnly,
+    /// Shao et al.: one trainable ResNet34-8s stream on RGB-D into the same U-Net decoder,
+    /// trained end to end (no CODs).
+    Shao,
+    /// The frozen CODs network's output (its D descriptor channels at the input resolution)
+    /// straight into a trainable ResNet34-8s + U-Net.
+    DirectCods,
+}
+
+/// What the trainable stream of a variant reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamInput {
+    /// The depth channel (`depth.*`).
+    Depth,
+    /// RGB-D (`rgbd.*`, Shao).
+    Rgbd,
+    /// The frozen CODs descriptors (`descriptors.*`, Direct CODs).
+    Descriptors,
+}
+
+impl StreamInput {
+    /// The trainable stream's parameter prefix.
+    pub fn prefix(self) -> &'static str {
+        match self {
+            StreamInput::Depth => "depth",
+            StreamInput::Rgbd => "rgbd",
+            StreamInput::Descriptors => "descriptors",
+        }
+    }
 }
 
 impl PolicyVariant {
+    /// Every variant, in the order of the paper's tables.
+    pub const ALL: [PolicyVariant; 5] = [
+        PolicyVariant::CodsDepth,
+        PolicyVariant::DepthOnly,
+        PolicyVariant::CodsOnly,
+        PolicyVariant::Shao,
+        PolicyVariant::DirectCods,
+    ];
+
     /// The name used in config files.
     pub fn name(self) -> &'static str {
         match self {
             PolicyVariant::CodsDepth => "cods_depth",
             PolicyVariant::DepthOnly => "depth_only",
             PolicyVariant::CodsOnly => "cods_only",
+            PolicyVariant::Shao => "shao",
+            PolicyVariant::DirectCods => "direct_cods",
         }
     }
 
-    /// Whether the variant has the frozen CODs stream.
+    /// Whether the variant loads the frozen CODs network (its features or its output).
     pub fn has_cods(self) -> bool {
-        self != PolicyVariant::DepthOnly
+        !matches!(self, PolicyVariant::DepthOnly | PolicyVariant::Shao)
+    }
+
+    /// Whether the CODs network's five feature levels feed the merge convs.
+    pub fn merges_cods_levels(self) -> bool {
+        matches!(self, PolicyVariant::CodsDepth | PolicyVariant::CodsOnly)
     }
 
     /// Whether the variant has the trainable depth stream.
     pub fn has_depth(self) -> bool {
-        self != PolicyVariant::CodsOnly
+        self.trainable_stream() == Some(StreamInput::Depth)
+    }
+
+    /// What the trainable ResNet34-8s stream reads (`None`: no trainable stream).
+    pub fn trainable_stream(self) -> Option<StreamInput> {
+        match self {
+            PolicyVariant::CodsDepth | PolicyVariant::DepthOnly => Some(StreamInput::Depth),
+            PolicyVariant::CodsOnly => None,
+            PolicyVariant::Shao => Some(StreamInput::Rgbd),
+            PolicyVariant::DirectCods => Some(StreamInput::Descriptors),
+        }
     }
 }
 
@@ -91,7 +146,8 @@ impl Precision {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PolicyConfig {
-    /// `cods_depth`, `depth_only` or `cods_only`. Default `cods_depth` (*paper*).
+    /// `cods_depth`, `depth_only`, `cods_only` (the paper's method and ablations), `shao` or
+    /// `direct_cods` (baselines). Default `cods_depth` (*paper*).
     pub variant: PolicyVariant,
     /// CODs weights file (safetensors from `pickfleet cods train`); its SHA-256 is recorded and
     /// every process logs its model card. `"untrained"`: the learner writes a seeded, untrained
@@ -99,7 +155,8 @@ pub struct PolicyConfig {
     /// warns that it uses it. Default `models/cods-rgbd-128/weights.safetensors` (the shipped
     /// model, relative to the working directory: the repository root for `ops/scripts/run.sh`).
     pub cods_weights: PathBuf,
-    /// Width multiplier of the trainable depth stream's ResNet34-8s (1.0 = 64/128/256/512,
+    /// Width multiplier of the trainable stream's ResNet34-8s (depth; RGB-D for `shao`, the
+    /// CODs descriptors for `direct_cods`) (1.0 = 64/128/256/512,
     /// *paper*). Default 0.125 (CPU-sized).
     pub depth_width: f64,
     /// Width multiplier of the per-level merge convs and the decoder, relative to

@@ -60,6 +60,17 @@ impl CodsNet {
 
     /// Like [`Self::new`], every conv followed by `norm` (the policy's trainable depth stream).
     pub fn with_norm(path: &nn::Path, spec: CodsNetSpec, norm: Norm) -> Self {
+        Self::with_input_channels(path, spec, spec.input.channels(), norm)
+    }
+
+    /// Like [`Self::with_norm`], reading `in_channels` channels instead of `spec.input`'s (a
+    /// stream over another network's output: the Direct CODs baseline).
+    pub fn with_input_channels(
+        path: &nn::Path,
+        spec: CodsNetSpec,
+        in_channels: i64,
+        norm: Norm,
+    ) -> Self {
         let stem_channels = scaled_channels(64, spec.width);
         let stage = [64, 128, 256, 512].map(|c| scaled_channels(c, spec.width));
         let shapes = [
@@ -82,7 +93,7 @@ impl CodsNet {
         let head = nn::ConvConfig { bias: true, ..Default::default() };
         Self {
             spec,
-            stem: Stem::new(path, spec.input.channels(), stem_channels, norm),
+            stem: Stem::new(path, in_channels, stem_channels, norm),
             layers,
             descriptor: nn::conv2d(path / "descriptor", stage[3], spec.descriptor_dim, 1, head),
             channels: [stem_channels, stage[0], stage[1], stage[2], stage[3]],
@@ -119,6 +130,24 @@ impl CodsNet {
         let layer3 = self.layers[2].forward(&layer2, exec);
         let layer4 = self.layers[3].forward(&layer3, exec);
         [conv1, layer1, layer2, layer3, layer4]
+    }
+}
+
+impl CodsNet {
+    /// The descriptors of `[N, C, H, W]` input (`[N, D, H, W]`, bilinear to the input size),
+    /// in `exec.kind()`.
+    pub fn descriptors(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        let size = xs.size();
+        let [.., layer4] = self.levels(xs, exec);
+        let kind = exec.kind();
+        let bias = self.descriptor.bs.as_ref().map(|b| to_kind(b, kind));
+        let weight = to_kind(&self.descriptor.ws, kind);
+        layer4.conv2d(&weight, bias.as_ref(), [1, 1], [0, 0], [1, 1], 1).upsample_bilinear2d(
+            [size[2], size[3]],
+            false,
+            None,
+            None,
+        )
     }
 }
 

@@ -118,7 +118,7 @@ fn zero_grads(net: &PolicyNet) {
 #[test]
 fn the_folded_f32_forward_equals_the_plain_one_within_1e_5() {
     let dir = tempfile::tempdir().unwrap();
-    for variant in [PolicyVariant::CodsDepth, PolicyVariant::DepthOnly, PolicyVariant::CodsOnly] {
+    for variant in PolicyVariant::ALL {
         let net = policy(dir.path(), variant);
         let input = input(&frames(3, 32, 16), 32);
         let plain = net.forward_reference(&input);
@@ -149,9 +149,13 @@ fn the_folded_f32_forward_equals_the_plain_one_within_1e_5() {
         let reference = grads(&net);
         zero_grads(&net);
         loss(&net.forward(&input)).backward();
+        // Relative to the largest gradient of the network (f32 rounding grows with it: the
+        // perturbed statistics make the unnormalized direct_cods stream's outputs large).
+        let largest =
+            reference.iter().map(|(_, g)| g.abs().max().double_value(&[])).fold(1.0f64, f64::max);
         for ((name, want), (_, got)) in reference.iter().zip(grads(&net)) {
             let d = max_diff(want, &got);
-            let size = want.abs().max().double_value(&[]).max(1.0);
+            let size = want.abs().max().double_value(&[]).max(1e-3 * largest).max(1.0);
             assert!(d < 1e-5 * size, "{variant:?}: gradient of `{name}` differs by {d}");
         }
     }

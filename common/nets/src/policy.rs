@@ -1,6 +1,8 @@
 //! The picking policy network (DESIGN §5, after the reference `ResUNet4.py`): a frozen CODs
 //! ResNet34-8s stream (RGB-D, loaded from its weights file, SHA-256 recorded) and a trainable
-//! depth ResNet34-8s stream. At each of the five levels (conv1, layer1–4) the streams' features
+//! depth ResNet34-8s stream. The paper's baselines reuse the parts: `shao` has one trainable
+//! stream on RGB-D (`rgbd.*`) and no CODs; `direct_cods` feeds the CODs network's descriptors
+//! to a trainable stream (`descriptors.*`) whose levels alone are merged. At each of the five levels (conv1, layer1–4) the streams' features
 //! are concatenated and reduced by a 3×3 conv + BN + ReLU; a U-Net decoder turns them into
 //! action-map logits and a value head at the bottleneck gives V(s). The dilated levels
 //! (layer2–4) share one resolution, so the decoder merges them without upsampling.
@@ -11,7 +13,7 @@
 //! the trainable part uses group norm instead (per-sample statistics: equal in both too).
 //!
 //! Parameters live in two var stores: `frozen` (the CODs stream, names as in its weights file)
-//! and `trainable` (`depth.*`, `merge.N.*`, `decoder.*`, `value.*`, `logits.*`) — only the
+//! and `trainable` (`depth.*` or the baselines' stream, `merge.N.*`, `decoder.*`, `value.*`, `logits.*`) — only the
 //! latter is optimized, broadcast and checkpointed.
 
 use super::cods::{CodsNet, CodsNetSpec, InputMode};
@@ -19,7 +21,7 @@ use super::fold::{ConvBn, ConvShape, Exec, Norm, to_kind};
 use super::policy_io::PolicyInput;
 use super::resnet::scaled_channels;
 use super::weights::{self, WeightsError};
-use pickfleet_config::{PolicyNorm, PolicyVariant, Precision};
+use pickfleet_config::{PolicyNorm, PolicyVariant, Precision, StreamInput};
 use sha2::{Digest, Sha256};
 use std::path::Path;
 use tch::nn;
@@ -34,7 +36,7 @@ pub struct PolicySpec {
     pub variant: PolicyVariant,
     /// Shape of the frozen CODs stream (must match its weights file).
     pub cods: CodsNetSpec,
-    /// Width multiplier of the trainable depth stream.
+    /// Width multiplier of the trainable stream (depth, or a baseline's).
     pub depth_width: f64,
     /// Width multiplier of the merge convs and the decoder.
     pub decoder_width: f64,
@@ -169,23 +171,30 @@ pub struct PolicyOutput {
     pub value: Tensor,
 }
 
-/// The frozen CODs stream's five levels (conv1, layer1–4) for a batch, computed without a
-/// graph (in the policy's precision). The learner computes them once per update and reuses them
-/// in every epoch.
+/// What the frozen CODs network gives a batch, computed without a graph (in the policy's
+/// precision): its five feature levels (conv1, layer1–4) for the variants that merge them, or
+/// its descriptors (one `[N, D, H, W]` tensor) for `direct_cods`. The learner computes them
+/// once per update and reuses them in every epoch.
 #[derive(Debug)]
-pub struct CodsLevels(pub [Tensor; 5]);
+pub struct CodsLevels(pub Vec<Tensor>);
 
 impl CodsLevels {
     /// The rows `index` (`[k]` int64) of every level.
     pub fn select(&self, index: &Tensor) -> Self {
-        Self(std::array::from_fn(|i| self.0[i].index_select(0, index)))
+        Self(self.0.iter().map(|t| t.index_select(0, index)).collect())
     }
 
     /// `parts` stacked along the batch dimension.
     pub fn cat(parts: &[CodsLevels]) -> Self {
-        Self(std::array::from_fn(|i| {
-            Tensor::cat(&parts.iter().map(|p| p.0[i].shallow_clone()).collect::<Vec<_>>(), 0)
-        }))
+        let len = parts.first().map_or(0, |p| p.0.len());
+        Self(
+            (0..len)
+                .map(|i| {
+                    let level: Vec<Tensor> = parts.iter().map(|p| p.0[i].shallow_clone()).collect();
+                    Tensor::cat(&level, 0)
+                })
+                .collect(),
+        )
     }
 }
 
@@ -197,7 +206,8 @@ pub struct PolicyNet {
     trainable: nn::VarStore,
     cods: Option<CodsNet>,
     cods_hash: String,
-    depth: Option<CodsNet>,
+    /// The trainable ResNet34-8s stream and what it reads.
+    stream: Option<(StreamInput, CodsNet)>,
     merges: Vec<ConvBnRelu>,
     up: [DoubleConv; 4],
     logits: nn::Conv2D,
@@ -242,18 +252,26 @@ impl PolicyNet {
             PolicyNorm::Batch => Norm::Batch,
             PolicyNorm::Group => Norm::Group,
         };
-        let depth_spec =
-            CodsNetSpec { input: InputMode::Depth, width: spec.depth_width, descriptor_dim: 1 };
-        let depth = spec
-            .variant
-            .has_depth()
-            .then(|| CodsNet::with_norm(&(&root / "depth"), depth_spec, norm));
-        let stream_channels = |net: &Option<CodsNet>| net.as_ref().map(|n| n.feature_channels());
-        let (cods_ch, depth_ch) = (stream_channels(&cods), stream_channels(&depth));
+        let stream = spec.variant.trainable_stream().map(|input| {
+            let (mode, channels) = match input {
+                StreamInput::Depth => (InputMode::Depth, 1),
+                StreamInput::Rgbd => (InputMode::Rgbd, 4),
+                StreamInput::Descriptors => (InputMode::Rgbd, spec.cods.descriptor_dim),
+            };
+            let stream_spec =
+                CodsNetSpec { input: mode, width: spec.depth_width, descriptor_dim: 1 };
+            let path = &root / input.prefix();
+            (input, CodsNet::with_input_channels(&path, stream_spec, channels, norm))
+        });
+        let cods_ch = cods
+            .as_ref()
+            .filter(|_| spec.variant.merges_cods_levels())
+            .map(|n| n.feature_channels());
+        let stream_ch = stream.as_ref().map(|(_, n)| n.feature_channels());
         let level: [i64; 5] = LEVEL_BASE.map(|c| scaled_channels(c, spec.decoder_width));
         let merges = (0..5)
             .map(|i| {
-                let c_in = cods_ch.map_or(0, |c| c[i]) + depth_ch.map_or(0, |c| c[i]);
+                let c_in = cods_ch.map_or(0, |c| c[i]) + stream_ch.map_or(0, |c| c[i]);
                 ConvBnRelu::new(&(&root / "merge" / i), c_in, level[i], norm)
             })
             .collect();
@@ -273,7 +291,7 @@ impl PolicyNet {
             trainable,
             cods,
             cods_hash,
-            depth,
+            stream,
             merges,
             up,
             logits,
@@ -287,7 +305,7 @@ impl PolicyNet {
         self.spec
     }
 
-    /// SHA-256 of the CODs weights file (empty for `depth_only`).
+    /// SHA-256 of the CODs weights file (empty for `depth_only` and `shao`).
     pub fn cods_hash(&self) -> &str {
         &self.cods_hash
     }
@@ -303,7 +321,7 @@ impl PolicyNet {
         &mut self.trainable
     }
 
-    /// The var store of the frozen CODs stream (empty for `depth_only`).
+    /// The var store of the frozen CODs stream (empty for `depth_only` and `shao`).
     pub fn frozen(&self) -> &nn::VarStore {
         &self.frozen
     }
@@ -380,23 +398,31 @@ impl PolicyNet {
     /// statistics), in f32 — the reference the folded forward is tested against.
     pub fn forward_reference(&self, input: &PolicyInput) -> PolicyOutput {
         let exec = Exec::Plain { train: false };
-        let cods = self.cods.as_ref().map(|net| {
-            let xs = input.for_mode(self.spec.cods.input);
-            CodsLevels(tch::no_grad(|| net.levels(&xs, exec)))
-        });
+        let cods = self.cods_exec(input, exec);
         self.forward_exec(input, cods.as_ref(), exec)
     }
 
-    /// The frozen CODs stream's levels for `input` (no graph); `None` without a CODs stream.
+    /// What the frozen CODs network gives `input` (no graph): [`CodsLevels`]; `None` without
+    /// a CODs network.
     pub fn cods_levels(&self, input: &PolicyInput) -> Option<CodsLevels> {
+        self.cods_exec(input, self.folded(true))
+    }
+
+    fn cods_exec(&self, input: &PolicyInput, exec: Exec) -> Option<CodsLevels> {
         self.cods.as_ref().map(|net| {
             let xs = input.for_mode(self.spec.cods.input);
-            CodsLevels(tch::no_grad(|| net.levels(&xs, self.folded(true))))
+            tch::no_grad(|| {
+                if self.spec.variant.merges_cods_levels() {
+                    CodsLevels(net.levels(&xs, exec).into())
+                } else {
+                    CodsLevels(vec![net.descriptors(&xs, exec)])
+                }
+            })
         })
     }
 
     /// Like [`Self::forward`], with the CODs levels of `input` computed before (by
-    /// [`Self::cods_levels`]; `None` for the `depth_only` variant).
+    /// [`Self::cods_levels`]; `None` for `depth_only` and `shao`).
     pub fn forward_with(&self, input: &PolicyInput, cods: Option<&CodsLevels>) -> PolicyOutput {
         self.forward_exec(input, cods, self.folded(false))
     }
@@ -408,9 +434,18 @@ impl PolicyNet {
         exec: Exec,
     ) -> PolicyOutput {
         let kind = exec.kind();
-        let depth =
-            self.depth.as_ref().map(|net| net.levels(&input.for_mode(InputMode::Depth), exec));
-        let (c, d) = (cods.map(|l| &l.0), depth.as_ref());
+        let stream = self.stream.as_ref().map(|(what, net)| {
+            let xs = match what {
+                StreamInput::Depth => input.for_mode(InputMode::Depth),
+                StreamInput::Rgbd => input.for_mode(InputMode::Rgbd),
+                StreamInput::Descriptors => {
+                    cods.expect("direct_cods has a CODs network").0[0].shallow_clone()
+                }
+            };
+            net.levels(&xs, exec)
+        });
+        let merged_cods = cods.filter(|_| self.spec.variant.merges_cods_levels());
+        let (c, d) = (merged_cods.map(|l| &l.0[..]), stream.as_ref().map(|l| &l[..]));
         let merged: Vec<Tensor> = (0..5)
             .map(|i| {
                 let parts: Vec<Tensor> =

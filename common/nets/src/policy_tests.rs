@@ -61,7 +61,7 @@ fn every_variant_gives_action_map_logits_and_a_value() {
     let frames: Vec<Frame> = (0..2).map(|s| frame(32, 16, s)).collect();
     let batch: Vec<PickObs<'_>> = frames.iter().map(|f| obs(f, 32)).collect();
     let input = PolicyInput::from_obs(&batch, Device::Cpu);
-    for variant in [PolicyVariant::CodsDepth, PolicyVariant::DepthOnly, PolicyVariant::CodsOnly] {
+    for variant in PolicyVariant::ALL {
         let net = PolicyNet::new(spec(variant, (16, 16)), &cods, Device::Cpu, 1).unwrap();
         let out = net.forward(&input);
         assert_eq!(out.logits.size(), vec![2, 256], "{variant:?}");

@@ -14,13 +14,17 @@ use tch::{Device, nn};
 const CODS: CodsNetSpec = CodsNetSpec { input: InputMode::Rgbd, width: 0.0625, descriptor_dim: 8 };
 
 fn policy(dir: &Path) -> PolicyNet {
+    policy_of(dir, PolicyVariant::CodsDepth)
+}
+
+fn policy_of(dir: &Path, variant: PolicyVariant) -> PolicyNet {
     let path = dir.join("cods.safetensors");
     if !path.exists() {
         let (vs, _net) = CodsNet::seeded(CODS, 2);
         weights::save_var_store(&vs, &path).unwrap();
     }
     let spec = PolicySpec {
-        variant: PolicyVariant::CodsDepth,
+        variant,
         cods: CODS,
         depth_width: 0.0625,
         decoder_width: 0.0625,
@@ -92,6 +96,35 @@ fn training_changes_the_depth_stream_and_never_the_cods_stream() {
     };
     assert!(moved("depth."), "the depth stream did not change");
     assert!(moved("decoder.") && moved("value."));
+}
+
+#[test]
+fn every_variant_and_baseline_trains_its_trainable_part_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default().learner;
+    for variant in PolicyVariant::ALL {
+        let mut trainer = Trainer::new(policy_of(dir.path(), variant), &config, 1);
+        let frozen_before = snapshot(trainer.policy.frozen());
+        assert_eq!(frozen_before.is_empty(), !variant.has_cods(), "{variant:?}");
+        let trainable_before = snapshot(trainer.policy.trainable());
+        let stats = trainer.update(&batch(3));
+        assert!(stats.policy_loss.is_finite() && stats.value_loss.is_finite(), "{variant:?}");
+        for (name, before) in &frozen_before {
+            let now = &trainer.policy.frozen().variables()[name];
+            assert!(before.equal(now), "{variant:?}: frozen CODs tensor `{name}` changed");
+        }
+        let moved = |prefix: &str| {
+            trainable_before
+                .iter()
+                .filter(|(n, _)| n.starts_with(prefix))
+                .any(|(n, before)| !before.equal(&trainer.policy.trainable().variables()[n]))
+        };
+        if let Some(stream) = variant.trainable_stream() {
+            let prefix = format!("{}.", stream.prefix());
+            assert!(moved(&prefix), "{variant:?}: the trainable stream did not change");
+        }
+        assert!(moved("merge.") && moved("decoder.") && moved("value."), "{variant:?}");
+    }
 }
 
 #[test]

@@ -146,6 +146,7 @@ impl EvalCmd {
     ) -> Result<Chosen> {
         tch::set_num_threads(config.learner.threads as i32);
         let loaded = load_checkpoint(dir)?;
+        check_fits(config, &loaded)?;
         tracing::info!(
             "checkpoint {} (version {}, {} env steps): {}",
             loaded.path.display(),
@@ -172,6 +173,28 @@ impl EvalCmd {
 fn load_checkpoint(dir: &Path) -> Result<LoadedPolicy> {
     // Every LoadError names the checkpoint itself.
     load_policy(dir, tch::Device::Cpu).context("loading the --policy checkpoint")
+}
+
+/// Refuses a checkpoint whose images or action map differ from those `config` simulates (its
+/// network cannot read them).
+fn check_fits(config: &Config, loaded: &LoadedPolicy) -> Result<()> {
+    let (trained, here) = (&loaded.config.sim, &config.sim);
+    if trained.camera.resolution != here.camera.resolution
+        || trained.action_map() != here.action_map()
+    {
+        let (th, tw) = trained.action_map();
+        let (h, w) = here.action_map();
+        bail!(
+            "checkpoint {} was trained on {} px images with a {th}x{tw} action map, this \
+             evaluation simulates {} px with {h}x{w} (sim.camera.resolution, \
+             sim.camera.action_stride): pass the checkpoint's own config, --config {}",
+            loaded.path.display(),
+            trained.camera.resolution,
+            here.camera.resolution,
+            loaded.path.join("config.toml").display()
+        );
+    }
+    Ok(())
 }
 
 /// A loaded checkpoint as the policy of the rows (each row loads it again).
@@ -203,7 +226,9 @@ pub fn checkpoint_table(
     on_episode: &mut dyn FnMut(),
 ) -> Result<Vec<serde_json::Value>> {
     tch::set_num_threads(config.learner.threads as i32);
-    let chosen = checkpoint_chosen(&load_checkpoint(dir)?);
+    let loaded = load_checkpoint(dir)?;
+    check_fits(config, &loaded)?;
+    let chosen = checkpoint_chosen(&loaded);
     cells
         .iter()
         .map(|cell| {

@@ -64,6 +64,16 @@ fn train_writes_checkpoints_and_a_curve_that_eval_and_resume_use() {
         assert_eq!(&std::fs::read(&heatmap).unwrap()[1..4], b"PNG");
     }
 
+    // Evaluated under another image size (the built-in defaults: 128 px), it is refused, not
+    // a crash.
+    let out = pickfleet(&["eval", "--policy", &ckpt, "--objects", "3", "--episodes", "1"]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("was trained on 32 px images") && stderr.contains("--config"),
+        "{stderr}"
+    );
+
     // Resuming continues the version count from the newest checkpoint.
     let resumed = train(dir.path(), &["--resume", "--set", "learner.total_env_steps=40"]);
     assert!(resumed["version"].as_u64().unwrap() > updates, "{resumed}");
