@@ -23,6 +23,9 @@ pub enum PolicyVariant {
     /// The frozen CODs network's output (its D descriptor channels at the input resolution)
     /// straight into a trainable ResNet34-8s + U-Net.
     DirectCods,
+    /// VPG (Zeng et al.): a DenseNet-121 fully convolutional trunk on RGB-D, upsampling convs
+    /// to the action map, two fully connected layers on the bottleneck for the value.
+    Vpg,
 }
 
 /// What the trainable stream of a variant reads.
@@ -49,12 +52,13 @@ impl StreamInput {
 
 impl PolicyVariant {
     /// Every variant, in the order of the paper's tables.
-    pub const ALL: [PolicyVariant; 5] = [
+    pub const ALL: [PolicyVariant; 6] = [
         PolicyVariant::CodsDepth,
         PolicyVariant::DepthOnly,
         PolicyVariant::CodsOnly,
         PolicyVariant::Shao,
         PolicyVariant::DirectCods,
+        PolicyVariant::Vpg,
     ];
 
     /// The name used in config files.
@@ -65,12 +69,13 @@ impl PolicyVariant {
             PolicyVariant::CodsOnly => "cods_only",
             PolicyVariant::Shao => "shao",
             PolicyVariant::DirectCods => "direct_cods",
+            PolicyVariant::Vpg => "vpg",
         }
     }
 
     /// Whether the variant loads the frozen CODs network (its features or its output).
     pub fn has_cods(self) -> bool {
-        !matches!(self, PolicyVariant::DepthOnly | PolicyVariant::Shao)
+        !matches!(self, PolicyVariant::DepthOnly | PolicyVariant::Shao | PolicyVariant::Vpg)
     }
 
     /// Whether the CODs network's five feature levels feed the merge convs.
@@ -83,11 +88,12 @@ impl PolicyVariant {
         self.trainable_stream() == Some(StreamInput::Depth)
     }
 
-    /// What the trainable ResNet34-8s stream reads (`None`: no trainable stream).
+    /// What the trainable ResNet34-8s stream reads (`None`: no such stream; `vpg` has its
+    /// DenseNet instead).
     pub fn trainable_stream(self) -> Option<StreamInput> {
         match self {
             PolicyVariant::CodsDepth | PolicyVariant::DepthOnly => Some(StreamInput::Depth),
-            PolicyVariant::CodsOnly => None,
+            PolicyVariant::CodsOnly | PolicyVariant::Vpg => None,
             PolicyVariant::Shao => Some(StreamInput::Rgbd),
             PolicyVariant::DirectCods => Some(StreamInput::Descriptors),
         }
@@ -147,7 +153,7 @@ impl Precision {
 #[serde(default, deny_unknown_fields)]
 pub struct PolicyConfig {
     /// `cods_depth`, `depth_only`, `cods_only` (the paper's method and ablations), `shao` or
-    /// `direct_cods` (baselines). Default `cods_depth` (*paper*).
+    /// `direct_cods` or `vpg` (baselines). Default `cods_depth` (*paper*).
     pub variant: PolicyVariant,
     /// CODs weights file (safetensors from `pickfleet cods train`); its SHA-256 is recorded and
     /// every process logs its model card. `"untrained"`: the learner writes a seeded, untrained
@@ -156,7 +162,8 @@ pub struct PolicyConfig {
     /// model, relative to the working directory: the repository root for `ops/scripts/run.sh`).
     pub cods_weights: PathBuf,
     /// Width multiplier of the trainable stream's ResNet34-8s (depth; RGB-D for `shao`, the
-    /// CODs descriptors for `direct_cods`) (1.0 = 64/128/256/512,
+    /// CODs descriptors for `direct_cods`; for `vpg` the DenseNet-121's: growth 32 and 64 initial
+    /// features at 1.0) (1.0 = 64/128/256/512,
     /// *paper*). Default 0.125 (CPU-sized).
     pub depth_width: f64,
     /// Width multiplier of the per-level merge convs and the decoder, relative to

@@ -19,7 +19,10 @@ use tch::{Device, Kind, Tensor, nn};
 fn perturb_batch_norms(vs: &nn::VarStore, seed: u64) {
     super::seed::seeded(seed, || {
         tch::no_grad(|| {
-            for (name, mut t) in vs.variables() {
+            let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+            // Named order: the same draws for the same tensors in every run.
+            vars.sort_by(|a, b| a.0.cmp(&b.0));
+            for (name, mut t) in vars {
                 let n = t.size()[0];
                 let u = Tensor::rand([n], (Kind::Float, Device::Cpu));
                 let value = if name.ends_with("running_mean") {
@@ -149,14 +152,16 @@ fn the_folded_f32_forward_equals_the_plain_one_within_1e_5() {
         let reference = grads(&net);
         zero_grads(&net);
         loss(&net.forward(&input)).backward();
-        // Relative to the largest gradient of the network (f32 rounding grows with it: the
-        // perturbed statistics make the unnormalized direct_cods stream's outputs large).
+        // Relative to the largest gradient of the network (at least 1): f32 rounding grows with
+        // it, and the perturbed statistics make unnormalized streams' outputs large.
         let largest =
             reference.iter().map(|(_, g)| g.abs().max().double_value(&[])).fold(1.0f64, f64::max);
         for ((name, want), (_, got)) in reference.iter().zip(grads(&net)) {
             let d = max_diff(want, &got);
-            let size = want.abs().max().double_value(&[]).max(1e-3 * largest).max(1.0);
-            assert!(d < 1e-5 * size, "{variant:?}: gradient of `{name}` differs by {d}");
+            assert!(
+                d < 1e-5 * largest,
+                "{variant:?}: gradient of `{name}` differs by {d} (largest gradient {largest})"
+            );
         }
     }
 }

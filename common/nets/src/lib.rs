@@ -8,6 +8,7 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod cods;
+pub mod densenet;
 pub mod device;
 pub mod exchange;
 pub mod fold;

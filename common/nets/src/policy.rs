@@ -2,7 +2,8 @@
 //! ResNet34-8s stream (RGB-D, loaded from its weights file, SHA-256 recorded) and a trainable
 //! depth ResNet34-8s stream. The paper's baselines reuse the parts: `shao` has one trainable
 //! stream on RGB-D (`rgbd.*`) and no CODs; `direct_cods` feeds the CODs network's descriptors
-//! to a trainable stream (`descriptors.*`) whose levels alone are merged. At each of the five levels (conv1, layer1–4) the streams' features
+//! to a trainable stream (`descriptors.*`) whose levels alone are merged; `vpg` is a DenseNet-121
+//! on RGB-D instead of the U-Net ([`crate::densenet`]). At each of the five levels (conv1, layer1–4) the streams' features
 //! are concatenated and reduced by a 3×3 conv + BN + ReLU; a U-Net decoder turns them into
 //! action-map logits and a value head at the bottleneck gives V(s). The dilated levels
 //! (layer2–4) share one resolution, so the decoder merges them without upsampling.
@@ -17,6 +18,7 @@
 //! latter is optimized, broadcast and checkpointed.
 
 use super::cods::{CodsNet, CodsNetSpec, InputMode};
+use super::densenet::VpgNet;
 use super::fold::{ConvBn, ConvShape, Exec, Norm, to_kind};
 use super::policy_io::PolicyInput;
 use super::resnet::scaled_channels;
@@ -208,11 +210,47 @@ pub struct PolicyNet {
     cods_hash: String,
     /// The trainable ResNet34-8s stream and what it reads.
     stream: Option<(StreamInput, CodsNet)>,
+    /// Merges, decoder and heads of the U-Net variants.
+    unet: Option<UNet>,
+    /// The VPG baseline's DenseNet instead.
+    vpg: Option<VpgNet>,
+    precision: Precision,
+}
+
+/// The merge convs, the U-Net decoder, the logits conv and the value head.
+#[derive(Debug)]
+struct UNet {
     merges: Vec<ConvBnRelu>,
     up: [DoubleConv; 4],
     logits: nn::Conv2D,
     value: ValueHead,
-    precision: Precision,
+}
+
+impl UNet {
+    /// Logits at the conv1 level's resolution and values, from the five levels of each
+    /// stream (`streams[s][i]`: level i of stream s).
+    fn forward(&self, streams: &[&[Tensor]], exec: Exec) -> (Tensor, Tensor) {
+        let kind = exec.kind();
+        let merged: Vec<Tensor> = (0..5)
+            .map(|i| {
+                let parts: Vec<Tensor> = streams.iter().map(|l| to_kind(&l[i], kind)).collect();
+                self.merges[i].forward(&Tensor::cat(&parts, 1), exec)
+            })
+            .collect();
+        let value = self.value.forward(&merged[4], exec);
+        // Dilated levels 4, 3, 2 share one resolution: merge without upsampling.
+        let mut x = self.up[0].forward(&Tensor::cat(&[&merged[4], &merged[3]], 1), exec);
+        x = self.up[1].forward(&Tensor::cat(&[&x, &merged[2]], 1), exec);
+        for (i, block) in [(1, &self.up[2]), (0, &self.up[3])] {
+            let size = merged[i].size();
+            let up = x.upsample_bilinear2d([size[2], size[3]], false, None, None);
+            x = block.forward(&Tensor::cat(&[&up, &merged[i]], 1), exec);
+        }
+        let bias = self.logits.bs.as_ref().map(|b| to_kind(b, kind));
+        let logits =
+            x.conv2d(&to_kind(&self.logits.ws, kind), bias.as_ref(), [1, 1], [0, 0], [1, 1], 1);
+        (logits, value)
+    }
 }
 
 /// SHA-256 of a file, as lowercase hex.
@@ -268,6 +306,22 @@ impl PolicyNet {
             .filter(|_| spec.variant.merges_cods_levels())
             .map(|n| n.feature_channels());
         let stream_ch = stream.as_ref().map(|(_, n)| n.feature_channels());
+        if spec.variant == PolicyVariant::Vpg {
+            let vpg = VpgNet::new(&root, 4, spec.depth_width, spec.value_hidden, norm);
+            let precision = Precision::F32;
+            let (unet, vpg) = (None, Some(vpg));
+            return Ok(Self {
+                spec,
+                frozen,
+                trainable,
+                cods,
+                cods_hash,
+                stream,
+                unet,
+                vpg,
+                precision,
+            });
+        }
         let level: [i64; 5] = LEVEL_BASE.map(|c| scaled_channels(c, spec.decoder_width));
         let merges = (0..5)
             .map(|i| {
@@ -292,10 +346,8 @@ impl PolicyNet {
             cods,
             cods_hash,
             stream,
-            merges,
-            up,
-            logits,
-            value,
+            unet: Some(UNet { merges, up, logits, value }),
+            vpg: None,
             precision,
         })
     }
@@ -433,7 +485,6 @@ impl PolicyNet {
         cods: Option<&CodsLevels>,
         exec: Exec,
     ) -> PolicyOutput {
-        let kind = exec.kind();
         let stream = self.stream.as_ref().map(|(what, net)| {
             let xs = match what {
                 StreamInput::Depth => input.for_mode(InputMode::Depth),
@@ -445,26 +496,20 @@ impl PolicyNet {
             net.levels(&xs, exec)
         });
         let merged_cods = cods.filter(|_| self.spec.variant.merges_cods_levels());
-        let (c, d) = (merged_cods.map(|l| &l.0[..]), stream.as_ref().map(|l| &l[..]));
-        let merged: Vec<Tensor> = (0..5)
-            .map(|i| {
-                let parts: Vec<Tensor> =
-                    c.iter().chain(d.iter()).map(|l| to_kind(&l[i], kind)).collect();
-                self.merges[i].forward(&Tensor::cat(&parts, 1), exec)
-            })
+        let streams: Vec<&[Tensor]> = merged_cods
+            .map(|l| &l.0[..])
+            .into_iter()
+            .chain(stream.as_ref().map(|l| &l[..]))
             .collect();
-        let value = self.value.forward(&merged[4], exec);
-        // Dilated levels 4, 3, 2 share one resolution: merge without upsampling.
-        let mut x = self.up[0].forward(&Tensor::cat(&[&merged[4], &merged[3]], 1), exec);
-        x = self.up[1].forward(&Tensor::cat(&[&x, &merged[2]], 1), exec);
-        for (i, block) in [(1, &self.up[2]), (0, &self.up[3])] {
-            let size = merged[i].size();
-            let up = x.upsample_bilinear2d([size[2], size[3]], false, None, None);
-            x = block.forward(&Tensor::cat(&[&up, &merged[i]], 1), exec);
-        }
-        let bias = self.logits.bs.as_ref().map(|b| to_kind(b, kind));
-        let mut logits =
-            x.conv2d(&to_kind(&self.logits.ws, kind), bias.as_ref(), [1, 1], [0, 0], [1, 1], 1);
+        let (mut logits, value) = match (&self.unet, &self.vpg) {
+            (Some(unet), _) => unet.forward(&streams, exec),
+            (None, Some(vpg)) => {
+                let (logits, value) =
+                    vpg.forward(&input.for_mode(InputMode::Rgbd), self.spec.action_size, exec);
+                return PolicyOutput { logits, value };
+            }
+            (None, None) => unreachable!("a policy has a U-Net or a VPG body"),
+        };
         let (h, w) = self.spec.action_size;
         let size = logits.size();
         if size[2] != h || size[3] != w {

@@ -123,7 +123,14 @@ fn every_variant_and_baseline_trains_its_trainable_part_only() {
             let prefix = format!("{}.", stream.prefix());
             assert!(moved(&prefix), "{variant:?}: the trainable stream did not change");
         }
-        assert!(moved("merge.") && moved("decoder.") && moved("value."), "{variant:?}");
+        let heads: &[&str] = if variant == PolicyVariant::Vpg {
+            &["densenet.", "head.", "logits.", "value."]
+        } else {
+            &["merge.", "decoder.", "logits.", "value."]
+        };
+        for prefix in heads {
+            assert!(moved(prefix), "{variant:?}: `{prefix}*` did not change");
+        }
     }
 }
 
