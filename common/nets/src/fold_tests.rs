@@ -29,9 +29,11 @@ fn perturb_batch_norms(vs: &nn::VarStore, seed: u64) {
                     u * 0.4 - 0.2
                 } else if name.ends_with("running_var") {
                     u * 1.5 + 0.5
-                } else if name.contains(".bn.") || name.contains("bn1") || name.contains("bn2") {
-                    if name.ends_with("weight") { u + 0.5 } else { u * 0.4 - 0.2 }
-                } else if name.contains("downsample.1") {
+                } else if name.contains(".bn.")
+                    || name.contains("bn1")
+                    || name.contains("bn2")
+                    || name.contains("downsample.1")
+                {
                     if name.ends_with("weight") { u + 0.5 } else { u * 0.4 - 0.2 }
                 } else {
                     continue;
