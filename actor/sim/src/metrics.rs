@@ -3,6 +3,7 @@
 //! over the completed runs); plus IK failures, collisions, objects lost (in the drop and while
 //! picking, apart) and why the episodes ended.
 
+use crate::stats::{bootstrap_mean_95, wilson_95};
 use serde::Serialize;
 
 /// Counters of one episode.
@@ -130,6 +131,22 @@ pub struct Metrics {
     pub lost_in_picking: usize,
     /// Why the episodes ended (episodes still running are not counted).
     pub end_causes: EndCauses,
+    /// 95 % intervals over the episodes.
+    pub intervals: Intervals,
+}
+
+/// 95 % intervals of the paper's metrics: Wilson for the proportions, a percentile bootstrap
+/// (2 000 resamples, fixed seed) for avg picked.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Intervals {
+    /// Completed episodes of all.
+    pub completion: [f64; 2],
+    /// Mean objects picked per episode.
+    pub avg_picked: [f64; 2],
+    /// Successes of the attempts of the completed episodes (pooled; `None` without one).
+    pub success_rate: Option<[f64; 2]>,
+    /// Successes of all attempts.
+    pub success_rate_all: [f64; 2],
 }
 
 impl Metrics {
@@ -159,6 +176,19 @@ impl Metrics {
                 / n as f64,
             lost_in_drop: episodes.iter().map(|e| e.lost_in_drop).sum(),
             lost_in_picking: episodes.iter().map(|e| e.lost_in_picking).sum(),
+            intervals: Intervals {
+                completion: wilson_95(completed.len(), n),
+                avg_picked: bootstrap_mean_95(
+                    &episodes.iter().map(|e| e.successes as f64).collect::<Vec<_>>(),
+                    2000,
+                    0x9e7a_11ed,
+                ),
+                success_rate: (!completed.is_empty()).then(|| {
+                    let attempts = completed.iter().map(|e| e.attempts).sum();
+                    wilson_95(completed.iter().map(|e| e.successes).sum(), attempts)
+                }),
+                success_rate_all: wilson_95(successes, attempts),
+            },
             end_causes: episodes.iter().filter_map(|e| e.end).fold(
                 EndCauses::default(),
                 |mut counts, cause| {
