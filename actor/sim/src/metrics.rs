@@ -135,15 +135,17 @@ pub struct Metrics {
     pub intervals: Intervals,
 }
 
-/// 95 % intervals of the paper's metrics: Wilson for the proportions, a percentile bootstrap
-/// (2 000 resamples, fixed seed) for avg picked.
+/// 95 % intervals of the paper's metrics: Wilson for the proportions (completion, successes of
+/// all picks), a percentile bootstrap (2 000 resamples over episodes, fixed seed) for the means
+/// (avg picked, and the success rate: a mean of per-episode rates over completed episodes, so
+/// not one binomial proportion).
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Intervals {
     /// Completed episodes of all.
     pub completion: [f64; 2],
     /// Mean objects picked per episode.
     pub avg_picked: [f64; 2],
-    /// Successes of the attempts of the completed episodes (pooled; `None` without one).
+    /// The success rate (mean over completed episodes; `None` without one).
     pub success_rate: Option<[f64; 2]>,
     /// Successes of all attempts.
     pub success_rate_all: [f64; 2],
@@ -184,8 +186,8 @@ impl Metrics {
                     0x9e7a_11ed,
                 ),
                 success_rate: (!completed.is_empty()).then(|| {
-                    let attempts = completed.iter().map(|e| e.attempts).sum();
-                    wilson_95(completed.iter().map(|e| e.successes).sum(), attempts)
+                    let rates: Vec<f64> = completed.iter().map(|e| rate(e)).collect();
+                    bootstrap_mean_95(&rates, 2000, 0x5acc_e55)
                 }),
                 success_rate_all: wilson_95(successes, attempts),
             },
