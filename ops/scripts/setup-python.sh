@@ -56,8 +56,11 @@ sim_stamp="$(stamp_of actor/sim/python actor/sim/src actor/sim/Cargo.toml common
 if ! installed sim "$sim_stamp"; then
   log "building and installing pickfleet_sim (actor/sim/python)"
   rm -rf "$target/wheels/pickfleet-sim"
+  # Its own build folder: maturin builds pyo3 with other environment variables than the
+  # workspace build, and sharing target/release would make the next `cargo build` recompile it.
   "$VIRTUAL_ENV/bin/maturin" build --release --locked --quiet -i "$python" \
-    -m actor/sim/python/Cargo.toml -o "$target/wheels/pickfleet-sim" >&2
+    -m actor/sim/python/Cargo.toml --target-dir "$target/maturin" \
+    -o "$target/wheels/pickfleet-sim" >&2
   "$python" -m pip install --disable-pip-version-check --no-input --no-deps --force-reinstall \
     "$target"/wheels/pickfleet-sim/pickfleet_sim-*.whl >&2
   echo "$sim_stamp" >"$(stamp_file sim)"
