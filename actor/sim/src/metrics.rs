@@ -187,7 +187,7 @@ impl Metrics {
                 ),
                 success_rate: (!completed.is_empty()).then(|| {
                     let rates: Vec<f64> = completed.iter().map(|e| rate(e)).collect();
-                    bootstrap_mean_95(&rates, 2000, 0x5acc_e55)
+                    bootstrap_mean_95(&rates, 2000, 0x05ac_ce55)
                 }),
                 success_rate_all: wilson_95(successes, attempts),
             },

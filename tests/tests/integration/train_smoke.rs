@@ -1,6 +1,7 @@
 //! `pickfleet train` as a real process with config/smoke.toml (seconds): learner and actor
 //! threads over the mem transport, checkpoints, the learning curve; then `pickfleet eval
-//! --policy CKPT` on what it wrote (sampled, greedy, heatmap), `--resume`, and refusals.
+//! --policy CKPT` on what it wrote (sampled, greedy, heatmap), `--resume`, and refusals; each
+//! baseline variant trains and evaluates the same way.
 
 use pickfleet_tests::{last_json, pickfleet_command};
 use std::path::Path;
@@ -88,4 +89,30 @@ fn eval_refuses_a_folder_without_checkpoints() {
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("no checkpoint in") && stderr.contains(&path), "{stderr}");
+}
+
+#[test]
+fn every_baseline_trains_on_smoke_and_its_checkpoint_evaluates() {
+    for variant in ["shao", "direct_cods", "vpg"] {
+        let dir = tempfile::tempdir().unwrap();
+        let set = format!("policy.variant={variant}");
+        let summary = train(dir.path(), &["--set", &set, "--set", "eval.every_updates=0"]);
+        assert!(summary["updates"].as_u64().unwrap() >= 1, "{variant}: {summary}");
+        let ckpt = dir.path().join("ckpt").display().to_string();
+        let report = last_json(&pickfleet(&[
+            "eval",
+            "--config",
+            "config/smoke.toml",
+            "--policy",
+            &ckpt,
+            "--objects",
+            "3",
+            "--episodes",
+            "1",
+            "--json",
+        ]));
+        assert_eq!(report["episodes"].as_u64(), Some(1), "{variant}: {report}");
+        let policy = report["policy"].as_str().unwrap_or_default();
+        assert!(policy.starts_with(&ckpt), "{variant}: {report}");
+    }
 }
