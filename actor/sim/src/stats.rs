@@ -30,13 +30,12 @@ pub fn bootstrap_mean_95(values: &[f64], resamples: usize, seed: u64) -> [f64; 2
     if values.is_empty() {
         return [0.0, 0.0];
     }
+    // The SplitMix64 sequence of `seed`: draw k is `splitmix(seed + k·γ)`.
     let mut state = seed;
     let mut next = || {
+        let z = crate::rng::splitmix(state);
         state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+        z
     };
     let n = values.len();
     let mut means: Vec<f64> = (0..resamples.max(1))

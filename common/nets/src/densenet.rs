@@ -7,10 +7,10 @@
 //! size 4; growth 32 and 64 initial features at width 1.0, both scaled by `width`) and
 //! torchvision's parameter names under `features.` (`conv0`, `norm0`,
 //! `denseblock1.denselayer1.norm1`, …, `transition1.conv`, `norm5`). Dense layers are
-//! pre-activation (norm, ReLU, conv), so each norm runs on its own ([`Norm2d`]): batch norm on
+//! pre-activation (norm, ReLU, conv), so each norm runs on its own (`fold::NormLayer`): batch norm on
 //! its running statistics, like the rest of the trainable policy, or group norm.
 
-use crate::fold::{Exec, Norm, group_count, to_kind};
+use crate::fold::{Exec, Norm, NormLayer, to_kind};
 use crate::resnet::scaled_channels;
 use tch::nn;
 use tch::{Kind, Tensor};
@@ -19,49 +19,19 @@ use tch::{Kind, Tensor};
 const BLOCKS: [usize; 4] = [6, 12, 24, 16];
 /// Bottleneck width of a dense layer, in multiples of the growth rate.
 const BN_SIZE: i64 = 4;
-/// Batch norm's epsilon (tch's default).
-const EPS: f64 = 1e-5;
 
-/// A normalization layer that runs on its own (not after a conv it could be folded into).
+/// A pre-activation norm: [`NormLayer`] then ReLU.
 #[derive(Debug)]
-enum Norm2d {
-    Batch(nn::BatchNorm),
-    Group(nn::GroupNorm),
-}
+struct Norm2d(NormLayer);
 
 impl Norm2d {
     fn new(path: nn::Path, channels: i64, norm: Norm) -> Self {
-        match norm {
-            Norm::Batch => Norm2d::Batch(nn::batch_norm2d(path, channels, Default::default())),
-            Norm::Group => Norm2d::Group(nn::group_norm(
-                path,
-                group_count(channels),
-                channels,
-                Default::default(),
-            )),
-        }
+        Self(NormLayer::new(path, channels, norm))
     }
 
     /// Normalized `xs`, then ReLU, in `exec.kind()`.
     fn forward_relu(&self, xs: &Tensor, exec: Exec) -> Tensor {
-        let kind = exec.kind();
-        match (self, exec) {
-            (Norm2d::Batch(bn), Exec::Plain { train }) => xs.apply_t(bn, train).relu(),
-            (Norm2d::Batch(bn), Exec::Folded { .. }) => {
-                // Running statistics: an affine map per channel.
-                let gamma = bn.ws.as_ref().expect("affine batch norm");
-                let beta = bn.bs.as_ref().expect("affine batch norm");
-                let scale = gamma * (&bn.running_var + EPS).rsqrt();
-                let shift = beta - &bn.running_mean * &scale;
-                let (scale, shift) = (scale.view([1, -1, 1, 1]), shift.view([1, -1, 1, 1]));
-                (xs * to_kind(&scale, kind) + to_kind(&shift, kind)).relu()
-            }
-            (Norm2d::Group(gn), _) => {
-                let gamma = gn.ws.as_ref().map(|t| to_kind(t, kind));
-                let beta = gn.bs.as_ref().map(|t| to_kind(t, kind));
-                xs.group_norm(gn.num_groups, gamma.as_ref(), beta.as_ref(), EPS, false).relu()
-            }
-        }
+        self.0.forward(xs, exec).relu()
     }
 }
 

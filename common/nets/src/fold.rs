@@ -72,11 +72,60 @@ pub fn group_count(channels: i64) -> i64 {
     (1..=most).rev().find(|g| channels % g == 0).unwrap_or(1)
 }
 
-/// The normalization layer of a [`ConvBn`].
+/// A normalization layer: the one after a [`ConvBn`]'s conv, or one that runs on its own (the
+/// pre-activation norms of [`crate::densenet`]).
 #[derive(Debug)]
-enum NormLayer {
+pub(crate) enum NormLayer {
     Batch(nn::BatchNorm),
     Group(nn::GroupNorm),
+}
+
+impl NormLayer {
+    /// `norm` over `channels` under `path` (batch norm: `weight`, `bias`, `running_mean`,
+    /// `running_var`; group norm: `weight`, `bias`).
+    pub(crate) fn new(path: nn::Path, channels: i64, norm: Norm) -> Self {
+        match norm {
+            Norm::Batch => NormLayer::Batch(nn::batch_norm2d(path, channels, Default::default())),
+            Norm::Group => NormLayer::Group(nn::group_norm(
+                path,
+                group_count(channels),
+                channels,
+                Default::default(),
+            )),
+        }
+    }
+
+    /// `xs` normalized, in `exec.kind()`: batch norm on batch or running statistics
+    /// ([`Exec::Plain`]) or as the per-channel affine map of its running statistics
+    /// ([`Exec::Folded`]); group norm either way.
+    pub(crate) fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
+        match (self, exec) {
+            (NormLayer::Batch(bn), Exec::Plain { train }) => xs.apply_t(bn, train),
+            (NormLayer::Batch(bn), Exec::Folded { kind, .. }) => {
+                let (scale, shift) = batch_scale_shift(bn);
+                let (scale, shift) = (scale.view([1, -1, 1, 1]), shift.view([1, -1, 1, 1]));
+                xs * to_kind(&scale, kind) + to_kind(&shift, kind)
+            }
+            (NormLayer::Group(gn), exec) => group_norm(gn, xs, exec.kind()),
+        }
+    }
+}
+
+/// A batch norm's running statistics as a per-channel affine map: `(s, β − μ·s)`, `s =
+/// γ/√(σ²+ε)`, from the live parameters (in the graph when grad is on).
+fn batch_scale_shift(bn: &nn::BatchNorm) -> (Tensor, Tensor) {
+    let gamma = bn.ws.as_ref().expect("batch norms of this crate are affine");
+    let beta = bn.bs.as_ref().expect("batch norms of this crate are affine");
+    let scale = gamma * (&bn.running_var + BN_EPS).rsqrt();
+    let shift = beta - &bn.running_mean * &scale;
+    (scale, shift)
+}
+
+/// Group norm of `xs` in `kind` (the learnt scale and shift cast to it).
+fn group_norm(gn: &nn::GroupNorm, xs: &Tensor, kind: Kind) -> Tensor {
+    let gamma = gn.ws.as_ref().map(|t| to_kind(t, kind));
+    let beta = gn.bs.as_ref().map(|t| to_kind(t, kind));
+    xs.group_norm(gn.num_groups, gamma.as_ref(), beta.as_ref(), BN_EPS, false)
 }
 
 /// The last fold of a pair and what it was computed from.
@@ -124,15 +173,7 @@ impl ConvBn {
         let config =
             nn::ConvConfig { stride, padding, dilation, bias: false, ..Default::default() };
         let conv = nn::conv2d(conv_path, c_in, c_out, kernel, config);
-        let norm = match norm {
-            Norm::Batch => NormLayer::Batch(nn::batch_norm2d(bn_path, c_out, Default::default())),
-            Norm::Group => NormLayer::Group(nn::group_norm(
-                bn_path,
-                group_count(c_out),
-                c_out,
-                Default::default(),
-            )),
-        };
+        let norm = NormLayer::new(bn_path, c_out, norm);
         Self { conv, norm, stride, padding, dilation, last: RefCell::new(None) }
     }
 
@@ -166,9 +207,7 @@ impl ConvBn {
         let (s, p, d) = (self.stride, self.padding, self.dilation);
         let weight = to_kind(&self.conv.ws, kind);
         let ys = xs.conv2d(&weight, None::<&Tensor>, [s, s], [p, p], [d, d], 1);
-        let gamma = gn.ws.as_ref().map(|t| to_kind(t, kind));
-        let beta = gn.bs.as_ref().map(|t| to_kind(t, kind));
-        ys.group_norm(gn.num_groups, gamma.as_ref(), beta.as_ref(), BN_EPS, false)
+        group_norm(gn, &ys, kind)
     }
 
     /// The batch norm (folding is only ever asked of batch-normed pairs).
@@ -188,11 +227,8 @@ impl ConvBn {
 
     /// `(W·s, β − μ·s)` in `kind`, from the live parameters (in the graph when grad is on).
     fn fold(&self, kind: Kind) -> (Tensor, Tensor) {
-        let (gamma, beta) = self.affine();
-        let bn = self.bn();
-        let scale = gamma * (&bn.running_var + BN_EPS).rsqrt();
+        let (scale, bias) = batch_scale_shift(self.bn());
         let weight = &self.conv.ws * scale.view([-1, 1, 1, 1]);
-        let bias = beta - &bn.running_mean * &scale;
         (weight.to_kind(kind), bias.to_kind(kind))
     }
 
