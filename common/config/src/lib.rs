@@ -25,7 +25,9 @@ pub use policy::{
 };
 pub use sections::{CheckpointConfig, MetricsConfig};
 pub use sim::SimConfig;
-pub use transport::{ShmConfig, TransportBackend, TransportConfig, ZenohConfig, ZenohMode};
+pub use transport::{
+    ShmConfig, TransportBackend, TransportConfig, ZenohConfig, ZenohMode, ZenohTlsConfig,
+};
 
 use serde::{Deserialize, Serialize};
 

@@ -96,6 +96,68 @@ pub struct ZenohConfig {
     /// Prefix of every key expression, so two fleets on one network do not collide.
     /// Default `pickfleet`.
     pub key_prefix: String,
+    /// `[transport.zenoh.tls]`: mutual TLS and the learner's access control. Default off.
+    pub tls: ZenohTlsConfig,
+}
+
+/// `[transport.zenoh.tls]`: mutual TLS between every process of the fleet (`pickfleet certs`
+/// makes the files). With the three paths set, every endpoint must be `tls/…`: a peer is
+/// admitted only with a certificate the fleet's CA signed, and plain TCP is refused.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohTlsConfig {
+    /// PEM file of the fleet's CA (`pickfleet certs init`). Default `""` (no TLS).
+    pub root_ca: String,
+    /// PEM file of this process's certificate, signed by the CA (`pickfleet certs issue`).
+    /// Default `""`.
+    pub certificate: String,
+    /// PEM file of its private key. Default `""`.
+    pub private_key: String,
+    /// A connecting process checks that the certificate it is shown names the host of the
+    /// endpoint it dials (`certs issue --host`). Default true.
+    pub verify_name: bool,
+    /// The learner lets each peer do only what its certificate's common name allows:
+    /// `actor-N` puts trajectories and Hello on `traj/N` only, declares `alive/actor/N`,
+    /// subscribes to and queries `weights` and subscribes to `control/N`; `evaluator-N` the
+    /// same with `alive/evaluator/N`; everything else is denied. Default true.
+    pub access_control: bool,
+}
+
+impl Default for ZenohTlsConfig {
+    fn default() -> Self {
+        Self {
+            root_ca: String::new(),
+            certificate: String::new(),
+            private_key: String::new(),
+            verify_name: true,
+            access_control: true,
+        }
+    }
+}
+
+impl ZenohTlsConfig {
+    /// Whether TLS is configured (all three files named).
+    pub fn enabled(&self) -> bool {
+        !self.root_ca.is_empty()
+    }
+
+    /// Checks that the files are named together; the key is relative to `[transport]`.
+    fn validate(&self) -> Result<(), InvalidValue> {
+        let named = [
+            ("zenoh.tls.root_ca", &self.root_ca),
+            ("zenoh.tls.certificate", &self.certificate),
+            ("zenoh.tls.private_key", &self.private_key),
+        ];
+        let set = named.iter().filter(|(_, v)| !v.is_empty()).count();
+        if set != 0 && set != named.len() {
+            let (key, _) = named.iter().find(|(_, v)| v.is_empty()).expect("one is empty");
+            return Err(InvalidValue::new(
+                *key,
+                "must be set: TLS needs root_ca, certificate and private_key together",
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for ZenohConfig {
@@ -107,6 +169,7 @@ impl Default for ZenohConfig {
             multicast_scouting: false,
             rx_buffer_size: 16 << 20,
             key_prefix: "pickfleet".into(),
+            tls: ZenohTlsConfig::default(),
         }
     }
 }
@@ -169,8 +232,24 @@ impl TransportConfig {
                         format!("`{endpoint}` lacks a protocol or address"),
                     ));
                 }
+                let tls = self.zenoh.tls.enabled();
+                if tls && proto != "tls" {
+                    return Err(InvalidValue::new(
+                        key,
+                        format!("`{endpoint}` is not `tls/…`, but zenoh.tls is configured"),
+                    ));
+                }
+                if !tls && proto == "tls" {
+                    return Err(InvalidValue::new(
+                        key,
+                        format!(
+                            "`{endpoint}` needs zenoh.tls.root_ca, certificate and private_key"
+                        ),
+                    ));
+                }
             }
         }
+        self.zenoh.tls.validate()?;
         Ok(())
     }
 }
@@ -190,5 +269,24 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "zenoh.connect");
         let c = TransportConfig { max_actors: 0, ..TransportConfig::default() };
         assert_eq!(c.validate().unwrap_err().key, "max_actors");
+    }
+
+    #[test]
+    fn tls_needs_its_three_files_and_tls_endpoints_only() {
+        let mut c = TransportConfig::default();
+        c.zenoh.tls.root_ca = "certs/ca.pem".into();
+        assert_eq!(c.validate().unwrap_err().key, "zenoh.tls.certificate");
+        c.zenoh.tls.certificate = "certs/learner.pem".into();
+        c.zenoh.tls.private_key = "certs/learner.key".into();
+        c.validate().unwrap();
+        c.zenoh.listen = vec!["tcp/0.0.0.0:7447".into()];
+        let err = c.validate().unwrap_err();
+        assert_eq!(err.key, "zenoh.listen");
+        assert!(err.reason.contains("tls/"), "{}", err.reason);
+        c.zenoh.listen = vec!["tls/0.0.0.0:7447".into()];
+        c.validate().unwrap();
+        let mut plain = TransportConfig::default();
+        plain.zenoh.connect = vec!["tls/10.0.0.1:7447".into()];
+        assert_eq!(plain.validate().unwrap_err().key, "zenoh.connect");
     }
 }

@@ -24,9 +24,11 @@ mod metrics;
 mod shm;
 pub mod wire;
 mod zenoh;
+mod zenoh_security;
 
 pub use mem::MemHub;
 pub use metrics::{REFUSAL_REASONS, TransportMetrics};
+pub use zenoh_security::{MAX_EVALUATORS, fleet_access_control};
 
 use crate::wire::{
     Control, Hello, MessageView, Role, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView,

@@ -23,6 +23,7 @@
 //! on itself; actors only connect (router mode: both listen). zenoh runs its own multi-thread
 //! tokio runtime; this module uses its blocking API.
 
+use super::zenoh_security;
 use super::{
     ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportError, TransportMetrics,
     check_size,
@@ -61,11 +62,13 @@ fn json_list(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
-/// Opens a session; `listen` are the endpoints this side listens on.
+/// Opens a session; `listen` are the endpoints this side listens on. `access_control`: the
+/// zenoh `access_control` section this session enforces on its peers, if any.
 fn open_session(
     config: &TransportConfig,
     listen: &[String],
     connect: &[String],
+    access_control: Option<serde_json::Value>,
 ) -> Result<zenoh::Session, TransportError> {
     let z = &config.zenoh;
     let mode = match z.mode {
@@ -90,8 +93,10 @@ fn open_session(
             (config.send_timeout_ms.saturating_mul(1000)).to_string(),
         ),
     ];
-    for (key, value) in settings {
-        zc.insert_json5(key, &value).map_err(|e| err(format!("setting {key} = {value}"), e))?;
+    let tls = zenoh_security::tls_settings(config)?;
+    let acl = access_control.map(|acl| ("access_control", acl.to_string()));
+    for (key, value) in settings.into_iter().chain(tls).chain(acl) {
+        zc.insert_json5(key, &value).map_err(|e| err(format!("setting {key}"), e))?;
     }
     zenoh::open(zc).wait().map_err(|e| err("opening the session", e))
 }
@@ -126,7 +131,13 @@ impl ZenohLearner {
         let z = &config.zenoh;
         let connect: Vec<String> =
             z.connect.iter().filter(|e| !z.listen.contains(e)).cloned().collect();
-        let session = open_session(config, &z.listen, &connect)?;
+        // Peer to peer, the actors' links end here and the learner enforces the access list;
+        // through a router, the router does (its peers are the router, not the actors).
+        let access_control = (z.tls.enabled() && z.tls.access_control && z.mode == ZenohMode::Peer)
+            .then(|| {
+                zenoh_security::fleet_access_control(&z.key_prefix, config.max_actors as u32, &[])
+            });
+        let session = open_session(config, &z.listen, &connect, access_control)?;
         let trajectories = session
             .declare_subscriber(key(config, "traj/*"))
             .with(FifoChannel::new(config.trajectory_queue * config.max_actors))
@@ -348,7 +359,7 @@ impl ZenohActor {
     ) -> Result<Self, TransportError> {
         let z = &config.zenoh;
         let listen = if z.mode == ZenohMode::Router { z.listen.clone() } else { Vec::new() };
-        let session = open_session(config, &listen, &z.connect)?;
+        let session = open_session(config, &listen, &z.connect, None)?;
         let trajectories = session
             .declare_publisher(key(config, &format!("traj/{actor_id}")))
             .congestion_control(CongestionControl::Block)

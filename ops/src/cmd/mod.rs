@@ -3,6 +3,7 @@
 mod bench;
 mod bench_actor;
 mod bench_fleet;
+mod certs;
 mod cods;
 mod config;
 mod dataset;
@@ -42,6 +43,9 @@ pub enum Command {
     /// The whole job, resumable: dataset → CODs training → CODs eval → fleet training → eval
     /// table, in runs/NAME/ (with policy.cods_weights set, straight to fleet training).
     Pipeline(pipeline::PipelineCmd),
+    /// The fleet's TLS certificates: `certs init` (a private CA), `certs issue NAME --host H`,
+    /// `certs router-config` (a zenohd config with TLS and the fleet's access control).
+    Certs(certs::CertsCmd),
     /// Benchmarks: `bench transport --transport shm|zenoh` (trajectories, weights broadcast),
     /// `bench fleet --actors 1,2,4` (a real fleet: env steps/s, transport share, memory).
     Bench(bench::BenchCmd),
@@ -60,6 +64,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Actor(cmd) => cmd.run(),
         Command::Evaluator(cmd) => cmd.run(),
         Command::Pipeline(cmd) => cmd.run(),
+        Command::Certs(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     }
 }

@@ -13,6 +13,7 @@ mod fleet_run;
 mod fleet_shm_cleanup;
 mod fleet_stop;
 mod fleet_support;
+mod fleet_tls;
 mod models;
 mod pipeline;
 mod proof_iceoryx2;
