@@ -4,7 +4,10 @@
 //! while none comes (a learner that is starting, or an answer lost on the way). Accepted, it
 //! acts; refused, it stops with [`RolloutError::Refused`] (a permanent mismatch: the same
 //! configuration would be refused again). Between steps it answers the learner's requests: a
-//! learner that restarted asks for a new Hello ([`Command::Announce`]).
+//! learner that lost track of the actor (it restarted, or the link was down) asks for a new
+//! Hello ([`Command::Announce`]); the actor sends it and takes the learner's current weights,
+//! whatever their version (a restarted learner may be behind the actor's, and weights published
+//! while the link was down never came).
 
 use super::{ActorLoop, RolloutError};
 use pickfleet_transport::wire::{Command, FORMAT_VERSION, Hello, PeerSpec, Role};
@@ -105,8 +108,12 @@ impl ActorLoop {
         while let Some(control) = transport.recv_control(Duration::ZERO)? {
             match control.command {
                 Command::Announce if !announced => {
-                    tracing::info!("actor {}: the learner asked for a new Hello", self.actor_id);
+                    tracing::info!(
+                        "actor {}: the learner asked for a new Hello; taking its current weights",
+                        self.actor_id
+                    );
                     self.send_hello(transport)?;
+                    self.has_weights = false;
                     announced = true;
                 }
                 Command::Refused { reason, detail } => {

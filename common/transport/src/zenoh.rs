@@ -390,6 +390,9 @@ impl ZenohActor {
     }
 
     /// Frames put before the learner's subscription reaches us would be lost: wait (bounded).
+    /// With no link left (a partition, the learner gone) the matching status may still say
+    /// yes while puts go nowhere, so a session without any peer or router waits too: the
+    /// caller's chunk then times out and is dropped and counted.
     fn wait_for_learner(&self) -> Result<(), TransportError> {
         let timeout = Duration::from_millis(self.config.send_timeout_ms);
         let deadline = Instant::now() + timeout;
@@ -399,7 +402,10 @@ impl ZenohActor {
                 .matching_status()
                 .wait()
                 .map_err(|e| err("matching status", e))?;
-            if status.matching() {
+            let info = self.session.info();
+            let linked = info.peers_zid().wait().next().is_some()
+                || info.routers_zid().wait().next().is_some();
+            if status.matching() && linked {
                 return Ok(());
             }
             if Instant::now() >= deadline {
@@ -523,7 +529,9 @@ impl ActorTransport for ZenohActor {
             let requery_in = self
                 .last_query
                 .map_or(Duration::ZERO, |t| WEIGHTS_REQUERY.saturating_sub(t.elapsed()));
-            let may_query = !self.have_weights && !querying;
+            // A caller without weights (also one that dropped its own: a learner that lost
+            // track of it may have restarted) asks for the newest.
+            let may_query = (!self.have_weights || newer_than.is_none()) && !querying;
             if may_query && requery_in.is_zero() {
                 self.start_query()?;
                 continue;
