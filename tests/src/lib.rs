@@ -109,10 +109,16 @@ pub struct Fleet {
 impl Fleet {
     /// Starts `pickfleet ARGS…` in the repository root with stderr captured.
     pub fn start(args: &[String]) -> Fleet {
-        use std::io::BufRead;
         let mut command = Command::new(pickfleet_bin());
+        command.args(args);
+        Fleet::spawn(command)
+    }
+
+    /// Starts `command` (a pickfleet command line, possibly behind `ip netns exec`) in the
+    /// repository root with stderr captured.
+    pub fn spawn(mut command: Command) -> Fleet {
+        use std::io::BufRead;
         command
-            .args(args)
             .current_dir(repo_root())
             .env("RUST_LOG", "info")
             .stdout(std::process::Stdio::piped())

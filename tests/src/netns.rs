@@ -1,9 +1,13 @@
-//! Test hosts on one machine: two network namespaces joined by a veth pair, made by a test and
-//! deleted when dropped (also when the test fails). Addresses are namespace-local
-//! (10.231.<subnet>.1 and .2 /30). Needs root and iproute2; without them a test fails with a
-//! message saying so.
+//! Test hosts on one machine, made by a test and deleted when dropped (also when the test
+//! fails): [`TwoHosts`], two network namespaces joined by a veth pair (10.231.<subnet>.1 and .2
+//! /30), and [`Hosts`], any number of namespaces on one bridge in a "switch" namespace of its
+//! own (10.231.<subnet>.1, .2, … /24), each host's link cut and restored on its own
+//! ([`Hosts::set_link`]). Addresses are namespace-local; names carry the test's tag, so tests in
+//! one process do not meet. [`in_namespace`] runs a closure inside a host (to scrape its
+//! loopback metrics). Needs root and iproute2; without them a test fails with a message saying
+//! so.
 
-use crate::ChildGuard;
+use crate::{ChildGuard, Fleet};
 use std::process::{Command, Stdio};
 
 /// Runs `ip ARGS…`, panicking with its stderr on failure.
@@ -73,4 +77,97 @@ impl Drop for TwoHosts {
             let _ = Command::new("ip").args(["netns", "del", space]).status();
         }
     }
+}
+
+/// Hosts `<tag>h0`, `<tag>h1`, … on a bridge in namespace `<tag>sw`; host i is
+/// 10.231.<subnet>.(i + 1)/24 on its link `<tag>v<i>`.
+pub struct Hosts {
+    tag: String,
+    names: Vec<String>,
+    switch: String,
+    subnet: u8,
+}
+
+impl Hosts {
+    /// Makes `count` hosts and the switch (tag: a few characters, interface names are short).
+    pub fn create(tag: &str, subnet: u8, count: usize) -> Self {
+        let switch = format!("{tag}sw");
+        let names = (0..count).map(|i| format!("{tag}h{i}")).collect();
+        // Made before the namespaces, so a failure below still deletes what exists.
+        let hosts = Self { tag: tag.to_string(), names, switch, subnet };
+        ip(&["netns", "add", &hosts.switch]);
+        let bridge = format!("{tag}br");
+        ip(&["-n", &hosts.switch, "link", "add", &bridge, "type", "bridge"]);
+        ip(&["-n", &hosts.switch, "link", "set", &bridge, "up"]);
+        for (i, space) in hosts.names.iter().enumerate() {
+            ip(&["netns", "add", space]);
+            let (dev, port) = (hosts.dev(i), format!("{tag}p{i}"));
+            ip(&["link", "add", &dev, "type", "veth", "peer", "name", &port]);
+            ip(&["link", "set", &dev, "netns", space]);
+            ip(&["link", "set", &port, "netns", &hosts.switch]);
+            ip(&["-n", &hosts.switch, "link", "set", &port, "master", &bridge]);
+            ip(&["-n", &hosts.switch, "link", "set", &port, "up"]);
+            ip(&["-n", space, "addr", "add", &format!("{}/24", hosts.addr(i)), "dev", &dev]);
+            ip(&["-n", space, "link", "set", &dev, "up"]);
+            ip(&["-n", space, "link", "set", "lo", "up"]);
+        }
+        hosts
+    }
+
+    /// Host i's namespace.
+    pub fn name(&self, i: usize) -> &str {
+        &self.names[i]
+    }
+
+    /// Host i's address.
+    pub fn addr(&self, i: usize) -> String {
+        format!("10.231.{}.{}", self.subnet, i + 1)
+    }
+
+    /// Host i's link (inside its namespace).
+    fn dev(&self, i: usize) -> String {
+        format!("{}v{i}", self.tag)
+    }
+
+    /// Takes host i's link down (a partition: it reaches no other host) or up again.
+    pub fn set_link(&self, i: usize, up: bool) {
+        let state = if up { "up" } else { "down" };
+        ip(&["-n", &self.names[i], "link", "set", &self.dev(i), state]);
+    }
+
+    /// Starts `pickfleet ARGS…` on host i with its stderr collected ([`Fleet`]).
+    pub fn pickfleet(&self, i: usize, args: &[String]) -> Fleet {
+        let mut command = Command::new("ip");
+        command.args(["netns", "exec", &self.names[i]]).arg(crate::pickfleet_bin()).args(args);
+        Fleet::spawn(command)
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for space in self.names.iter().chain([&self.switch]) {
+            let _ = Command::new("ip").args(["netns", "del", space]).status();
+        }
+    }
+}
+
+/// Runs `f` on a thread inside namespace `space` (its sockets are that host's).
+pub fn in_namespace<T: Send + 'static>(space: &str, f: impl FnOnce() -> T + Send + 'static) -> T {
+    use std::os::fd::AsRawFd;
+    let path = format!("/run/netns/{space}");
+    std::thread::spawn(move || {
+        let file = std::fs::File::open(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        // SAFETY: setns(2) with an open namespace file; it changes only this thread's namespace.
+        let done = unsafe { libc::setns(file.as_raw_fd(), libc::CLONE_NEWNET) };
+        assert_eq!(done, 0, "setns {path}: {}", std::io::Error::last_os_error());
+        f()
+    })
+    .join()
+    .expect("namespace thread")
+}
+
+/// [`crate::scrape`] of `http://127.0.0.1:PORT/metrics` on host `space`.
+pub fn scrape_in(space: &str, port: u16, name: &str) -> f64 {
+    let (url, name) = (format!("http://127.0.0.1:{port}/metrics"), name.to_string());
+    in_namespace(space, move || crate::scrape(&url, &name))
 }

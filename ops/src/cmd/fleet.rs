@@ -1,8 +1,10 @@
 //! `pickfleet learner`, `pickfleet actor` and `pickfleet launch`: the fleet's processes and
-//! their supervisor. SIGINT and SIGTERM set a stop flag that the loops check between steps.
+//! their supervisor (the whole fleet, or one host's part of it: `--role`). SIGINT and SIGTERM set a stop flag that the loops check between steps.
 
 use crate::common_args::CommonArgs;
-use crate::launch::{Backoff, ChildSpec, Outcome, Status, StatusReporter, Supervisor};
+use crate::launch::{
+    Backoff, HostPlan, Outcome, Role, RoleFlags, Status, StatusReporter, Supervisor,
+};
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use std::ffi::OsString;
@@ -119,9 +121,21 @@ enum FleetTransport {
 
 #[derive(Debug, Args)]
 pub struct LaunchCmd {
+    /// What this host runs: `all` (the whole fleet), `learner` (the learner host of a fleet over
+    /// machines) or `actors` (an actor host: actors and no learner; zenoh).
+    #[arg(long, value_enum, default_value_t = Role::All)]
+    role: Role,
     /// Actor processes to start (default: fleet.actors).
     #[arg(long)]
     actors: Option<usize>,
+    /// The id of this host's first actor (`--role actors`; default 0): hosts of one fleet take
+    /// ids that do not overlap, e.g. 0..1 and 2..3.
+    #[arg(long, value_name = "K")]
+    first_id: Option<u32>,
+    /// Where the actors reach the learner (`--role actors`; repeatable), e.g.
+    /// `tcp/10.0.0.1:7447`: sets transport.zenoh.connect.
+    #[arg(long, value_name = "ENDPOINT")]
+    connect: Vec<String>,
     /// Transport between the processes (default: transport.backend).
     #[arg(long, value_enum)]
     transport: Option<FleetTransport>,
@@ -134,6 +148,14 @@ pub struct LaunchCmd {
 
 impl LaunchCmd {
     pub fn run(self) -> Result<()> {
+        let flags = RoleFlags {
+            role: self.role,
+            actors: self.actors,
+            first_id: self.first_id,
+            connect: self.connect.clone(),
+            resume: self.resume,
+        };
+        let host = HostPlan::from_flags(&flags)?;
         let mut overrides = self.common.overrides.clone();
         if let Some(transport) = self.transport {
             let name = match transport {
@@ -142,11 +164,9 @@ impl LaunchCmd {
             };
             overrides.push(format!("transport.backend=\"{name}\""));
         }
-        if let Some(actors) = self.actors {
-            overrides.push(format!("fleet.actors={actors}"));
-        }
+        overrides.extend(HostPlan::overrides(&flags));
         let common = CommonArgs { overrides, ..self.common.clone() };
-        let report = launch_fleet(&common, self.resume, Box::new(|_| {}))?;
+        let report = launch_host(&common, host, self.resume, Box::new(|_| {}))?;
         self.common.emit_json(&report.json());
         Ok(())
     }
@@ -174,25 +194,34 @@ impl LaunchReport {
     }
 }
 
-/// Starts and supervises the fleet `common` describes (learner, `fleet.actors` actors,
-/// `fleet.evaluators` evaluators) until Ctrl-C or the learner's budget, printing a status line
-/// every `fleet.status_every_secs` and handing each status to `on_status`. Everything a child
-/// would refuse is refused here, before anything starts.
+/// Starts and supervises the whole fleet `common` describes on this machine (learner,
+/// `fleet.actors` actors, `fleet.evaluators` evaluators): [`launch_host`] with `--role all`.
 pub fn launch_fleet(
     common: &CommonArgs,
+    resume: bool,
+    on_status: Box<dyn FnMut(&Status) + Send>,
+) -> Result<LaunchReport> {
+    launch_host(common, HostPlan::default(), resume, on_status)
+}
+
+/// Starts and supervises this host's part of the fleet (`host`) until Ctrl-C or the learner's
+/// budget, printing a status line every `fleet.status_every_secs` and handing each status to
+/// `on_status`. Everything a child would refuse is refused here, before anything starts.
+pub fn launch_host(
+    common: &CommonArgs,
+    host: HostPlan,
     resume: bool,
     on_status: Box<dyn FnMut(&Status) + Send>,
 ) -> Result<LaunchReport> {
     let mut overrides = common.overrides.clone();
     let probe = CommonArgs { overrides: overrides.clone(), ..common.clone() };
     let mut config = probe.load_config()?;
-    if config.transport.backend == pickfleet_config::TransportBackend::Mem {
-        anyhow::bail!(
-            "transport.backend = \"mem\" works inside one process only: `launch` needs shm or zenoh (or use `pickfleet train`)"
-        );
+    host.check_config(&config)?;
+    if host.runs_learner() {
+        pickfleet_learner::process::refuse_occupied(&config, resume)?;
     }
-    pickfleet_learner::process::refuse_occupied(&config, resume)?;
-    // One CODs file for every process (the frozen stream is checked by hash).
+    // One CODs file for every process (the frozen stream is checked by hash). An actor host
+    // with "untrained" writes the same seeded file the learner's host does.
     let cods = pickfleet_learner::process::resolve_cods_weights(&config)?;
     overrides.push(format!("policy.cods_weights={}", toml_escape(&cods.display().to_string())));
     config.policy.cods_weights = cods;
@@ -204,47 +233,9 @@ pub fn launch_fleet(
     for o in &overrides {
         shared.extend(["--set".into(), o.into()]);
     }
-    let learner_args = |resume: bool| {
-        let mut args: Vec<OsString> = vec!["learner".into()];
-        if resume {
-            args.push("--resume".into());
-        }
-        args.extend(shared.iter().cloned());
-        args
-    };
-    let mut specs = vec![ChildSpec {
-        name: "learner".into(),
-        args: learner_args(resume),
-        restart_args: learner_args(true),
-        ends_fleet: true,
-        stop_first: false,
-    }];
-    for id in 0..config.fleet.actors {
-        let mut args: Vec<OsString> = vec!["actor".into(), "--id".into(), id.to_string().into()];
-        args.extend(shared.iter().cloned());
-        specs.push(ChildSpec {
-            name: format!("actor-{id}"),
-            args: args.clone(),
-            restart_args: args,
-            ends_fleet: false,
-            stop_first: true,
-        });
-    }
+    let specs = host.children(&config, &shared, resume);
 
-    for id in 0..config.fleet.evaluators {
-        let mut args: Vec<OsString> =
-            vec!["evaluator".into(), "--id".into(), id.to_string().into()];
-        args.extend(shared.iter().cloned());
-        specs.push(ChildSpec {
-            name: format!("evaluator-{id}"),
-            args: args.clone(),
-            restart_args: args,
-            ends_fleet: false,
-            stop_first: false,
-        });
-    }
-
-    print_where_metrics_are(&config);
+    print_where_metrics_are(&config, &host);
     let fleet = &config.fleet;
     let backoff = Backoff {
         initial: Duration::from_millis(fleet.restart_initial_ms),
@@ -255,7 +246,7 @@ pub fn launch_fleet(
     let stop = stop_on_signals()?;
     let mut supervisor =
         Supervisor::new(exe, specs, backoff, Duration::from_secs(fleet.shutdown_grace_secs));
-    let status = StatusReporter::start(&config, Arc::clone(&stop), on_status);
+    let status = StatusReporter::start(&config, &host, Arc::clone(&stop), on_status);
     let outcome = supervisor.run(&stop).context("supervising the fleet");
     let last_status = status.map(StatusReporter::finish);
     let outcome = outcome?;
@@ -284,7 +275,7 @@ fn toml_escape(text: &str) -> String {
     out
 }
 
-fn print_where_metrics_are(config: &pickfleet_config::Config) {
+fn print_where_metrics_are(config: &pickfleet_config::Config, host: &HostPlan) {
     let m = &config.metrics;
     if !m.enabled {
         eprintln!("pickfleet launch: metrics disabled (metrics.enabled = false)");
@@ -297,15 +288,17 @@ fn print_where_metrics_are(config: &pickfleet_config::Config) {
         );
         return;
     }
-    eprintln!("pickfleet launch: metrics — learner http://{}:{}/metrics", m.bind, m.port);
-    for id in 0..config.fleet.actors as u32 {
+    if host.runs_learner() {
+        eprintln!("pickfleet launch: metrics — learner http://{}:{}/metrics", m.bind, m.port);
+    }
+    for id in host.actor_ids(config) {
         eprintln!(
             "pickfleet launch: metrics — actor-{id} http://{}:{}/metrics",
             m.bind,
             pickfleet_actor::process::metrics_port(config, id)
         );
     }
-    for id in 0..config.fleet.evaluators as u32 {
+    for id in host.evaluator_ids(config) {
         eprintln!(
             "pickfleet launch: metrics — evaluator-{id} http://{}:{}/metrics",
             m.bind,

@@ -2,9 +2,12 @@
 //! processes' own `/metrics` (the learner, every actor, every evaluator; `pickfleet_metrics::
 //! scrape`) and logs one line: env steps and steps/s, updates, weights version, mean return and
 //! pick success of the episodes since the last line, mean policy lag, dropped steps and chunks,
-//! actors alive, and the evaluator's latest values. Needs fixed metrics ports
+//! actors alive, and the evaluator's latest values. On an actor host (`--role actors`, no
+//! learner) the line sums that host's actors instead: their env steps, their newest weights
+//! version, return, pick success, dropped chunks and how many answer. Needs fixed metrics ports
 //! (`metrics.port` ≠ 0) and `metrics.enabled`.
 
+use super::HostPlan;
 use pickfleet_config::Config;
 use pickfleet_metrics::scrape::{http_get, label, labelled_values, metric_value};
 use std::sync::Arc;
@@ -27,6 +30,9 @@ pub struct EvalCellStatus {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Status {
     pub elapsed_secs: f64,
+    /// False on an actor host: the env steps are its actors', updates are unknown (0) and the
+    /// version is its actors' newest.
+    pub learner: bool,
     /// Environment steps the learner received.
     pub env_steps: u64,
     /// Of the learner's env steps, per second since the last status.
@@ -42,6 +48,7 @@ pub struct Status {
     /// Steps the learner dropped for lag; chunks actors dropped (learner not taking them).
     pub dropped_steps: u64,
     pub chunks_dropped: u64,
+    /// Actors the learner sees (on an actor host: its actors that answer).
     pub actors_alive: u64,
     pub actors: usize,
     /// The weights version the evaluator's values belong to, and the values.
@@ -55,6 +62,7 @@ impl Status {
         let finite = |v: f64| v.is_finite().then_some(v);
         serde_json::json!({
             "elapsed_secs": self.elapsed_secs,
+            "learner": self.learner,
             "env_steps": self.env_steps,
             "steps_per_s": self.steps_per_s,
             "updates": self.updates,
@@ -79,6 +87,20 @@ impl std::fmt::Display for Status {
         let opt = |v: Option<f64>, digits: usize| {
             v.filter(|v| v.is_finite()).map_or("-".to_string(), |v| format!("{v:.digits$}"))
         };
+        if !self.learner {
+            return write!(
+                f,
+                "actor host: {} env steps ({:.1}/s), v{}, return {}, pick success {}, dropped {} chunks, actors {}/{}",
+                self.env_steps,
+                self.steps_per_s,
+                self.version,
+                opt(self.mean_return, 3),
+                opt(self.pick_success, 3),
+                self.chunks_dropped,
+                self.actors_alive,
+                self.actors
+            );
+        }
         write!(
             f,
             "{} env steps ({:.1}/s), {} updates, v{}, return {}, pick success {}, lag {}, dropped {} steps + {} chunks, actors {}/{}",
@@ -127,28 +149,31 @@ struct Totals {
     lag_count: f64,
 }
 
-/// Where the fleet's endpoints are.
+/// Where this host's endpoints are.
 #[derive(Debug, Clone)]
 struct Endpoints {
-    learner: String,
+    /// None on an actor host.
+    learner: Option<String>,
     actors: Vec<String>,
     evaluators: Vec<String>,
 }
 
 impl Endpoints {
-    fn of(config: &Config) -> Option<Self> {
+    fn of(config: &Config, host: &HostPlan) -> Option<Self> {
         let m = &config.metrics;
         if !m.enabled || m.port == 0 {
             return None;
         }
-        let host = if m.bind == "0.0.0.0" || m.bind == "::" { "127.0.0.1" } else { &m.bind };
-        let url = |port: u16| format!("http://{host}:{port}/metrics");
+        let addr = if m.bind == "0.0.0.0" || m.bind == "::" { "127.0.0.1" } else { &m.bind };
+        let url = |port: u16| format!("http://{addr}:{port}/metrics");
         Some(Self {
-            learner: url(m.port),
-            actors: (0..config.fleet.actors as u32)
+            learner: host.runs_learner().then(|| url(m.port)),
+            actors: host
+                .actor_ids(config)
                 .map(|id| url(pickfleet_actor::process::metrics_port(config, id)))
                 .collect(),
-            evaluators: (0..config.fleet.evaluators as u32)
+            evaluators: host
+                .evaluator_ids(config)
                 .map(|id| url(pickfleet_actor::evaluator::metrics_port(config, id)))
                 .collect(),
         })
@@ -159,38 +184,51 @@ fn body(url: &str) -> Option<String> {
     http_get(url).ok().filter(|(code, _)| *code == 200).map(|(_, body)| body)
 }
 
-/// Reads every endpoint; `None` while the learner's is not up.
-fn read(
-    endpoints: &Endpoints,
-    previous: &Totals,
-    started: Instant,
-    actors: usize,
-) -> Option<(Status, Totals)> {
-    let learner = body(&endpoints.learner)?;
+/// Reads every endpoint; `None` while the learner's (on an actor host: every actor's) is not up.
+fn read(endpoints: &Endpoints, previous: &Totals, started: Instant) -> Option<(Status, Totals)> {
+    let learner = match &endpoints.learner {
+        Some(url) => Some(body(url)?),
+        None => None,
+    };
     let value = |text: &str, name: &str| metric_value(text, name).unwrap_or(0.0);
+    let from_learner = |name: &str| learner.as_deref().map_or(0.0, |text| value(text, name));
     let mut now = Totals {
         at: Some(Instant::now()),
-        env_steps: value(&learner, "pickfleet_learner_env_steps_total"),
-        lag_sum: value(&learner, "pickfleet_learner_policy_lag_sum"),
-        lag_count: value(&learner, "pickfleet_learner_policy_lag_count"),
+        env_steps: from_learner("pickfleet_learner_env_steps_total"),
+        lag_sum: from_learner("pickfleet_learner_policy_lag_sum"),
+        lag_count: from_learner("pickfleet_learner_policy_lag_count"),
         ..Default::default()
     };
-    let mut chunks_dropped = 0.0;
+    let (mut chunks_dropped, mut answering, mut actor_steps, mut actor_version) =
+        (0.0, 0, 0.0, 0.0);
     for text in endpoints.actors.iter().filter_map(|u| body(u)) {
+        answering += 1;
+        actor_steps += value(&text, "pickfleet_actor_env_steps_total");
+        actor_version = f64::max(actor_version, value(&text, "pickfleet_actor_weight_version"));
         now.return_sum += value(&text, "pickfleet_actor_episode_return_sum");
         now.return_count += value(&text, "pickfleet_actor_episode_return_count");
         now.picks += value(&text, "pickfleet_actor_picks_total");
         now.successes += value(&text, "pickfleet_actor_pick_successes_total");
         chunks_dropped += value(&text, "pickfleet_actor_chunks_dropped_total");
     }
+    if learner.is_none() {
+        if answering == 0 {
+            return None;
+        }
+        now.env_steps = actor_steps;
+    }
     let ratio = |num: f64, den: f64| (den > 0.0).then(|| num / den);
     let secs = previous.at.map_or(started.elapsed(), |t| t.elapsed()).as_secs_f64().max(1e-3);
     let mut status = Status {
         elapsed_secs: started.elapsed().as_secs_f64(),
+        learner: learner.is_some(),
         env_steps: now.env_steps as u64,
         steps_per_s: (now.env_steps - previous.env_steps).max(0.0) / secs,
-        updates: value(&learner, "pickfleet_learner_updates_total") as u64,
-        version: value(&learner, "pickfleet_learner_weight_version") as u64,
+        updates: from_learner("pickfleet_learner_updates_total") as u64,
+        version: match learner {
+            Some(_) => from_learner("pickfleet_learner_weight_version"),
+            None => actor_version,
+        } as u64,
         // A restarted actor's counters start again from 0: a negative difference is no data.
         mean_return: ratio(
             now.return_sum - previous.return_sum,
@@ -199,10 +237,13 @@ fn read(
         pick_success: ratio(now.successes - previous.successes, now.picks - previous.picks)
             .filter(|r| (0.0..=1.0).contains(r)),
         mean_lag: ratio(now.lag_sum - previous.lag_sum, now.lag_count - previous.lag_count),
-        dropped_steps: value(&learner, "pickfleet_learner_samples_dropped_total") as u64,
+        dropped_steps: from_learner("pickfleet_learner_samples_dropped_total") as u64,
         chunks_dropped: chunks_dropped as u64,
-        actors_alive: value(&learner, "pickfleet_learner_actors_alive") as u64,
-        actors,
+        actors_alive: match learner {
+            Some(_) => from_learner("pickfleet_learner_actors_alive") as u64,
+            None => answering,
+        },
+        actors: endpoints.actors.len(),
         ..Default::default()
     };
     // The evaluator that evaluated the newest version speaks for the fleet.
@@ -249,6 +290,7 @@ impl StatusReporter {
     /// or no fixed metrics ports). It stops with `stop` or [`Self::finish`].
     pub fn start(
         config: &Config,
+        host: &HostPlan,
         stop: Arc<AtomicBool>,
         mut on_status: Box<dyn FnMut(&Status) + Send>,
     ) -> Option<Self> {
@@ -256,13 +298,12 @@ impl StatusReporter {
         if every == 0 {
             return None;
         }
-        let Some(endpoints) = Endpoints::of(config) else {
+        let Some(endpoints) = Endpoints::of(config, host) else {
             tracing::info!(
                 "no status lines: they read the fleet's metrics, which need metrics.enabled and a fixed metrics.port"
             );
             return None;
         };
-        let actors = config.fleet.actors;
         let done = Arc::new(AtomicBool::new(false));
         let finished = Arc::clone(&done);
         let thread = std::thread::Builder::new()
@@ -280,7 +321,7 @@ impl StatusReporter {
                         std::thread::sleep(Duration::from_millis(100));
                     }
                     next += Duration::from_secs(every);
-                    if let Some((status, now)) = read(&endpoints, &totals, started, actors) {
+                    if let Some((status, now)) = read(&endpoints, &totals, started) {
                         tracing::info!("status: {status}");
                         on_status(&status);
                         totals = now;
@@ -317,6 +358,7 @@ mod tests {
             chunks_dropped: 1,
             actors_alive: 2,
             actors: 2,
+            learner: true,
             ..Default::default()
         };
         let line = status.to_string();
@@ -338,5 +380,10 @@ mod tests {
             "{status}"
         );
         assert_eq!(status.json()["eval"][0]["success_rate"], serde_json::Value::Null);
+        let host = Status { learner: false, eval_version: None, ..status };
+        assert_eq!(
+            host.to_string(),
+            "actor host: 1200 env steps (12.3/s), v18, return -0.457, pick success -, dropped 1 chunks, actors 2/2"
+        );
     }
 }
