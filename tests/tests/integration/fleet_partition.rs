@@ -1,6 +1,6 @@
 //! A network partition and a learner restart across two hosts (network namespaces on one
 //! bridge, zenoh over TCP): `pickfleet learner` on one host, `pickfleet actor` on the other.
-//! While the actor host's link is down the actor keeps acting (its chunks are dropped and
+//! While the actor host's link is down (25 s) the actor keeps acting (its chunks are dropped and
 //! counted; it neither exits nor blocks for good), and when the link is back it reconnects by
 //! itself, takes the learner's current weights and training goes on. Then the learner is killed
 //! and started again with `--resume` while the same actor process runs on.
@@ -94,12 +94,14 @@ fn fleet_partition_and_learner_restart_over_zenoh() {
     let actor_pid = actor.pid();
     wait_until("first updates", 3 * MINUTE, || updates() >= 3.0);
 
-    // The partition: 15 s without a link.
+    // The partition: 25 s without a link. The first chunk is counted as dropped only after the
+    // sends back up (a few s), the blocked one gives up (2 s), zenoh lets go of the dead link (up
+    // to its 10 s lease) and the next send times out (2 s); 15 s was not always enough.
     let rss_before = rss_kb(actor_pid);
     let steps_at_cut = actor_metric("pickfleet_actor_env_steps_total");
     let skip = actor.log().len();
     hosts.set_link(1, false);
-    std::thread::sleep(Duration::from_secs(15));
+    std::thread::sleep(Duration::from_secs(25));
     assert!(process_alive(actor_pid), "the actor died during the partition");
     let steps_in_partition = actor_metric("pickfleet_actor_env_steps_total");
     let rss_after = rss_kb(actor_pid);
