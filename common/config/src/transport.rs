@@ -108,10 +108,11 @@ pub struct ZenohConfig {
 pub struct ZenohTlsConfig {
     /// PEM file of the fleet's CA (`pickfleet certs init`). Default `""` (no TLS).
     pub root_ca: String,
-    /// PEM file of this process's certificate, signed by the CA (`pickfleet certs issue`).
-    /// Default `""`.
+    /// PEM file of this process's certificate, signed by the CA (`pickfleet certs issue`);
+    /// `{name}` stands for the process's name (`learner`, `actor-N`, `evaluator-N`), so one
+    /// config serves a whole fleet: `certs/{name}.pem`. Default `""`.
     pub certificate: String,
-    /// PEM file of its private key. Default `""`.
+    /// PEM file of its private key (`{name}` as above). Default `""`.
     pub private_key: String,
     /// A connecting process checks that the certificate it is shown names the host of the
     /// endpoint it dials (`certs issue --host`). Default true.

@@ -62,10 +62,12 @@ fn json_list(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
-/// Opens a session; `listen` are the endpoints this side listens on. `access_control`: the
+/// Opens the session of process `name` (`learner`, `actor-N`, `evaluator-N`: the name its TLS
+/// certificate carries); `listen` are the endpoints this side listens on. `access_control`: the
 /// zenoh `access_control` section this session enforces on its peers, if any.
 fn open_session(
     config: &TransportConfig,
+    name: &str,
     listen: &[String],
     connect: &[String],
     access_control: Option<serde_json::Value>,
@@ -93,7 +95,7 @@ fn open_session(
             (config.send_timeout_ms.saturating_mul(1000)).to_string(),
         ),
     ];
-    let tls = zenoh_security::tls_settings(config)?;
+    let tls = zenoh_security::tls_settings(config, name)?;
     let acl = access_control.map(|acl| ("access_control", acl.to_string()));
     for (key, value) in settings.into_iter().chain(tls).chain(acl) {
         zc.insert_json5(key, &value).map_err(|e| err(format!("setting {key}"), e))?;
@@ -137,7 +139,7 @@ impl ZenohLearner {
             .then(|| {
                 zenoh_security::fleet_access_control(&z.key_prefix, config.max_actors as u32, &[])
             });
-        let session = open_session(config, &z.listen, &connect, access_control)?;
+        let session = open_session(config, "learner", &z.listen, &connect, access_control)?;
         let trajectories = session
             .declare_subscriber(key(config, "traj/*"))
             .with(FifoChannel::new(config.trajectory_queue * config.max_actors))
@@ -338,7 +340,7 @@ impl ZenohActor {
         actor_id: u32,
         metrics: TransportMetrics,
     ) -> Result<Self, TransportError> {
-        Self::open_as(config, actor_id, &format!("alive/actor/{actor_id}"), metrics)
+        Self::open_as(config, actor_id, "actor", metrics)
     }
 
     /// The endpoint of evaluator `id`: an actor's endpoint whose liveliness token
@@ -348,18 +350,21 @@ impl ZenohActor {
         id: u32,
         metrics: TransportMetrics,
     ) -> Result<Self, TransportError> {
-        Self::open_as(config, id, &format!("alive/evaluator/{id}"), metrics)
+        Self::open_as(config, id, "evaluator", metrics)
     }
 
+    /// `role`: `actor` or `evaluator`, naming the liveliness token (`alive/{role}/{id}`) and
+    /// the TLS certificate (`{role}-{id}`).
     fn open_as(
         config: &TransportConfig,
         actor_id: u32,
-        alive_key: &str,
+        role: &str,
         metrics: TransportMetrics,
     ) -> Result<Self, TransportError> {
         let z = &config.zenoh;
         let listen = if z.mode == ZenohMode::Router { z.listen.clone() } else { Vec::new() };
-        let session = open_session(config, &listen, &z.connect, None)?;
+        let name = format!("{role}-{actor_id}");
+        let session = open_session(config, &name, &listen, &z.connect, None)?;
         let trajectories = session
             .declare_publisher(key(config, &format!("traj/{actor_id}")))
             .congestion_control(CongestionControl::Block)
@@ -382,7 +387,7 @@ impl ZenohActor {
             .map_err(|e| err("declaring the control subscriber", e))?;
         let token = session
             .liveliness()
-            .declare_token(key(config, alive_key))
+            .declare_token(key(config, &format!("alive/{role}/{actor_id}")))
             .wait()
             .map_err(|e| err("declaring the liveliness token", e))?;
         Ok(Self {

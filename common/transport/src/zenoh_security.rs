@@ -23,19 +23,24 @@ use serde_json::{Value, json};
 /// Evaluator ids the learner's list admits (`fleet.evaluators` is at most 4).
 pub const MAX_EVALUATORS: u32 = 4;
 
-/// The zenoh config settings (key, JSON5 value) that turn mutual TLS on, or none without TLS.
-/// Each named file must be readable: an error names the config key and the path.
+/// The zenoh config settings (key, JSON5 value) that turn mutual TLS on for the process named
+/// `name` (`learner`, `actor-3`, `evaluator-0`), or none without TLS. `{name}` in a file's path
+/// stands for it, so one config serves every process (`certs/{name}.pem`). Each file must be
+/// readable: an error names the config key and the path.
 pub(crate) fn tls_settings(
     config: &TransportConfig,
+    name: &str,
 ) -> Result<Vec<(&'static str, String)>, TransportError> {
     let tls = &config.zenoh.tls;
     if !tls.enabled() {
         return Ok(Vec::new());
     }
+    let certificate = tls.certificate.replace("{name}", name);
+    let private_key = tls.private_key.replace("{name}", name);
     for (key, path) in [
         ("transport.zenoh.tls.root_ca", &tls.root_ca),
-        ("transport.zenoh.tls.certificate", &tls.certificate),
-        ("transport.zenoh.tls.private_key", &tls.private_key),
+        ("transport.zenoh.tls.certificate", &certificate),
+        ("transport.zenoh.tls.private_key", &private_key),
     ] {
         if let Err(e) = std::fs::File::open(path) {
             return Err(TransportError::Backend {
@@ -49,10 +54,10 @@ pub(crate) fn tls_settings(
     Ok(vec![
         ("transport/link/tls/root_ca_certificate", quoted(&tls.root_ca)),
         // The same certificate and key whether this side listens or dials.
-        ("transport/link/tls/listen_certificate", quoted(&tls.certificate)),
-        ("transport/link/tls/listen_private_key", quoted(&tls.private_key)),
-        ("transport/link/tls/connect_certificate", quoted(&tls.certificate)),
-        ("transport/link/tls/connect_private_key", quoted(&tls.private_key)),
+        ("transport/link/tls/listen_certificate", quoted(&certificate)),
+        ("transport/link/tls/listen_private_key", quoted(&private_key)),
+        ("transport/link/tls/connect_certificate", quoted(&certificate)),
+        ("transport/link/tls/connect_private_key", quoted(&private_key)),
         ("transport/link/tls/enable_mtls", "true".into()),
         ("transport/link/tls/verify_name_on_connect", tls.verify_name.to_string()),
     ])

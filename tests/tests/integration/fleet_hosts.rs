@@ -1,22 +1,28 @@
 //! A fleet over three hosts (network namespaces on one bridge), each running `pickfleet launch`
 //! for its part: `--role learner` on one, `--role actors --actors 2 --first-id 0|2 --connect …`
-//! on the two others, over zenoh/TCP. It trains; then one actor host's launch is killed with
-//! SIGKILL (its actors die with it) and started again, and the learner keeps updating.
+//! on the two others, over zenoh with mutual TLS (one config for every process: certificates
+//! `certs/{name}.pem` from `pickfleet certs`, the learner's access list keyed on their names).
+//! It trains; then one actor host's launch is killed with SIGKILL (its actors die with it) and
+//! started again, and the learner keeps updating.
 
 use crate::fleet_support::{latest_state, toml_str};
 use pickfleet_tests::netns::Hosts;
-use pickfleet_tests::{Fleet, send_signal};
+use pickfleet_tests::{Fleet, pickfleet, send_signal};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 const MINUTE: Duration = Duration::from_secs(60);
 
 /// `--config`/`--set` arguments every host's launch gets (hosts have loopbacks of their own,
-/// so fixed metrics ports do not collide).
-fn sets(dir: &Path, key: &str, extra: &[String]) -> Vec<String> {
+/// so fixed metrics ports do not collide); `certs`: the fleet's CA and certificates.
+fn sets(dir: &Path, certs: &Path, key: &str, extra: &[String]) -> Vec<String> {
     let mut args: Vec<String> =
         ["--config", "config/smoke.toml", "--transport", "zenoh"].map(String::from).into();
+    let file = |name: &str| toml_str(&certs.join(name).display().to_string());
     let sets = [
+        format!("transport.zenoh.tls.root_ca={}", file("ca.pem")),
+        format!("transport.zenoh.tls.certificate={}", file("{name}.pem")),
+        format!("transport.zenoh.tls.private_key={}", file("{name}.key")),
         format!("checkpoint.dir={}", toml_str(&dir.display().to_string())),
         format!("transport.zenoh.key_prefix={}", toml_str(key)),
         "metrics.port=9450".to_string(),
@@ -42,11 +48,18 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
-fn actor_host(hosts: &Hosts, i: usize, first_id: u32, dir: &Path, key: &str) -> Fleet {
+fn actor_host(
+    hosts: &Hosts,
+    i: usize,
+    first_id: u32,
+    dir: &Path,
+    certs: &Path,
+    key: &str,
+) -> Fleet {
     let mut args: Vec<String> =
         ["launch", "--role", "actors", "--actors", "2", "--first-id"].map(String::from).into();
-    args.extend([first_id.to_string(), "--connect".into(), format!("tcp/{}:7447", hosts.addr(0))]);
-    args.extend(sets(dir, key, &[]));
+    args.extend([first_id.to_string(), "--connect".into(), format!("tls/{}:7447", hosts.addr(0))]);
+    args.extend(sets(dir, certs, key, &[]));
     hosts.pickfleet(i, &args)
 }
 
@@ -65,11 +78,26 @@ fn fleet_over_three_hosts_trains_and_survives_a_killed_actor_host() {
     let dirs: Vec<tempfile::TempDir> =
         (0..3).map(|_| tempfile::tempdir().expect("tempdir")).collect();
     let key = format!("hosts{tag}");
+    let certs_dir = tempfile::tempdir().expect("tempdir");
+    let certs = certs_dir.path();
+    let dir_arg = certs.display().to_string();
+    let mut issue = vec![vec!["init".to_string()]];
+    issue.push(["issue", "learner", "--host"].map(String::from).into());
+    issue[1].push(hosts.addr(0));
+    issue.extend((0..4).map(|id| vec!["issue".to_string(), format!("actor-{id}")]));
+    for args in issue {
+        let mut all: Vec<&str> = vec!["certs"];
+        all.extend(args.iter().map(String::as_str));
+        all.extend(["--dir", &dir_arg]);
+        let out = pickfleet(&all);
+        assert!(out.status.success(), "{all:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
 
     let mut learner_args: Vec<String> = ["launch", "--role", "learner"].map(String::from).into();
-    let listen = format!("transport.zenoh.listen=[\"tcp/{}:7447\"]", hosts.addr(0));
+    let listen = format!("transport.zenoh.listen=[\"tls/{}:7447\"]", hosts.addr(0));
     learner_args.extend(sets(
         dirs[0].path(),
+        certs,
         &key,
         &[listen, "learner.total_env_steps=0".into(), "checkpoint.every_updates=3".into()],
     ));
@@ -77,8 +105,8 @@ fn fleet_over_three_hosts_trains_and_survives_a_killed_actor_host() {
     learner.wait_for_line("learner metrics at http://", MINUTE);
 
     // Each actor host writes the same seeded untrained CODs file into its own folder.
-    let first = actor_host(&hosts, 1, 0, dirs[1].path(), &key);
-    let mut second = actor_host(&hosts, 2, 2, dirs[2].path(), &key);
+    let first = actor_host(&hosts, 1, 0, dirs[1].path(), certs, &key);
+    let mut second = actor_host(&hosts, 2, 2, dirs[2].path(), certs, &key);
     for id in 0..4 {
         learner.wait_for_line(&format!("actor {id} (pid "), 2 * MINUTE);
     }
@@ -91,7 +119,7 @@ fn fleet_over_three_hosts_trains_and_survives_a_killed_actor_host() {
     send_signal(second.pid(), libc::SIGKILL);
     let (status, _) = second.wait(MINUTE);
     assert!(!status.success(), "the killed launch exited with {status}");
-    second = actor_host(&hosts, 2, 2, dirs[2].path(), &key);
+    second = actor_host(&hosts, 2, 2, dirs[2].path(), certs, &key);
     for id in [2, 3] {
         learner.wait_for_line_after(skip, &format!("actor {id} (pid "), 2 * MINUTE);
     }
