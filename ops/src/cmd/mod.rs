@@ -10,6 +10,7 @@ mod dataset;
 mod eval;
 mod fleet;
 mod pipeline;
+mod plot;
 mod progress;
 mod sim;
 mod train;
@@ -46,6 +47,8 @@ pub enum Command {
     /// The fleet's TLS certificates: `certs init` (a private CA), `certs issue NAME --host H`,
     /// `certs router-config` (a zenohd config with TLS and the fleet's access control).
     Certs(certs::CertsCmd),
+    /// Learning curves of several runs in one picture: `plot --run NAME=DIR --run … --out F.png`.
+    Plot(plot::PlotCmd),
     /// Benchmarks: `bench transport --transport shm|zenoh` (trajectories, weights broadcast),
     /// `bench fleet --actors 1,2,4` (a real fleet: env steps/s, transport share, memory).
     Bench(bench::BenchCmd),
@@ -65,6 +68,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Evaluator(cmd) => cmd.run(),
         Command::Pipeline(cmd) => cmd.run(),
         Command::Certs(cmd) => cmd.run(),
+        Command::Plot(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     }
 }

@@ -23,6 +23,8 @@ pub struct CurvePoint {
 }
 
 const WIDTH: u32 = 1200;
+/// Series of at most this many points get a marker on each.
+const MARKERS_UP_TO: usize = 80;
 const HEIGHT: u32 = 800;
 
 /// Writes `points` as CSV.
@@ -49,12 +51,23 @@ pub fn write_csv(points: &[CurvePoint], path: &Path) -> Result<(), WriteError> {
 }
 
 /// One panel: a title, the y axis label, a fixed y range (else the data's), and its series
-/// (legend name, colour, value per point).
+/// (legend name, colour, (env steps, value) points).
 struct Panel<'a> {
     title: &'a str,
     y_label: &'a str,
     y_range: Option<(f64, f64)>,
-    series: Vec<(&'a str, RGBColor, Vec<Option<f64>>)>,
+    series: Vec<Series<'a>>,
+}
+
+/// A series of a panel: legend name, colour, (env steps, value) points.
+type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
+/// The measured points of one column of `points`, against env steps.
+fn column(points: &[CurvePoint], f: impl Fn(&CurvePoint) -> Option<f64>) -> Vec<(f64, f64)> {
+    points
+        .iter()
+        .filter_map(|p| f(p).filter(|v| v.is_finite()).map(|v| (p.env_steps as f64, v)))
+        .collect()
 }
 
 /// The y range of `panel`'s data, padded by 5 % (a flat series gets ±0.5).
@@ -62,10 +75,9 @@ fn y_range(panel: &Panel<'_>) -> (f64, f64) {
     if let Some(range) = panel.y_range {
         return range;
     }
-    let values = panel.series.iter().flat_map(|(_, _, v)| v.iter().flatten().copied());
-    let (lo, hi) = values
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let values = panel.series.iter().flat_map(|(_, _, v)| v.iter().map(|&(_, y)| y));
+    let (lo, hi) =
+        values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -78,10 +90,10 @@ fn y_range(panel: &Panel<'_>) -> (f64, f64) {
 
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
-    xs: &[f64],
     panel: &Panel<'_>,
 ) -> Result<(), String> {
-    let x_max = xs.iter().copied().fold(1.0, f64::max);
+    let x_max =
+        panel.series.iter().flat_map(|(_, _, v)| v.iter().map(|&(x, _)| x)).fold(1.0, f64::max);
     let (y0, y1) = y_range(panel);
     let mut chart = ChartBuilder::on(area)
         .caption(panel.title, (super::fonts::FAMILY, 20))
@@ -101,12 +113,7 @@ fn draw_panel<DB: DrawingBackend>(
         .x_label_formatter(&|x| format!("{x:.0}"))
         .draw()
         .map_err(|e| e.to_string())?;
-    for (name, colour, values) in &panel.series {
-        let points: Vec<(f64, f64)> = xs
-            .iter()
-            .zip(values)
-            .filter_map(|(&x, v)| v.filter(|v| v.is_finite()).map(|v| (x, v)))
-            .collect();
+    for (name, colour, points) in &panel.series {
         let colour = *colour;
         chart
             .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(2)))
@@ -115,9 +122,12 @@ fn draw_panel<DB: DrawingBackend>(
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
-        chart
-            .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
-            .map_err(|e| e.to_string())?;
+        // Markers only where they stay apart (a dense series reads better as its line).
+        if points.len() <= MARKERS_UP_TO {
+            chart
+                .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                .map_err(|e| e.to_string())?;
+        }
     }
     chart
         .configure_series_labels()
@@ -133,8 +143,7 @@ fn draw_panel<DB: DrawingBackend>(
 pub fn write_png(points: &[CurvePoint], path: &Path) -> Result<(), WriteError> {
     let fail = |e: String| WriteError(path.to_path_buf(), e);
     super::fonts::register().map_err(fail)?;
-    let xs: Vec<f64> = points.iter().map(|p| p.env_steps as f64).collect();
-    let col = |f: fn(&CurvePoint) -> Option<f64>| points.iter().map(f).collect::<Vec<_>>();
+    let col = |f: fn(&CurvePoint) -> Option<f64>| column(points, f);
     let (blue, orange) = (RGBColor(31, 119, 180), RGBColor(255, 127, 14));
     let panels = [
         Panel {
@@ -165,17 +174,132 @@ pub fn write_png(points: &[CurvePoint], path: &Path) -> Result<(), WriteError> {
             series: vec![("value loss", blue, col(|p| p.value_loss))],
         },
     ];
+    draw_panels(&panels, (2, 2), path)
+}
+
+/// Draws `panels` in a (rows, columns) grid into the PNG at `path`.
+fn draw_panels(panels: &[Panel<'_>], grid: (usize, usize), path: &Path) -> Result<(), WriteError> {
+    let fail = |e: String| WriteError(path.to_path_buf(), e);
     let mut rgb = vec![255u8; (WIDTH * HEIGHT * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (WIDTH, HEIGHT)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
-        for (area, panel) in root.split_evenly((2, 2)).iter().zip(&panels) {
-            draw_panel(area, &xs, panel).map_err(fail)?;
+        for (area, panel) in root.split_evenly(grid).iter().zip(panels) {
+            draw_panel(area, panel).map_err(fail)?;
         }
         root.present().map_err(|e| fail(e.to_string()))?;
     }
     pickfleet_sim::image::write_png(path, WIDTH as usize, HEIGHT as usize, 3, &rgb)
         .map_err(|e| WriteError(path.to_path_buf(), e.to_string()))
+}
+
+/// Reads a `curve.csv` that [`write_csv`] wrote (empty cells: not measured).
+pub fn read_csv(path: &Path) -> Result<Vec<CurvePoint>, WriteError> {
+    let bad = |why: String| WriteError(path.to_path_buf(), why);
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or_default();
+    if !header.starts_with("env_steps,updates,eval_success_rate") {
+        return Err(bad("not a pickfleet curve.csv (its header differs)".into()));
+    }
+    let mut points = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let cells: Vec<&str> = line.split(',').collect();
+        let row = i + 2;
+        if cells.len() != 9 {
+            return Err(bad(format!("line {row} has {} cells, not 9", cells.len())));
+        }
+        let int = |c: &str| c.parse::<u64>().map_err(|e| bad(format!("line {row}: `{c}`: {e}")));
+        let num = |c: &str| -> Result<Option<f64>, WriteError> {
+            if c.is_empty() {
+                return Ok(None);
+            }
+            c.parse::<f64>().map(Some).map_err(|e| bad(format!("line {row}: `{c}`: {e}")))
+        };
+        points.push(CurvePoint {
+            env_steps: int(cells[0])?,
+            updates: int(cells[1])?,
+            eval_success_rate: num(cells[2])?,
+            eval_completion: num(cells[3])?,
+            eval_avg_picked: num(cells[4])?,
+            train_return: num(cells[5])?,
+            policy_loss: num(cells[6])?,
+            value_loss: num(cells[7])?,
+            entropy: num(cells[8])?,
+        });
+    }
+    Ok(points)
+}
+
+/// The mean of each point with the `window - 1` before it (a trailing moving average).
+fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
+    let window = window.max(1);
+    (0..points.len())
+        .map(|i| {
+            let from = (i + 1).saturating_sub(window);
+            let ys = &points[from..=i];
+            (points[i].0, ys.iter().map(|&(_, y)| y).sum::<f64>() / ys.len() as f64)
+        })
+        .collect()
+}
+
+/// Colours of the runs of a comparison (matplotlib's "tab10").
+const RUN_COLOURS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+/// Runs at most in one comparison (one colour each).
+pub const MAX_COMPARED_RUNS: usize = RUN_COLOURS.len();
+
+/// Writes a PNG comparing runs (name, points), one colour per run, against env steps: the
+/// periodic evaluation's completion and success rate per pick, and the training return
+/// (a moving average over `smooth` points).
+pub fn write_comparison_png(
+    runs: &[(String, Vec<CurvePoint>)],
+    smooth: usize,
+    path: &Path,
+) -> Result<(), WriteError> {
+    let fail = |e: String| WriteError(path.to_path_buf(), e);
+    if runs.len() > MAX_COMPARED_RUNS {
+        return Err(fail(format!("at most {MAX_COMPARED_RUNS} runs, not {}", runs.len())));
+    }
+    super::fonts::register().map_err(fail)?;
+    let series = |f: fn(&CurvePoint) -> Option<f64>, smooth: usize| {
+        runs.iter()
+            .zip(RUN_COLOURS)
+            .map(|((name, points), colour)| {
+                (name.as_str(), colour, moving_average(&column(points, f), smooth))
+            })
+            .collect::<Vec<_>>()
+    };
+    let panels = [
+        Panel {
+            title: "Periodic evaluation: completion",
+            y_label: "completion (0-1)",
+            y_range: Some((0.0, 1.0)),
+            series: series(|p| p.eval_completion, 1),
+        },
+        Panel {
+            title: "Periodic evaluation: success rate per pick",
+            y_label: "success rate (0-1)",
+            y_range: Some((0.0, 1.0)),
+            series: series(|p| p.eval_success_rate, 1),
+        },
+        Panel {
+            title: "Training episodes (moving average)",
+            y_label: "mean return",
+            y_range: None,
+            series: series(|p| p.train_return, smooth),
+        },
+    ];
+    draw_panels(&panels, (3, 1), path)
 }
 
 #[cfg(test)]
@@ -220,6 +344,38 @@ mod tests {
         let info = reader.next_frame(&mut buf).unwrap();
         buf.truncate(info.buffer_size());
         buf
+    }
+
+    #[test]
+    fn a_written_curve_reads_back_and_runs_compare() {
+        let dir = tempfile::tempdir().unwrap();
+        let points: Vec<CurvePoint> = (0..6)
+            .map(|i| CurvePoint {
+                env_steps: i * 50,
+                updates: i,
+                eval_completion: (i % 3 == 0).then_some(0.25),
+                train_return: Some(i as f64 * 0.1 - 0.5),
+                ..Default::default()
+            })
+            .collect();
+        let csv = dir.path().join("curve.csv");
+        write_csv(&points, &csv).unwrap();
+        let back = read_csv(&csv).unwrap();
+        assert_eq!(back.len(), points.len());
+        assert_eq!(back[3].eval_completion, Some(0.25));
+        assert_eq!(back[4].eval_completion, None);
+        let runs = vec![("a".to_string(), back.clone()), ("b".to_string(), back)];
+        write_comparison_png(&runs, 3, &dir.path().join("compare.png")).unwrap();
+        std::fs::write(&csv, "x,y\n1,2\n").unwrap();
+        let err = read_csv(&csv).unwrap_err().to_string();
+        assert!(err.contains("not a pickfleet curve.csv"), "{err}");
+    }
+
+    #[test]
+    fn the_moving_average_trails() {
+        let points = [(0.0, 0.0), (1.0, 3.0), (2.0, 6.0)];
+        assert_eq!(moving_average(&points, 2), vec![(0.0, 0.0), (1.0, 1.5), (2.0, 4.5)]);
+        assert_eq!(moving_average(&points, 1), points.to_vec());
     }
 
     #[test]
