@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Makes sure the torch venv (ops/scripts/setup-torch.sh; sourced env.sh has activated it) holds
 # what the Python side needs: python3-dev (apt, when the interpreter's headers are missing),
-# maturin, gymnasium, numpy and pytest, then the `pickfleet_sim` extension (actor/sim/python,
+# maturin, gymnasium, numpy, pytest and kubernetes-validate (the Kubernetes manifests' offline
+# schemas, ops/k8s/tests), then the `pickfleet_sim` extension (actor/sim/python,
 # built by maturin into $CARGO_TARGET_DIR/wheels) and `pickfleet_torch` (ops/python).
 # Idempotent and fast when done: each package is reinstalled only when the SHA-256 of the
 # sources it is built from changed (stamps in the venv), so a second run builds nothing.
@@ -25,13 +26,18 @@ if ! "$python" -c 'import os, sysconfig, sys; sys.exit(not os.path.exists(os.pat
 fi
 
 # Build and test tools, pinned loosely; checked from installed metadata without a pip call.
-requirements=("maturin>=1.9.4,<2" "gymnasium>=1.0,<2" "numpy>=1.23" "pytest>=7")
+# kubernetes-validate is pinned: its bundled schemas (up to Kubernetes 1.34) are what
+# ops/k8s/tests validates against (that suite also reads YAML, and TOML on Python 3.10).
+requirements=("maturin>=1.9.4,<2" "gymnasium>=1.0,<2" "numpy>=1.23" "pytest>=7"
+              "kubernetes-validate==1.34.1" "PyYAML>=6" "tomli>=1.1; python_version < '3.11'")
 if ! "$python" - "${requirements[@]}" <<'PY'
 import sys
 from importlib import metadata
 from packaging.requirements import Requirement
 for spec in sys.argv[1:]:
     req = Requirement(spec)
+    if req.marker is not None and not req.marker.evaluate():
+        continue
     try:
         if not req.specifier.contains(metadata.version(req.name), prereleases=True):
             sys.exit(1)
