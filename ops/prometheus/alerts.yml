@@ -1,6 +1,6 @@
 # Alerting rules for a pickfleet fleet, loaded by ops/prometheus/prometheus.yml (rule_files).
 # Unit tests: ops/prometheus/alerts_test.yml (`promtool test rules ops/prometheus/alerts_test.yml`,
-# run by the integration tests); docs/security.md explains each alert.
+# run by the integration tests); docs/fleet.md ("Alerts") lists each alert.
 #
 # Jobs as in prometheus.yml: `pickfleet-learner` (the learner) and `pickfleet-actors` (every
 # actor port, used or not: an actor counts as down only if it was up in the last hour).

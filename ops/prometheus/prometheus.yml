@@ -7,7 +7,7 @@ global:
   evaluation_interval: 5s
 
 # Alerts (learner down or stalled, an actor down, decode errors, refused peers, policy lag,
-# memory growth): see docs/security.md. Paths are relative to this file.
+# memory growth): see docs/fleet.md ("Alerts"). Paths are relative to this file.
 rule_files:
   - alerts.yml
 

@@ -87,7 +87,11 @@ impl TrainCmd {
 
         let total = config.learner.total_env_steps;
         let mut progress = Progress::new("train", total.max(1));
-        let mut points: Vec<CurvePoint> = Vec::new();
+        let mut points = if self.resume {
+            earlier_curve(&out.join("curve.csv"), learner.counters().updates)
+        } else {
+            Vec::new()
+        };
         let mut last_eval = None;
         let mut eval_error = None;
         let eval_every = config.eval.every_updates;
@@ -183,5 +187,44 @@ impl TrainCmd {
         tracing::info!("train: {summary}");
         self.common.emit_json(&summary);
         Ok(())
+    }
+}
+
+/// The points of `path` (a resumed run's curve so far) up to the checkpoint it resumes from
+/// (`updates`): later points belong to updates the checkpoint does not hold and are trained
+/// again. A missing or unreadable curve starts a new one (with a warning when unreadable).
+fn earlier_curve(path: &Path, updates: u64) -> Vec<CurvePoint> {
+    if !path.exists() {
+        return Vec::new();
+    }
+    match curve::read_csv(path) {
+        Ok(mut points) => {
+            points.retain(|p| p.updates <= updates);
+            points
+        }
+        Err(e) => {
+            tracing::warn!("{e}; the learning curve starts again at update {updates}");
+            Vec::new()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resumed_curve_keeps_the_points_its_checkpoint_holds() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("curve.csv");
+        assert!(earlier_curve(&path, 5).is_empty(), "no curve yet: a new one");
+        let points: Vec<CurvePoint> = (1..=4)
+            .map(|u| CurvePoint { env_steps: 64 * u, updates: u, ..Default::default() })
+            .collect();
+        curve::write_csv(&points, &path).unwrap();
+        let kept = earlier_curve(&path, 2);
+        assert_eq!(kept.iter().map(|p| p.updates).collect::<Vec<_>>(), vec![1, 2]);
+        std::fs::write(&path, "not,a,curve\n").unwrap();
+        assert!(earlier_curve(&path, 2).is_empty(), "an unreadable curve starts again");
     }
 }
