@@ -235,7 +235,7 @@ pub struct LearnerConfig {
     pub lockstep: bool,
     /// Arithmetic of the update's forward and backward passes (`f32` or `bf16`; the weights,
     /// gradients and Adam's state stay f32). bf16 falls back to f32, with a log line, on a CPU
-    /// without AMX or AVX-512 BF16. Default f32.
+    /// without AMX or AVX-512 BF16. Default bf16 (measured: docs/results/learning.md).
     pub precision: Precision,
 }
 
@@ -259,7 +259,7 @@ impl Default for LearnerConfig {
             max_secs: 3600,
             broadcast_every: 1,
             lockstep: false,
-            precision: Precision::F32,
+            precision: Precision::Bf16,
         }
     }
 }
@@ -279,7 +279,7 @@ pub struct ActorConfig {
     /// [`ActorConfig::MAX_ENVS`]; 1 in lockstep. Default 1.
     pub envs: usize,
     /// Arithmetic of the actor's policy inference (`f32` or `bf16`; falls back to f32, with a log
-    /// line, on a CPU without AMX or AVX-512 BF16). Default f32.
+    /// line, on a CPU without AMX or AVX-512 BF16). Default bf16.
     pub precision: Precision,
 }
 
@@ -290,7 +290,7 @@ impl ActorConfig {
 
 impl Default for ActorConfig {
     fn default() -> Self {
-        Self { chunk_steps: 32, threads: 1, greedy: false, envs: 1, precision: Precision::F32 }
+        Self { chunk_steps: 32, threads: 1, greedy: false, envs: 1, precision: Precision::Bf16 }
     }
 }
 
