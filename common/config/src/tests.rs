@@ -181,10 +181,7 @@ fn envs_per_actor_and_precisions_are_checked() {
     assert!(err.to_string().contains("`actor.envs`"), "{err}");
     let err = set("actor.envs=257").unwrap_err();
     assert!(err.to_string().contains("`actor.envs`"), "{err}");
-    assert_eq!(
-        set("learner.precision=\"f32\"").unwrap().learner.precision,
-        crate::Precision::F32
-    );
+    assert_eq!(set("learner.precision=\"f32\"").unwrap().learner.precision, crate::Precision::F32);
     assert_eq!(Config::default().actor.precision, crate::Precision::Bf16);
     let err = set("actor.precision=\"f16\"").unwrap_err();
     assert!(err.to_string().contains("precision"), "{err}");
