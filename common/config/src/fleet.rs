@@ -7,7 +7,8 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FleetConfig {
-    /// Actor processes `launch` starts (`--actors` overrides). Default 2.
+    /// Actor processes `launch` starts (`--actors` overrides); `train` runs this many actor
+    /// threads. Default 1 (with `actor.envs` = 4: the fastest fleet on 2 cores, docs/throughput.md).
     pub actors: usize,
     /// Delay before restarting a crashed process, in ms; doubles per crash. Default 500.
     pub restart_initial_ms: u64,
@@ -33,7 +34,7 @@ pub struct FleetConfig {
 impl Default for FleetConfig {
     fn default() -> Self {
         Self {
-            actors: 2,
+            actors: 1,
             restart_initial_ms: 500,
             restart_max_ms: 10_000,
             healthy_after_secs: 30,

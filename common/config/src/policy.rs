@@ -218,7 +218,8 @@ pub struct LearnerConfig {
     /// Chunks whose weights lag the learner by more than this many versions are dropped (and
     /// counted). Default 4.
     pub max_policy_lag: u64,
-    /// Threads torch may use in the learner (`train`: the whole process). Default 2.
+    /// Threads torch may use in the learner (`train`: the whole process). Default 1: on 2 cores
+    /// shared with the actors, 2 threads trained half as fast (docs/throughput.md).
     pub threads: usize,
     /// `pickfleet train` stops after this many environment steps (0 = until Ctrl-C).
     /// Default 20000.
@@ -254,7 +255,7 @@ impl Default for LearnerConfig {
             max_grad_norm: 0.5,
             normalize_advantages: true,
             max_policy_lag: 4,
-            threads: 2,
+            threads: 1,
             total_env_steps: 20_000,
             max_secs: 3600,
             broadcast_every: 1,
@@ -276,7 +277,8 @@ pub struct ActorConfig {
     pub greedy: bool,
     /// Environments each actor process steps in turn, with one batched policy inference for all
     /// of them per step; each has its own episodes, RNG streams and chunks. At most
-    /// [`ActorConfig::MAX_ENVS`]; 1 in lockstep. Default 1.
+    /// [`ActorConfig::MAX_ENVS`]; 1 in lockstep. Default 4 (2.1x the env steps/s of one env;
+    /// 8 was slower than 4, docs/throughput.md).
     pub envs: usize,
     /// Arithmetic of the actor's policy inference (`f32` or `bf16`; falls back to f32, with a log
     /// line, on a CPU without AMX or AVX-512 BF16). Default bf16.
@@ -290,7 +292,7 @@ impl ActorConfig {
 
 impl Default for ActorConfig {
     fn default() -> Self {
-        Self { chunk_steps: 32, threads: 1, greedy: false, envs: 1, precision: Precision::Bf16 }
+        Self { chunk_steps: 32, threads: 1, greedy: false, envs: 4, precision: Precision::Bf16 }
     }
 }
 

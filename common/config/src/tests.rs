@@ -121,7 +121,7 @@ fn out_of_range_value_is_refused_naming_the_key() {
 #[test]
 fn lockstep_needs_one_actor_and_a_broadcast_every_update() {
     let sets = |extra: &[&str]| -> Vec<String> {
-        ["learner.lockstep=true", "fleet.actors=1"]
+        ["learner.lockstep=true", "fleet.actors=1", "actor.envs=1"]
             .iter()
             .chain(extra)
             .map(|s| s.to_string())

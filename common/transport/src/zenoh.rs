@@ -319,7 +319,11 @@ pub struct ZenohActor {
     session: zenoh::Session,
     trajectories: Publisher<'static>,
     _weights: Subscriber<()>,
-    control: Subscriber<FifoChannelHandler<Sample>>,
+    /// The learner's answers on `control/{id}`; none for an evaluator. `control/{id}` is actor
+    /// `id`'s key, and an evaluator never reads answers: its FIFO filled with actor `id`'s and,
+    /// full, blocked zenoh's receive thread — the evaluator got no more weights, the learner
+    /// closed the stalled link, and every link closed so left its socket open.
+    control: Option<Subscriber<FifoChannelHandler<Sample>>>,
     inbox: Arc<WeightsInbox>,
     /// True once any weights arrived (no more queries needed).
     have_weights: bool,
@@ -380,11 +384,16 @@ impl ZenohActor {
             })
             .wait()
             .map_err(|e| err("declaring the weights subscriber", e))?;
-        let control = session
-            .declare_subscriber(key(config, &format!("control/{actor_id}")))
-            .with(FifoChannel::new(CONTROL_BUFFER))
-            .wait()
-            .map_err(|e| err("declaring the control subscriber", e))?;
+        let control = if role == "actor" {
+            let subscriber = session
+                .declare_subscriber(key(config, &format!("control/{actor_id}")))
+                .with(FifoChannel::new(CONTROL_BUFFER))
+                .wait()
+                .map_err(|e| err("declaring the control subscriber", e))?;
+            Some(subscriber)
+        } else {
+            None
+        };
         let token = session
             .liveliness()
             .declare_token(key(config, &format!("alive/{role}/{actor_id}")))
@@ -507,15 +516,17 @@ impl ActorTransport for ZenohActor {
     }
 
     fn recv_control(&mut self, timeout: Duration) -> Result<Option<Control>, TransportError> {
+        let Some(subscriber) = &self.control else {
+            // An evaluator: no answers come.
+            std::thread::sleep(timeout);
+            return Ok(None);
+        };
         let deadline = Instant::now() + timeout;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let sample = if left.is_zero() {
-                self.control.try_recv()
-            } else {
-                self.control.recv_timeout(left)
-            }
-            .map_err(|e| err("receiving control messages", e))?;
+            let sample =
+                if left.is_zero() { subscriber.try_recv() } else { subscriber.recv_timeout(left) }
+                    .map_err(|e| err("receiving control messages", e))?;
             let Some(sample) = sample else { return Ok(None) };
             let bytes = sample.payload().to_bytes();
             if let Some(control) = super::deliver_control(&bytes, self.actor_id, &self.metrics) {

@@ -91,7 +91,8 @@ spec:
             - name: metrics
               containerPort: 9450
           resources:
-            # learner.threads = 2; ~0.7 GB resident training at the defaults (docs/fleet.md).
+            # A learner host of its own: raise learner.threads (default 1, set for 2 cores shared
+            # with actors, docs/throughput.md) to its cores; ~0.7 GB resident at the defaults.
             # For a GPU add `nvidia.com/gpu: 1` to limits: the learner loads libtorch_cuda itself.
             requests:
               cpu: "2"

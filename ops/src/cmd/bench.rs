@@ -33,13 +33,37 @@ enum BenchWhat {
     Fleet(super::bench_fleet::FleetBenchArgs),
     /// One actor's env steps/s with K environments per actor (batched inference).
     Actor(super::bench_actor::ActorBenchArgs),
+    /// Many synthetic actors against one learner that only receives: chunks/s taken, latency,
+    /// drops (see docs/scaling.md).
+    Fanin(super::bench_fanin::FaninArgs),
+    /// One synthetic actor of `bench fanin` (started by it).
+    #[command(hide = true)]
+    FaninActor(super::bench_fanin_actor::FaninActorArgs),
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
-enum Backend {
+pub(super) enum Backend {
     Shm,
     Zenoh,
     Mem,
+}
+
+impl Backend {
+    pub(super) fn name(self) -> &'static str {
+        match self {
+            Backend::Shm => "shm",
+            Backend::Zenoh => "zenoh",
+            Backend::Mem => "mem",
+        }
+    }
+
+    pub(super) fn backend(self) -> TransportBackend {
+        match self {
+            Backend::Shm => TransportBackend::Shm,
+            Backend::Zenoh => TransportBackend::Zenoh,
+            Backend::Mem => TransportBackend::Mem,
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -70,8 +94,20 @@ struct TransportArgs {
     /// Config whose `[policy]` gives the paper model size.
     #[arg(long, default_value = "config/paper.toml")]
     paper_config: PathBuf,
+    /// Models whose weights are broadcast: `default`, `paper` or both.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "default,paper")]
+    models: Vec<Model>,
+    /// How long one broadcast may take to reach every subscriber, in seconds.
+    #[arg(long, default_value_t = 60)]
+    wait_secs: u64,
     #[command(flatten)]
     common: CommonArgs,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Model {
+    Default,
+    Paper,
 }
 
 const SIDE: u32 = 128;
@@ -84,11 +120,13 @@ impl BenchCmd {
             BenchWhat::Transport(args) => args.run(),
             BenchWhat::Fleet(args) => args.run(),
             BenchWhat::Actor(args) => args.run(),
+            BenchWhat::Fanin(args) => args.run(),
+            BenchWhat::FaninActor(args) => args.run(),
         }
     }
 }
 
-fn percentile(v: &mut [f64], p: f64) -> f64 {
+pub(super) fn percentile(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     v[((v.len() as f64 - 1.0) * p).round() as usize]
 }
@@ -180,7 +218,7 @@ fn policy_weights(config: &Config) -> Result<WeightsBuffer> {
 }
 
 /// The 1, 5 and 15 minute load averages (Linux), as context for the numbers.
-fn load_average() -> Option<String> {
+pub(super) fn load_average() -> Option<String> {
     let text = std::fs::read_to_string("/proc/loadavg").ok()?;
     Some(text.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
 }
@@ -190,8 +228,14 @@ impl TransportArgs {
         let mut config = self.common.load_config()?;
         let paper = pickfleet_config::load(Some(&self.paper_config), &[])
             .with_context(|| format!("paper config {}", self.paper_config.display()))?;
-        eprintln!("bench: building the default and the paper policy to size the weights");
-        let models = [("default", policy_weights(&config)?), ("paper", policy_weights(&paper)?)];
+        eprintln!("bench: building the policies to size the weights");
+        let mut models = Vec::new();
+        if self.models.contains(&Model::Default) {
+            models.push(("default", policy_weights(&config)?));
+        }
+        if self.models.contains(&Model::Paper) {
+            models.push(("paper", policy_weights(&paper)?));
+        }
         let max_subscribers = self.subscribers.iter().copied().max().unwrap_or(1);
         let t = &mut config.transport;
         t.backend = match self.transport {
@@ -307,6 +351,8 @@ impl TransportArgs {
         subscribers: usize,
         base: u64,
     ) -> Result<serde_json::Value> {
+        let shm_before = super::bench_fanin::dev_shm_used_bytes();
+        let wait = Duration::from_secs(self.wait_secs.max(1));
         let mut learner = factory.learner()?;
         let (done_tx, done_rx) = mpsc::channel::<Result<(u64, Instant)>>();
         let (stop_tx, stop_rx) = mpsc::channel::<()>();
@@ -323,7 +369,7 @@ impl TransportArgs {
                     let mut last = base.checked_sub(1);
                     while last.is_none_or(|v| v < last_version) {
                         // Read in place: the decoder checks the CRC over every byte.
-                        let got = actor.recv_weights_with(last, WAIT, &mut |_| {});
+                        let got = actor.recv_weights_with(last, wait, &mut |_| {});
                         let at = Instant::now();
                         match got {
                             Ok(Some(v)) => {
@@ -332,7 +378,7 @@ impl TransportArgs {
                             }
                             Ok(None) => {
                                 let _ =
-                                    done.send(Err(anyhow::anyhow!("no weights within {WAIT:?}")));
+                                    done.send(Err(anyhow::anyhow!("no weights within {wait:?}")));
                                 return;
                             }
                             Err(e) => {
@@ -341,13 +387,15 @@ impl TransportArgs {
                             }
                         }
                     }
-                    let _ = stop.lock().map(|rx| rx.recv_timeout(WAIT));
+                    let _ = stop.lock().map(|rx| rx.recv_timeout(wait));
                     drop(actor);
                 }))
             })
             .collect::<Result<_>>()?;
         let mut weights = buffer.clone();
         let mut times = Vec::new();
+        // How long `publish_weights` itself holds the caller (the learner's loop).
+        let mut publish_times = Vec::new();
         for version in base..=last_version {
             weights.set_version(version);
             // Let every subscriber be connected and idle before timing.
@@ -355,6 +403,7 @@ impl TransportArgs {
             let _ = learner.recv_trajectory_with(Duration::from_millis(50), &mut |_| {})?;
             let t = Instant::now();
             learner.publish_weights(&weights)?;
+            let published = t.elapsed().as_secs_f64();
             let mut latest = t;
             let mut seen = 0;
             while seen < subscribers {
@@ -368,9 +417,9 @@ impl TransportArgs {
                     Ok(Ok(_)) => {}
                     Ok(Err(e)) => return Err(e.context(format!("weights {label} v{version}"))),
                     Err(mpsc::RecvTimeoutError::Timeout) => {
-                        if t.elapsed() > WAIT {
+                        if t.elapsed() > wait {
                             bail!(
-                                "weights {label} v{version}: {seen} of {subscribers} within {WAIT:?}"
+                                "weights {label} v{version}: {seen} of {subscribers} within {wait:?}"
                             );
                         }
                     }
@@ -379,8 +428,11 @@ impl TransportArgs {
             }
             if version >= first_timed {
                 times.push((latest - t).as_secs_f64());
+                publish_times.push(published);
             }
         }
+        // /dev/shm with every slot written and every subscriber still connected.
+        let shm_during = super::bench_fanin::dev_shm_used_bytes();
         drop(stop_tx);
         for t in threads {
             t.join().map_err(|_| anyhow::anyhow!("subscriber panicked"))?;
@@ -394,9 +446,12 @@ impl TransportArgs {
             "bytes": frame_bytes,
             "subscribers": subscribers,
             "broadcast_ms_median": broadcast * 1e3,
+            "publish_call_ms_median": median(&mut publish_times) * 1e3,
             "memcpy_ms": memcpy * 1e3,
             "ratio_to_memcpy": broadcast / memcpy,
             "stages": stages,
+            "dev_shm_used_mb_before": shm_before.map(|b| b as f64 / 1e6),
+            "dev_shm_used_mb_during": shm_during.map(|b| b as f64 / 1e6),
         }))
     }
 }

@@ -1,16 +1,18 @@
 //! `pickfleet bench actor --envs 1,2,4,8 --json`: environment steps per second of one actor's
 //! loop (`pickfleet_actor::process::build`, the code an actor process runs) with `actor.envs` = K,
 //! for each K: K environments stepped in turn with one batched policy inference per step. The
-//! learner is a thread on the `mem` transport that publishes the weights once and then only
-//! takes the chunks (no updates), so the actor never waits for it. Rounds alternate over the K
+//! learner is a thread on the `mem` transport that publishes the weights once, answers the
+//! actor's Hello with the learner's own gate ([`Admission`]) and then only takes the chunks (no
+//! updates), so the actor never waits for it. Rounds alternate over the K
 //! values; the report has every round, the median per K and its ratio to the first K.
 
 use crate::common_args::CommonArgs;
 use anyhow::{Result, anyhow};
 use clap::Args;
 use pickfleet_config::TransportBackend;
+use pickfleet_learner::admission::{Admission, learner_spec};
 use pickfleet_sim::stats::median;
-use pickfleet_transport::{TransportFactory, TransportMetrics};
+use pickfleet_transport::{Incoming, LearnerTransport, TransportFactory, TransportMetrics};
 use serde_json::json;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -56,11 +58,12 @@ impl ActorBenchArgs {
         config.policy.cods_weights = pickfleet_learner::process::resolve_cods_weights(&config)?;
         tch::set_num_threads(config.actor.threads as i32);
         pickfleet_nets::device::flush_denormals();
-        let weights = {
+        let (weights, peer_spec) = {
             let spec = pickfleet_nets::PolicySpec::from_config(&config);
             let cods = &config.policy.cods_weights;
             let net = pickfleet_nets::PolicyNet::new(spec, cods, tch::Device::Cpu, config.seed)?;
-            pickfleet_learner::broadcast::weights_message(&net, 1)?
+            let peer_spec = learner_spec(&net, config.sim.camera.resolution);
+            (pickfleet_learner::broadcast::weights_message(&net, 1)?, peer_spec)
         };
         let mut per_k: Vec<Vec<f64>> = vec![Vec::new(); self.envs.len()];
         for round in 0..self.rounds.max(1) {
@@ -74,14 +77,8 @@ impl ActorBenchArgs {
                 let mut transport = factory.actor(0)?;
                 learner.publish_weights(&weights)?;
                 let stop = Arc::new(AtomicBool::new(false));
-                let drain_stop = Arc::clone(&stop);
-                let drain = std::thread::spawn(move || {
-                    while !drain_stop.load(Ordering::Relaxed) {
-                        if learner.recv_trajectory(Duration::from_millis(20)).is_err() {
-                            break;
-                        }
-                    }
-                });
+                let admission = Admission::new(peer_spec.clone(), TransportMetrics::unregistered());
+                let drain = drain_chunks(learner, admission, Arc::clone(&stop));
                 let mut actor = pickfleet_actor::process::build(&config, 0)?;
                 let never = AtomicBool::new(false);
                 actor.run(transport.as_mut(), &never, Some(self.warm_up_steps))?;
@@ -92,7 +89,7 @@ impl ActorBenchArgs {
                 let steps = actor.counters().env_steps - before;
                 stop.store(true, Ordering::Relaxed);
                 drop(transport);
-                drain.join().map_err(|_| anyhow!("the draining thread panicked"))?;
+                drain.join().map_err(|_| anyhow!("the draining thread panicked"))??;
                 let rate = steps as f64 / secs;
                 tracing::info!(round, envs = k, steps, secs, "bench actor: {rate:.2} env steps/s");
                 per_k[i].push(rate);
@@ -121,5 +118,60 @@ impl ActorBenchArgs {
             "steps_per_round": self.steps,
             "results": rows,
         }))
+    }
+}
+
+/// The bench's learner: answers Hellos with `admission` and takes every chunk, until `stop`.
+fn drain_chunks(
+    mut learner: Box<dyn LearnerTransport>,
+    mut admission: Admission,
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<Result<()>> {
+    std::thread::spawn(move || {
+        while !stop.load(Ordering::Relaxed) {
+            let mut answers = Vec::new();
+            learner.recv_with(Duration::from_millis(20), &mut |incoming| match incoming {
+                Incoming::Hello(hello) => answers.push(admission.hello(&hello)),
+                Incoming::OtherVersion { actor, version } => {
+                    answers.push(admission.other_version(actor, version))
+                }
+                Incoming::Chunk(_) => {}
+            })?;
+            for answer in &answers {
+                learner.send_control(answer)?;
+            }
+        }
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ActorBenchArgs;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: ActorBenchArgs,
+    }
+
+    /// The bench's learner answers the actor's Hello (the bench hung on it once) and every K
+    /// gets a rate; not timed: only that it runs and reports.
+    #[test]
+    fn actor_bench_runs_on_the_smoke_config() {
+        let smoke = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/smoke.toml");
+        let argv = ["bench", "--envs", "1,2", "--steps", "4", "--warm-up-steps", "2"];
+        let more = ["--rounds", "1", "--config", smoke];
+        let cli = Cli::try_parse_from(argv.iter().chain(&more)).expect("flags parse");
+        let mut config = cli.args.common.load_config().expect("smoke config");
+        let dir = tempfile::tempdir().expect("tempdir");
+        config.checkpoint.dir = dir.path().join("checkpoints");
+        let report = cli.args.measure(config).expect("the bench runs");
+        let rows = report["results"].as_array().expect("results");
+        assert_eq!(rows.len(), 2, "{report}");
+        for row in rows {
+            assert!(row["env_steps_per_s_median"].as_f64().unwrap_or(0.0) > 0.0, "{report}");
+        }
     }
 }

@@ -2,6 +2,10 @@
 
 mod bench;
 mod bench_actor;
+mod bench_fanin;
+mod bench_fanin_actor;
+#[cfg(test)]
+mod bench_fanin_tests;
 mod bench_fleet;
 mod certs;
 mod cods;

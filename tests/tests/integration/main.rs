@@ -13,6 +13,7 @@ mod fleet_prometheus;
 mod fleet_resume;
 mod fleet_run;
 mod fleet_shm_cleanup;
+mod fleet_soak;
 mod fleet_stop;
 mod fleet_support;
 mod fleet_tls;

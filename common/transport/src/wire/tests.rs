@@ -260,3 +260,20 @@ proptest! {
         prop_assert_eq!(view.to_owned(), chunk);
     }
 }
+
+/// `config/paper.toml`'s frame limit holds a full chunk at the paper's image size (256² RGB-D
+/// steps are about 0.46 MB each: the default 4 MiB limit refused chunks of 9 steps and more).
+#[test]
+fn a_full_chunk_at_the_paper_size_fits_paper_tomls_frame_limit() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/paper.toml");
+    let paper = pickfleet_config::load(Some(std::path::Path::new(path)), &[]).unwrap();
+    let side = paper.sim.camera.resolution as u32;
+    let chunk = super::synthetic::trajectory(0, 0, side, paper.actor.chunk_steps);
+    let len = Message::Trajectory(&chunk).encoded_len().unwrap();
+    assert!(
+        len <= paper.transport.max_trajectory_bytes,
+        "a {}-step chunk at {side}² is {len} bytes, over transport.max_trajectory_bytes = {}",
+        paper.actor.chunk_steps,
+        paper.transport.max_trajectory_bytes
+    );
+}
