@@ -35,6 +35,13 @@ use pickfleet_config::TransportConfig;
 use std::collections::{BTreeSet, VecDeque};
 use std::time::{Duration, Instant};
 
+/// How long a sender whose chunk the learner's full queue cannot take yet retries at once.
+const BACKPRESSURE_SPIN: Duration = Duration::from_micros(200);
+/// After that it sleeps this long between retries. iceoryx2's own wait between retries yields
+/// the core 10 000 times before it sleeps; with many actors per core those yields took the
+/// learner's CPU and its intake collapsed (docs/scaling.md).
+const BACKPRESSURE_NAP: Duration = Duration::from_micros(500);
+
 type Svc = ipc_threadsafe::Service;
 type Frames = publish_subscribe::PortFactory<Svc, [u8], ()>;
 
@@ -476,6 +483,9 @@ impl ShmActor {
                 if info.elapsed_time > timeout {
                     BackpressureAction::DiscardDataAndFail
                 } else {
+                    if info.elapsed_time > BACKPRESSURE_SPIN {
+                        std::thread::sleep(BACKPRESSURE_NAP);
+                    }
                     BackpressureAction::Retry
                 }
             })
