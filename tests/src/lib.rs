@@ -248,6 +248,11 @@ pub fn send_signal(pid: u32, signal: i32) {
     }
 }
 
+/// The number after `key` (e.g. `"VmRSS:"`, in kB) in the text of a `/proc/PID/status`.
+pub fn status_field(status: &str, key: &str) -> Option<u64> {
+    status.lines().find_map(|l| l.strip_prefix(key)?.split_whitespace().next()?.parse().ok())
+}
+
 /// True when `pid` is a live process (not a zombie).
 pub fn process_alive(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {

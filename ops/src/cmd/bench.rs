@@ -217,6 +217,15 @@ fn policy_weights(config: &Config) -> Result<WeightsBuffer> {
     Ok(pickfleet_learner::broadcast::weights_message(&net?, 1)?)
 }
 
+/// Nanoseconds of `clock` (`clock_gettime`); `None` where the system refuses it.
+pub(super) fn clock_ns(clock: libc::clockid_t) -> Option<u64> {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed one given.
+    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
+    (rc == 0)
+        .then(|| (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64))
+}
+
 /// The 1, 5 and 15 minute load averages (Linux), as context for the numbers.
 pub(super) fn load_average() -> Option<String> {
     let text = std::fs::read_to_string("/proc/loadavg").ok()?;

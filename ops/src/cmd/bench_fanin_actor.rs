@@ -33,13 +33,7 @@ const BENCH_HASH: &str = "fanin-bench";
 
 /// Nanoseconds of `clock` (0 where the system refuses it).
 pub(super) fn clock_ns(clock: libc::clockid_t) -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed one given.
-    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64)
+    super::bench::clock_ns(clock).unwrap_or(0)
 }
 
 /// Nanoseconds of `CLOCK_MONOTONIC`: the same clock in every process of this machine.

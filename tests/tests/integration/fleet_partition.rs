@@ -42,11 +42,7 @@ fn sets(dir: &Path, key: &str, extra: &[String]) -> Vec<String> {
 /// Resident memory of `pid` in kB.
 fn rss_kb(pid: u32) -> u64 {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next()?.parse().ok())
-        .unwrap_or(0)
+    pickfleet_tests::status_field(&status, "VmRSS:").unwrap_or(0)
 }
 
 #[test]

@@ -8,7 +8,7 @@
 //! machine makes fewer updates, not a failure.
 
 use crate::fleet_support::launch_args;
-use pickfleet_tests::{Fleet, scrape};
+use pickfleet_tests::{Fleet, scrape, status_field};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -81,10 +81,6 @@ fn role(pid: u32) -> Option<String> {
         name = format!("{name}-{}", argv.get(at + 1)?);
     }
     Some(name)
-}
-
-fn status_field(status: &str, key: &str) -> Option<u64> {
-    status.lines().find_map(|l| l.strip_prefix(key)?.split_whitespace().next()?.parse().ok())
 }
 
 /// Where iceoryx2 keeps its shared memory and its node and service records (its defaults).

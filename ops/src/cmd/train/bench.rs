@@ -19,13 +19,8 @@ use std::time::Instant;
 /// the calling thread, so on a busy machine this is the bench's own cost, free of the time other
 /// processes hold the core (the wall-clock figures are reported too).
 fn thread_cpu_secs() -> f64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return f64::NAN;
-    }
-    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    crate::cmd::bench::clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
+        .map_or(f64::NAN, |ns| ns as f64 * 1e-9)
 }
 
 /// `steps` observations from random-valid episodes, as one chunk per observation.
