@@ -5,8 +5,11 @@ A 0.40 × 0.30 m basket (0.12 m walls) on a table; 30 objects (boxes, cylinders,
 capsules, 2–6 cm) dropped above it and settled (0.01 s steps until every object moves slower
 than 0.01 m/s and 1 rad/s, at most 800 steps); a top camera 0.5 m above the table (60°,
 128 × 128, TinyRenderer: RGB, depth in metres, segmentation); the valid mask (≥ 2 mm above the
-empty basket) on a 64 × 64 action map; a pick casts 7 suction rays (centre and six at 11 mm)
-down onto the pixel's surface point and holds the object when all seven hit it within 7 mm;
+empty basket) on a 64 × 64 action map; a pick finds the pixel's surface point and normal (a ray
+from the camera; the normal tilted back to at most 60° from vertical) and casts 7 suction rays
+(centre and six at 11 mm) along the approach, from 2 cm above the contact plane, holding the
+object when all seven see it within 7 mm of the plane — pickfleet's rule (`actor/sim/src/suction.rs`,
+`grasp.rs`), so the two bins succeed at a like share of picks;
 a held object is removed and the rest re-settled (at most 150 steps); then the camera renders
 the next observation. Rewards and ends follow pickfleet's table (+0.1, −0.1, −1 at an end
 without an empty bin; the end after 2 × objects actions or with an empty bin). No arm.
@@ -23,7 +26,7 @@ RES, STRIDE, FOV, CAM_H = 128, 2, 60.0, 0.5
 NEAR, FAR = 0.01, 2.0
 DT, SETTLE_V, SETTLE_W, DROP_CAP, SETTLE_CAP = 0.01, 0.01, 1.0, 800, 150
 BASKET_X, BASKET_Y, WALL_H, WALL_T = 0.40, 0.30, 0.12, 0.01
-CUP_RING, RAY_RANGE = 0.011, 0.007
+CUP_RING, RAY_RANGE, RAY_LIFT, MAX_NORMAL_DEG = 0.011, 0.007, 0.02, 60.0
 
 
 class PyBulletBin:
@@ -135,20 +138,38 @@ class PyBulletBin:
         y = -(iy + 0.5 - RES / 2) / self.fy * d
         return np.array([x, y, CAM_H - d])
 
+    def _contact(self, ix: int, iy: int):
+        """The surface point under pixel (ix, iy) and its approach normal, clipped as pickfleet's."""
+        point = self._point(ix, iy)
+        eye = np.array([0.0, 0.0, CAM_H])
+        hit = p.rayTest(eye.tolist(), (eye + (point - eye) * 1.05).tolist(), physicsClientId=self.client)[0]
+        n = np.array(hit[4]) if hit[0] >= 0 else np.array([0.0, 0.0, 1.0])
+        if n[2] < 0:
+            n = -n
+        n /= max(np.linalg.norm(n), 1e-9)
+        cos_max = math.cos(math.radians(MAX_NORMAL_DEG))
+        if n[2] < cos_max:
+            horiz = np.array([n[0], n[1], 0.0])
+            horiz /= max(np.linalg.norm(horiz), 1e-9)
+            n = horiz * math.sin(math.radians(MAX_NORMAL_DEG)) + np.array([0.0, 0.0, cos_max])
+        return point, n
+
     def step(self, action: int):
         self.actions += 1
         w = RES // STRIDE
         ix, iy = (action % w) * STRIDE, (action // w) * STRIDE
-        point = self._point(ix, iy)
-        offsets = [(0.0, 0.0)] + [(CUP_RING * math.cos(k * math.pi / 3),
-                                    CUP_RING * math.sin(k * math.pi / 3)) for k in range(6)]
-        starts = [[point[0] + dx, point[1] + dy, point[2] + 0.05] for dx, dy in offsets]
-        ends = [[point[0] + dx, point[1] + dy, point[2] - RAY_RANGE] for dx, dy in offsets]
+        point, n = self._contact(ix, iy)
+        u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        offsets = [np.zeros(3)] + [CUP_RING * (u * math.cos(k * math.pi / 3) + v * math.sin(k * math.pi / 3))
+                                   for k in range(6)]
+        starts = [(point + o + n * RAY_LIFT).tolist() for o in offsets]
+        ends = [(point + o - n * RAY_RANGE).tolist() for o in offsets]
         hits = p.rayTestBatch(starts, ends, physicsClientId=self.client)
         ids = {h[0] for h in hits}
         picked = False
-        if len(ids) == 1 and (body := ids.pop()) in self.bodies and \
-                all(abs(h[3][2] - point[2]) <= RAY_RANGE for h in hits):
+        if len(ids) == 1 and (body := ids.pop()) in self.bodies:
             p.removeBody(body, physicsClientId=self.client)
             self.bodies.remove(body)
             self._settle(SETTLE_CAP)

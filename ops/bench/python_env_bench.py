@@ -9,8 +9,8 @@ form play the *same* transitions: the vector form resets with seed s (bin i gets
 T calls; the single environment plays bin i = 0 … K−1 in turn, T steps each, with the same
 actions and the same seeds after an episode end, so both do identical simulator work (the
 tests show the trajectories are equal) and their ratio is what vectorizing buys. A call in which
-the vector form reset a bin is left out of both. PyBullet plays its own bins, random valid
-actions.
+the vector form reset a bin is left out of both. PyBullet plays its own bins (at most T steps
+each, as the others), random valid actions.
 
 pickfleet runs with `sim.arm.check_collisions=false` by default: the PyBullet bin has no arm,
 and with the arm checks a random pick ends most episodes within a few steps (`--arm` keeps them).
@@ -77,12 +77,17 @@ def single_round(env, seed, calls, k):
     return times, picks
 
 
-def pybullet_round(bench, steps, rng):
+def pybullet_round(bench, steps, calls, rng):
+    """`steps` timed steps, as bins of at most `calls` steps each (the pickfleet contenders' shape:
+    a bin is reset after `calls` steps or at its end, so both sides play the same part of an
+    episode — early steps, with more objects to render and settle, cost more)."""
     times, picks = [], []
+    played = 0
     while len(times) < steps:
-        if bench.obs is None:
-            bench.obs = bench.reset()
+        if bench.obs is None or played == calls:
+            bench.obs, played = bench.reset(), 0
             continue
+        played += 1
         cells = np.flatnonzero(bench.obs["valid"])
         action = int(rng.choice(cells)) if cells.size else 0
         start = time.perf_counter()
@@ -101,6 +106,8 @@ def step_stats(ms, picks):
     if picks.any() and (~picks).any():
         out["pick_step_ms_median"] = round(float(np.median(ms[picks])), 3)
         out["failed_pick_step_ms_median"] = round(float(np.median(ms[~picks])), 3)
+        out["pick_step_ms_mean"] = round(float(ms[picks].mean()), 3)
+        out["failed_pick_step_ms_mean"] = round(float(ms[~picks].mean()), 3)
     return out
 
 
@@ -110,9 +117,10 @@ def main():
     ap.add_argument("--objects", type=int, default=30)
     ap.add_argument("--resolution", type=int, default=128)
     ap.add_argument("--envs", type=int, default=8, help="K, bins of the vector form")
-    ap.add_argument("--calls", type=int, default=20, help="vector calls (steps per bin) per round")
+    ap.add_argument("--calls", type=int, default=60,
+                    help="vector calls (steps per bin) per round; 60 = a whole 30-object episode")
     ap.add_argument("--threads", type=int, default=1, help="threads of the vector form")
-    ap.add_argument("--pybullet-steps", type=int, default=20, help="PyBullet steps per round")
+    ap.add_argument("--pybullet-steps", type=int, default=360, help="PyBullet steps per round")
     ap.add_argument("--arm", action="store_true", help="keep pickfleet's arm collision checks")
     ap.add_argument("--no-pybullet", action="store_true")
     args = ap.parse_args()
@@ -145,7 +153,7 @@ def main():
             elif who == "single":
                 runs["single"] = single_round(single, seed, args.calls, k)
             elif pybullet is not None:
-                runs["pybullet"] = pybullet_round(pybullet, args.pybullet_steps, pb_rng)
+                runs["pybullet"] = pybullet_round(pybullet, args.pybullet_steps, args.calls, pb_rng)
         v_times, v_resets, v_picks = runs["vector"]
         s_times, s_picks = runs["single"]
         kept = [t for t in range(args.calls) if not v_resets[t]]
@@ -192,6 +200,14 @@ def main():
             med["pickfleet_single"] / med["pybullet_single"], 2)
         report["single_per_pybullet_median_step"] = round(
             detail["pybullet_single"]["step_ms_median"] / detail["pickfleet_single"]["step_ms_median"], 2)
+        # The two bins' random picks succeed at different shares (object sizes differ), and a
+        # successful pick costs a re-settle: PyBullet's mean step re-weighted to pickfleet's share.
+        pf, pb = detail["pickfleet_single"], detail["pybullet_single"]
+        if "pick_step_ms_mean" in pb:
+            share = pf["pick_share"]
+            pb_at_share = share * pb["pick_step_ms_mean"] + (1 - share) * pb["failed_pick_step_ms_mean"]
+            report["pybullet_step_ms_mean_at_pickfleet_pick_share"] = round(pb_at_share, 3)
+            report["single_per_pybullet_at_equal_pick_share"] = round(pb_at_share / pf["step_ms_mean"], 2)
     print(json.dumps(report))
 
 

@@ -105,7 +105,10 @@ impl Slot {
     }
 }
 
-/// Runs `f` on every slot, on up to `threads` threads (contiguous chunks); the first error wins.
+/// Runs `f` on every slot, on up to `threads` threads; the first error wins. Each thread takes
+/// the next unstepped slot when it is free (not a fixed share): a step that picks and
+/// re-settles costs several times one that does not, so fixed shares would leave a thread idle
+/// while another finishes its expensive bins.
 fn for_each_slot<F>(slots: &mut [Slot], threads: usize, f: F) -> Result<(), SimError>
 where
     F: Fn(usize, &mut Slot) -> Result<(), SimError> + Sync,
@@ -113,19 +116,25 @@ where
     if threads <= 1 || slots.len() <= 1 {
         return slots.iter_mut().enumerate().try_for_each(|(i, s)| f(i, s));
     }
-    let chunk = slots.len().div_ceil(threads);
+    let workers = threads.min(slots.len());
+    let queue = std::sync::Mutex::new(slots.iter_mut().enumerate());
+    let work = || -> Result<(), SimError> {
+        loop {
+            // A poisoned lock means another worker panicked; its panic is re-raised below.
+            let next = match queue.lock() {
+                Ok(mut q) => q.next(),
+                Err(_) => return Ok(()),
+            };
+            match next {
+                Some((i, s)) => f(i, s)?,
+                None => return Ok(()),
+            }
+        }
+    };
     std::thread::scope(|scope| {
-        let f = &f;
-        let handles: Vec<_> = slots
-            .chunks_mut(chunk)
-            .enumerate()
-            .map(|(c, part)| {
-                scope.spawn(move || {
-                    part.iter_mut().enumerate().try_for_each(|(j, s)| f(c * chunk + j, s))
-                })
-            })
-            .collect();
-        let mut result = Ok(());
+        let work = &work;
+        let handles: Vec<_> = (1..workers).map(|_| scope.spawn(work)).collect();
+        let mut result = work();
         for handle in handles {
             match handle.join() {
                 Ok(r) => result = result.and(r),
