@@ -9,11 +9,10 @@
 //! `pickfleet_transport_refused_total{reason}` (see [`REFUSAL_REASONS`]).
 
 use pickfleet_nets::PolicyNet;
-use pickfleet_transport::REFUSAL_REASONS;
-use pickfleet_transport::TransportMetrics;
 use pickfleet_transport::wire::{
     Command, Control, FORMAT_VERSION, Hello, ImageDims, Mismatch, PeerSpec, Role, TrajectoryView,
 };
+use pickfleet_transport::{Incoming, REFUSAL_REASONS, TransportMetrics};
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::time::{Duration, Instant};
 
@@ -41,6 +40,18 @@ pub enum ChunkVerdict {
     Take,
     /// Drop it (counted); send `answer` to its actor if there is one.
     Drop { answer: Option<Control> },
+}
+
+/// What the learner does with one message from the trajectory stream ([`Admission::admit`]).
+#[derive(Debug)]
+pub enum Admitted<'a> {
+    /// A chunk to train on, still borrowed from the transport's buffer.
+    Chunk(TrajectoryView<'a>),
+    /// Nothing to train on; send this to the actor (the answer to its Hello, a refusal, or a
+    /// request to announce itself).
+    Answer(Control),
+    /// A chunk dropped without an answer (counted).
+    Dropped,
 }
 
 /// Who is accepted, who was refused, and the counters.
@@ -91,6 +102,23 @@ impl Admission {
     /// Actors accepted now.
     pub fn accepted(&self) -> &BTreeSet<u32> {
         &self.accepted
+    }
+
+    /// The one rule for everything an actor sends: a Hello (or one of another wire version) is
+    /// answered, a chunk checked. Every learner of the fleet protocol — the learner process and
+    /// the benches standing in for it — goes through here.
+    pub fn admit<'a>(&mut self, incoming: Incoming<'a>) -> Admitted<'a> {
+        match incoming {
+            Incoming::Chunk(view) => match self.chunk(&view) {
+                ChunkVerdict::Take => Admitted::Chunk(view),
+                ChunkVerdict::Drop { answer: Some(answer) } => Admitted::Answer(answer),
+                ChunkVerdict::Drop { answer: None } => Admitted::Dropped,
+            },
+            Incoming::Hello(hello) => Admitted::Answer(self.hello(&hello)),
+            Incoming::OtherVersion { actor, version } => {
+                Admitted::Answer(self.other_version(actor, version))
+            }
+        }
     }
 
     /// The answer to `hello`; the actor's previous standing is replaced.
@@ -247,5 +275,36 @@ mod tests {
         let fixed = synthetic::hello(2, spec);
         assert_eq!(admission.hello(&fixed).command, Command::Accepted);
         assert_eq!(verdict(&mut admission, 2, 16), ChunkVerdict::Take);
+    }
+
+    /// `admit` is the same rule for every kind of message: Hellos answered, chunks checked.
+    #[test]
+    fn admit_answers_hellos_and_checks_chunks() {
+        let metrics = TransportMetrics::unregistered();
+        let spec = synthetic::peer_spec(16, "spec", "cods");
+        let mut admission = Admission::new(spec.clone(), metrics);
+        let frame = view_of(&synthetic::trajectory(5, 0, 16, 2));
+        let admit_chunk = |admission: &mut Admission| {
+            let MessageView::Trajectory(view) = decode(&frame).expect("decode") else { panic!() };
+            match admission.admit(Incoming::Chunk(view)) {
+                Admitted::Chunk(view) => format!("chunk {}", view.actor_id),
+                Admitted::Answer(c) => format!("answer {:?}", c.command),
+                Admitted::Dropped => "dropped".to_string(),
+            }
+        };
+        assert_eq!(admit_chunk(&mut admission), "answer Announce");
+        assert_eq!(admit_chunk(&mut admission), "dropped");
+        let hello = Incoming::Hello(synthetic::hello(5, spec));
+        assert!(matches!(
+            admission.admit(hello),
+            Admitted::Answer(Control { to: 5, command: Command::Accepted })
+        ));
+        assert_eq!(admit_chunk(&mut admission), "chunk 5");
+        let old = Incoming::OtherVersion { actor: 5, version: 0 };
+        assert!(matches!(
+            admission.admit(old),
+            Admitted::Answer(Control { to: 5, command: Command::Refused { .. } })
+        ));
+        assert_eq!(admit_chunk(&mut admission), "dropped");
     }
 }

@@ -5,14 +5,12 @@
 
 use super::batch::{Batcher, Offer};
 use super::update::{Trainer, UpdateStats};
-use crate::admission::{Admission, ChunkVerdict, learner_spec};
+use crate::admission::{Admission, Admitted, learner_spec};
 use pickfleet_config::Config;
 use pickfleet_nets::PolicyError;
 use pickfleet_nets::checkpoint::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore};
 use pickfleet_transport::wire::{Control, TrajectoryChunk};
-use pickfleet_transport::{
-    Incoming, LearnerTransport, PeerEvent, TransportError, TransportMetrics,
-};
+use pickfleet_transport::{LearnerTransport, PeerEvent, TransportError, TransportMetrics};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -125,16 +123,10 @@ impl LearnerLoop {
         let admission = &mut self.admission;
         let mut arrival = None;
         transport.recv_with(timeout, &mut |incoming| {
-            arrival = Some(match incoming {
-                Incoming::Chunk(view) => match admission.chunk(&view) {
-                    ChunkVerdict::Take => Arrival::Chunk(view.to_owned()),
-                    ChunkVerdict::Drop { answer: Some(answer) } => Arrival::Answer(answer),
-                    ChunkVerdict::Drop { answer: None } => Arrival::Dropped,
-                },
-                Incoming::Hello(hello) => Arrival::Answer(admission.hello(&hello)),
-                Incoming::OtherVersion { actor, version } => {
-                    Arrival::Answer(admission.other_version(actor, version))
-                }
+            arrival = Some(match admission.admit(incoming) {
+                Admitted::Chunk(view) => Arrival::Chunk(view.to_owned()),
+                Admitted::Answer(answer) => Arrival::Answer(answer),
+                Admitted::Dropped => Arrival::Dropped,
             });
         })?;
         match arrival {

@@ -10,9 +10,9 @@ use crate::common_args::CommonArgs;
 use anyhow::{Result, anyhow};
 use clap::Args;
 use pickfleet_config::TransportBackend;
-use pickfleet_learner::admission::{Admission, learner_spec};
+use pickfleet_learner::admission::{Admission, Admitted, learner_spec};
 use pickfleet_sim::stats::median;
-use pickfleet_transport::{Incoming, LearnerTransport, TransportFactory, TransportMetrics};
+use pickfleet_transport::{LearnerTransport, TransportFactory, TransportMetrics};
 use serde_json::json;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -130,12 +130,10 @@ fn drain_chunks(
     std::thread::spawn(move || {
         while !stop.load(Ordering::Relaxed) {
             let mut answers = Vec::new();
-            learner.recv_with(Duration::from_millis(20), &mut |incoming| match incoming {
-                Incoming::Hello(hello) => answers.push(admission.hello(&hello)),
-                Incoming::OtherVersion { actor, version } => {
-                    answers.push(admission.other_version(actor, version))
+            learner.recv_with(Duration::from_millis(20), &mut |incoming| {
+                if let Admitted::Answer(answer) = admission.admit(incoming) {
+                    answers.push(answer);
                 }
-                Incoming::Chunk(_) => {}
             })?;
             for answer in &answers {
                 learner.send_control(answer)?;

@@ -23,7 +23,7 @@ use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use pickfleet_config::Config;
-use pickfleet_learner::admission::{Admission, ChunkVerdict};
+use pickfleet_learner::admission::{Admission, Admitted};
 use pickfleet_transport::wire::{Control, PeerSpec, synthetic};
 use pickfleet_transport::{
     Incoming, LearnerTransport, PeerEvent, REFUSAL_REASONS, TransportFactory, TransportMetrics,
@@ -439,30 +439,25 @@ impl FaninArgs {
                 stats.shm_peak = stats.shm_peak.max(dev_shm_used_bytes());
             }
             let recv_started = Instant::now();
-            learner.recv_with(Duration::from_millis(20), &mut |incoming| match incoming {
-                Incoming::Chunk(view) => {
-                    let sent_at = view.policy_version;
-                    let latency = monotonic_ns().saturating_sub(sent_at) as f64 / 1e6;
-                    match admission.chunk(&view) {
-                        ChunkVerdict::Take => {
-                            intake.taken += 1;
-                            intake.latencies_ms.push(latency);
-                            if window.is_some_and(|(_, end)| Instant::now() <= end) {
-                                intake.taken_in_window += 1;
-                            }
-                        }
-                        ChunkVerdict::Drop { answer } => {
-                            intake.dropped_by_admission += 1;
-                            answers.extend(answer);
+            learner.recv_with(Duration::from_millis(20), &mut |incoming| {
+                let was_chunk = matches!(incoming, Incoming::Chunk(_));
+                intake.hellos += u64::from(matches!(incoming, Incoming::Hello(_)));
+                match admission.admit(incoming) {
+                    Admitted::Chunk(view) => {
+                        // The send time rides in policy_version (see bench_fanin_actor).
+                        let ns = monotonic_ns().saturating_sub(view.policy_version);
+                        intake.taken += 1;
+                        intake.latencies_ms.push(ns as f64 / 1e6);
+                        if window.is_some_and(|(_, end)| Instant::now() <= end) {
+                            intake.taken_in_window += 1;
                         }
                     }
-                }
-                Incoming::Hello(hello) => {
-                    intake.hellos += 1;
-                    answers.push(admission.hello(&hello));
-                }
-                Incoming::OtherVersion { actor, version } => {
-                    answers.push(admission.other_version(actor, version));
+                    Admitted::Answer(answer) => {
+                        // A dropped chunk may come with an answer (announce yourself).
+                        intake.dropped_by_admission += u64::from(was_chunk);
+                        answers.push(answer);
+                    }
+                    Admitted::Dropped => intake.dropped_by_admission += 1,
                 }
             })?;
             if window.is_some() {
