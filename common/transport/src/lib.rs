@@ -24,6 +24,7 @@ mod metrics;
 mod shm;
 pub mod wire;
 mod zenoh;
+mod zenoh_queue;
 mod zenoh_security;
 
 pub use mem::MemHub;

@@ -1,8 +1,9 @@
 //! The `zenoh` backend: across machines, peer-to-peer or through a `zenohd` router.
 //!
 //! Keys under `{transport.zenoh.key_prefix}/`: `traj/{actor}` (one publisher per actor, the
-//! learner subscribes to `traj/*` through a bounded FIFO: when it is full zenoh stops reading,
-//! TCP pushes back and `CongestionControl::Block` makes the sender wait — nothing is dropped),
+//! learner subscribes to `traj/*` through a FIFO bounded per actor key and in all
+//! ([`super::zenoh_queue`]): when an actor's share is full zenoh stops reading, TCP pushes back
+//! and `CongestionControl::Block` makes the sender wait — nothing is dropped),
 //! `weights` (the learner's publisher, and a queryable on the same key answering with the newest
 //! frame: a late joiner queries it, then follows the publications; the actor keeps only the
 //! newest publication and the newest reply), `alive/actor/{id}` (a liveliness token per actor,
@@ -23,6 +24,7 @@
 //! on itself; actors only connect (router mode: both listen). zenoh runs its own multi-thread
 //! tokio runtime; this module uses its blocking API.
 
+use super::zenoh_queue::KeyedQueue;
 use super::zenoh_security;
 use super::{
     ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportError, TransportMetrics,
@@ -111,12 +113,20 @@ fn key(config: &TransportConfig, suffix: &str) -> String {
 pub struct ZenohLearner {
     config: TransportConfig,
     session: zenoh::Session,
-    trajectories: Subscriber<FifoChannelHandler<Sample>>,
+    trajectories: Arc<KeyedQueue<Sample>>,
+    _trajectory_subscriber: Subscriber<()>,
     weights: Publisher<'static>,
     latest_weights: Arc<Mutex<Option<ZBytes>>>,
     _weights_queryable: Queryable<()>,
     actors: Subscriber<FifoChannelHandler<Sample>>,
     metrics: TransportMetrics,
+}
+
+impl Drop for ZenohLearner {
+    /// A receive thread blocked in a full queue must not keep the session from closing.
+    fn drop(&mut self) {
+        self.trajectories.close();
+    }
 }
 
 impl std::fmt::Debug for ZenohLearner {
@@ -140,9 +150,18 @@ impl ZenohLearner {
                 zenoh_security::fleet_access_control(&z.key_prefix, config.max_actors as u32, &[])
             });
         let session = open_session(config, "learner", &z.listen, &connect, access_control)?;
-        let trajectories = session
+        // `trajectory_queue` chunks per actor, as on shm; the total bounds what many keys hold.
+        let queue = Arc::new(KeyedQueue::new(
+            config.trajectory_queue,
+            config.trajectory_queue * config.max_actors,
+        ));
+        let pushed = Arc::clone(&queue);
+        let trajectory_subscriber = session
             .declare_subscriber(key(config, "traj/*"))
-            .with(FifoChannel::new(config.trajectory_queue * config.max_actors))
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str().to_string();
+                pushed.push(&key, sample);
+            })
             .wait()
             .map_err(|e| err("declaring the trajectory subscriber", e))?;
         let weights = session
@@ -176,7 +195,8 @@ impl ZenohLearner {
         Ok(Self {
             config: config.clone(),
             session,
-            trajectories,
+            trajectories: queue,
+            _trajectory_subscriber: trajectory_subscriber,
             weights,
             latest_weights,
             _weights_queryable: weights_queryable,
@@ -222,11 +242,7 @@ impl LearnerTransport for ZenohLearner {
         let deadline = Instant::now() + timeout;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let Some(sample) = self
-                .trajectories
-                .recv_timeout(left)
-                .map_err(|e| err("receiving trajectories", e))?
-            else {
+            let Some(sample) = self.trajectories.pop_timeout(left) else {
                 return Ok(false);
             };
             let bytes = sample.payload().to_bytes();
