@@ -112,9 +112,16 @@ impl<T> KeyedQueue<T> {
 mod tests {
     use super::KeyedQueue;
     use std::sync::Arc;
+    use std::thread::JoinHandle;
     use std::time::Duration;
 
     const SHORT: Duration = Duration::from_millis(50);
+
+    /// Pushes `item` under `key` on another thread (it may block).
+    fn push_later(q: &Arc<KeyedQueue<i32>>, key: &'static str, item: i32) -> JoinHandle<bool> {
+        let q = Arc::clone(q);
+        std::thread::spawn(move || q.push(key, item))
+    }
 
     /// A key at its bound waits while another key still gets in; taking one of its items lets
     /// it go on; order is arrival order across keys.
@@ -123,10 +130,7 @@ mod tests {
         let q = Arc::new(KeyedQueue::new(2, 16));
         assert!(q.push("a", 1));
         assert!(q.push("a", 2));
-        let blocked = {
-            let q = Arc::clone(&q);
-            std::thread::spawn(move || q.push("a", 3))
-        };
+        let blocked = push_later(&q, "a", 3);
         std::thread::sleep(SHORT);
         assert!(!blocked.is_finished(), "a third item of key a got in");
         assert!(q.push("b", 10), "key b is held back by key a");
@@ -142,10 +146,7 @@ mod tests {
         let q = Arc::new(KeyedQueue::new(8, 2));
         assert!(q.push("a", 1));
         assert!(q.push("b", 2));
-        let blocked = {
-            let q = Arc::clone(&q);
-            std::thread::spawn(move || q.push("c", 3))
-        };
+        let blocked = push_later(&q, "c", 3);
         std::thread::sleep(SHORT);
         assert!(!blocked.is_finished(), "a third item got into a queue of 2");
         assert_eq!(q.pop_timeout(SHORT), Some(1));
@@ -157,10 +158,7 @@ mod tests {
     fn closing_releases_waiting_pushes() {
         let q = Arc::new(KeyedQueue::new(1, 1));
         assert!(q.push("a", 1));
-        let blocked = {
-            let q = Arc::clone(&q);
-            std::thread::spawn(move || q.push("a", 2))
-        };
+        let blocked = push_later(&q, "a", 2);
         std::thread::sleep(SHORT);
         q.close();
         assert!(!blocked.join().expect("pusher"), "a push after close was taken");
@@ -172,7 +170,7 @@ mod tests {
     /// An empty queue waits about the timeout and returns nothing.
     #[test]
     fn an_empty_queue_times_out() {
-        let q: KeyedQueue<u8> = KeyedQueue::new(1, 1);
+        let q: KeyedQueue<i32> = KeyedQueue::new(1, 1);
         let start = std::time::Instant::now();
         assert_eq!(q.pop_timeout(SHORT), None);
         assert!(start.elapsed() >= SHORT);
