@@ -24,7 +24,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum FleetTransport {
     Shm,
     Zenoh,
@@ -91,7 +91,20 @@ impl BenchFleet {
             format!("transport.zenoh.key_prefix='{name}'"),
         ];
         let no_updates = args.no_updates.then(|| format!("learner.batch_steps={}", u32::MAX));
-        for set in args.common.overrides.iter().chain(&sets).chain(&no_updates) {
+        // zenoh's processes find each other only through endpoints (scouting is off): a free
+        // loopback port of the bench's own unless the config or a --set names endpoints.
+        let zenoh = args.common.load_config()?.transport.zenoh;
+        let mut endpoint = Vec::new();
+        if args.transport == FleetTransport::Zenoh
+            && zenoh.listen.is_empty()
+            && zenoh.connect.is_empty()
+        {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+            let at = format!("['tcp/127.0.0.1:{port}']");
+            endpoint.push(format!("transport.zenoh.listen={at}"));
+            endpoint.push(format!("transport.zenoh.connect={at}"));
+        }
+        for set in endpoint.iter().chain(&args.common.overrides).chain(&sets).chain(&no_updates) {
             command.args(["--set", set]);
         }
         command.env("RUST_LOG", "info").stdout(Stdio::null()).stderr(Stdio::piped());
