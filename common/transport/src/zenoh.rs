@@ -159,8 +159,7 @@ impl ZenohLearner {
         let trajectory_subscriber = session
             .declare_subscriber(key(config, "traj/*"))
             .callback(move |sample| {
-                let key = sample.key_expr().as_str().to_string();
-                pushed.push(&key, sample);
+                pushed.push(sample.key_expr().as_str().to_string(), sample);
             })
             .wait()
             .map_err(|e| err("declaring the trajectory subscriber", e))?;

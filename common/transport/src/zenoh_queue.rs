@@ -56,20 +56,20 @@ impl<T> KeyedQueue<T> {
 
     /// Appends `item` under `key`, waiting while `key` has `per_key` items queued or the queue
     /// holds `total`. Returns false (and drops `item`) once the queue is closed.
-    pub(crate) fn push(&self, key: &str, item: T) -> bool {
+    pub(crate) fn push(&self, key: String, item: T) -> bool {
         let mut state = self.lock();
         loop {
             if state.closed {
                 return false;
             }
-            let mine = state.queued.get(key).copied().unwrap_or(0);
+            let mine = state.queued.get(&key).copied().unwrap_or(0);
             if mine < self.per_key && state.queue.len() < self.total {
                 break;
             }
             state = self.space.wait(state).unwrap_or_else(|p| p.into_inner());
         }
-        *state.queued.entry(key.to_string()).or_insert(0) += 1;
-        state.queue.push_back((key.to_string(), item));
+        *state.queued.entry(key.clone()).or_insert(0) += 1;
+        state.queue.push_back((key, item));
         drop(state);
         self.items.notify_one();
         true
@@ -120,7 +120,7 @@ mod tests {
     /// Pushes `item` under `key` on another thread (it may block).
     fn push_later(q: &Arc<KeyedQueue<i32>>, key: &'static str, item: i32) -> JoinHandle<bool> {
         let q = Arc::clone(q);
-        std::thread::spawn(move || q.push(key, item))
+        std::thread::spawn(move || q.push(key.into(), item))
     }
 
     /// A key at its bound waits while another key still gets in; taking one of its items lets
@@ -128,12 +128,12 @@ mod tests {
     #[test]
     fn a_full_key_waits_while_other_keys_flow() {
         let q = Arc::new(KeyedQueue::new(2, 16));
-        assert!(q.push("a", 1));
-        assert!(q.push("a", 2));
+        assert!(q.push("a".into(), 1));
+        assert!(q.push("a".into(), 2));
         let blocked = push_later(&q, "a", 3);
         std::thread::sleep(SHORT);
         assert!(!blocked.is_finished(), "a third item of key a got in");
-        assert!(q.push("b", 10), "key b is held back by key a");
+        assert!(q.push("b".into(), 10), "key b is held back by key a");
         assert_eq!(q.pop_timeout(SHORT), Some(1));
         assert!(blocked.join().expect("pusher"));
         let rest: Vec<_> = std::iter::from_fn(|| q.pop_timeout(SHORT)).collect();
@@ -144,8 +144,8 @@ mod tests {
     #[test]
     fn the_whole_queue_is_bounded_too() {
         let q = Arc::new(KeyedQueue::new(8, 2));
-        assert!(q.push("a", 1));
-        assert!(q.push("b", 2));
+        assert!(q.push("a".into(), 1));
+        assert!(q.push("b".into(), 2));
         let blocked = push_later(&q, "c", 3);
         std::thread::sleep(SHORT);
         assert!(!blocked.is_finished(), "a third item got into a queue of 2");
@@ -157,12 +157,12 @@ mod tests {
     #[test]
     fn closing_releases_waiting_pushes() {
         let q = Arc::new(KeyedQueue::new(1, 1));
-        assert!(q.push("a", 1));
+        assert!(q.push("a".into(), 1));
         let blocked = push_later(&q, "a", 2);
         std::thread::sleep(SHORT);
         q.close();
         assert!(!blocked.join().expect("pusher"), "a push after close was taken");
-        assert!(!q.push("b", 3));
+        assert!(!q.push("b".into(), 3));
         assert_eq!(q.pop_timeout(SHORT), Some(1), "what was queued before the close stays");
         assert_eq!(q.pop_timeout(SHORT), None);
     }

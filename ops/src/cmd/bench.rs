@@ -226,6 +226,13 @@ pub(super) fn clock_ns(clock: libc::clockid_t) -> Option<u64> {
         .then(|| (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64))
 }
 
+/// A zenoh endpoint on a free loopback port, for a bench's own fleet (zenoh's scouting is off,
+/// so its processes find each other only through endpoints).
+pub(super) fn free_loopback_endpoint() -> std::io::Result<String> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    Ok(format!("tcp/127.0.0.1:{port}"))
+}
+
 /// The 1, 5 and 15 minute load averages (Linux), as context for the numbers.
 pub(super) fn load_average() -> Option<String> {
     let text = std::fs::read_to_string("/proc/loadavg").ok()?;
@@ -261,8 +268,7 @@ impl TransportArgs {
         t.shm.service_prefix = format!("pickfleet-bench-{}", std::process::id());
         t.zenoh.key_prefix = format!("pickfleet-bench-{}", std::process::id());
         if t.zenoh.listen.is_empty() {
-            let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-            t.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
+            t.zenoh.listen = vec![free_loopback_endpoint()?];
             t.zenoh.connect = t.zenoh.listen.clone();
         }
         let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());

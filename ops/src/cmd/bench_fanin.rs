@@ -15,7 +15,7 @@
 //! Every run gets its own iceoryx2 service prefix, zenoh key prefix and port, so the bench never
 //! touches a running fleet.
 
-use super::bench::{Backend, load_average, percentile};
+use super::bench::{Backend, free_loopback_endpoint, load_average, percentile};
 use super::bench_fanin_actor::{
     ActorReport, Plan, SETUP_WAIT, bench_spec, clock_ns, monotonic_ns, run_actor,
 };
@@ -217,8 +217,7 @@ impl FaninArgs {
         t.shm.service_prefix = name.clone();
         t.zenoh.key_prefix = name.clone();
         if t.zenoh.listen.is_empty() {
-            let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-            t.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
+            t.zenoh.listen = vec![free_loopback_endpoint()?];
             t.zenoh.connect = t.zenoh.listen.clone();
         }
         if t.zenoh.connect.is_empty() {

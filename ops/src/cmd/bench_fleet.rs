@@ -12,9 +12,11 @@
 //! Each fleet checkpoints into a fresh temporary directory (removed after) and gets its own
 //! iceoryx2/zenoh names, so the bench never touches a running fleet.
 
+use super::bench::free_loopback_endpoint;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use pickfleet_config::ZenohConfig;
 use pickfleet_metrics::scrape::{http_get, metric_value};
 use pickfleet_sim::stats::median;
 use serde_json::json;
@@ -68,7 +70,8 @@ struct BenchFleet {
 }
 
 impl BenchFleet {
-    fn start(args: &FleetBenchArgs, actors: usize) -> Result<Self> {
+    /// `zenoh`: the zenoh section of the bench's config (its endpoints, if it names any).
+    fn start(args: &FleetBenchArgs, zenoh: &ZenohConfig, actors: usize) -> Result<Self> {
         let dir = std::env::temp_dir()
             .join(format!("pickfleet-bench-fleet-{}-{actors}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -91,16 +94,13 @@ impl BenchFleet {
             format!("transport.zenoh.key_prefix='{name}'"),
         ];
         let no_updates = args.no_updates.then(|| format!("learner.batch_steps={}", u32::MAX));
-        // zenoh's processes find each other only through endpoints (scouting is off): a free
-        // loopback port of the bench's own unless the config or a --set names endpoints.
-        let zenoh = args.common.load_config()?.transport.zenoh;
+        // A free loopback endpoint of the bench's own unless the config or a --set names one.
         let mut endpoint = Vec::new();
         if args.transport == FleetTransport::Zenoh
             && zenoh.listen.is_empty()
             && zenoh.connect.is_empty()
         {
-            let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-            let at = format!("['tcp/127.0.0.1:{port}']");
+            let at = format!("['{}']", free_loopback_endpoint()?);
             endpoint.push(format!("transport.zenoh.listen={at}"));
             endpoint.push(format!("transport.zenoh.connect={at}"));
         }
@@ -257,7 +257,7 @@ impl FleetBenchArgs {
                 "bench fleet: {actors} actor(s), {}s warm-up, {}s window",
                 self.warm_up_secs, self.secs
             );
-            let mut fleet = BenchFleet::start(&self, actors)?;
+            let mut fleet = BenchFleet::start(&self, &config.transport.zenoh, actors)?;
             let result = self.measure(&mut fleet, actors);
             fleet.stop(grace);
             let result = result?;
