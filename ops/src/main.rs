@@ -11,6 +11,12 @@ mod plots;
 use clap::Parser;
 use pickfleet_actor::process::EXIT_REFUSED;
 
+/// mimalloc serves every allocation of the process: built with its `override` feature it
+/// replaces `malloc` and `free` themselves, so libtorch's tensors come from it too (glibc's
+/// malloc took 6–9 % of a learner update's profile; docs/throughput.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Debug, Parser)]
 #[command(
     name = "pickfleet",

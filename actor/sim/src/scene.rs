@@ -163,7 +163,7 @@ impl Scene {
         // simulates the objects that a pick disturbed.
         self.world.bodies[body].activation_mut().time_until_sleep = SLEEP_AFTER_S;
         let collider = ColliderBuilder::new(model.shape.clone())
-            .density(self.config.physics.density)
+            .mass_properties(model.mass_properties(self.config.physics.density))
             .friction(self.config.physics.friction);
         self.world.insert_collider(collider, Some(body));
         self.objects.push(SceneObject { index, model, texture, body });

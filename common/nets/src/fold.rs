@@ -193,6 +193,45 @@ impl ConvBn {
         }
     }
 
+    /// [`Self::forward`] of the channel concatenation of `parts`. Folded, the conv runs as one
+    /// conv per part over its slice of the weight, summed: the same sums in another order,
+    /// without the concatenation's copy, and where a part needs no gradient (the frozen CODs
+    /// levels beside the trainable stream's) without its input gradient. Actor and learner both
+    /// run it this way, so their log-probabilities stay equal in bf16 too.
+    pub fn forward_parts(&self, parts: &[Tensor], exec: Exec) -> Tensor {
+        match (exec, &self.norm) {
+            _ if parts.len() == 1 => self.forward(&parts[0], exec),
+            (Exec::Folded { kind, reuse }, NormLayer::Batch(_)) => {
+                let (weight, bias) = if reuse { self.reused_fold(kind) } else { self.fold(kind) };
+                let (s, p, d) = (self.stride, self.padding, self.dilation);
+                let mut start = 0;
+                let mut sum: Option<Tensor> = None;
+                for part in parts {
+                    let channels = part.size()[1];
+                    let slice = weight.narrow(1, start, channels);
+                    start += channels;
+                    sum = Some(match sum {
+                        None => part.conv2d(&slice, Some(&bias), [s, s], [p, p], [d, d], 1),
+                        Some(acc) => {
+                            acc + part.conv2d(&slice, None::<&Tensor>, [s, s], [p, p], [d, d], 1)
+                        }
+                    });
+                }
+                sum.expect("at least two parts")
+            }
+            _ => self.forward(&Tensor::cat(parts, 1), exec),
+        }
+    }
+
+    /// [`Self::forward_parts`] then ReLU (in place under [`Exec::Folded`], as
+    /// [`Self::forward_relu`]).
+    pub fn forward_parts_relu(&self, parts: &[Tensor], exec: Exec) -> Tensor {
+        match exec {
+            Exec::Plain { .. } => self.forward_parts(parts, exec).relu(),
+            Exec::Folded { .. } => self.forward_parts(parts, exec).relu_(),
+        }
+    }
+
     /// [`Self::forward`] then ReLU (in place where the graph allows: the conv's output is not
     /// needed by its backward).
     pub fn forward_relu(&self, xs: &Tensor, exec: Exec) -> Tensor {

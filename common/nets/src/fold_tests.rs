@@ -278,3 +278,39 @@ fn a_group_normed_policy_computes_each_sample_alike_in_actor_and_learner() {
     let g = vars["depth.layer1.0.bn2.weight"].grad();
     assert!(g.abs().sum(Kind::Float).double_value(&[]) > 0.0);
 }
+
+#[test]
+fn a_conv_of_parts_equals_the_conv_of_their_concatenation_without_a_gradient_for_frozen_parts() {
+    use super::fold::{ConvBn, ConvShape, Exec};
+    let vs = nn::VarStore::new(Device::Cpu);
+    let shape = ConvShape { c_in: 12, c_out: 6, kernel: 3, stride: 1, padding: 2, dilation: 2 };
+    let conv = ConvBn::new(vs.root() / "conv", vs.root() / "bn", shape);
+    perturb_batch_norms(&vs, 9);
+    tch::manual_seed(3);
+    let frozen = Tensor::randn([2, 8, 9, 9], (Kind::Float, Device::Cpu));
+    let trained = Tensor::randn([2, 4, 9, 9], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+    let exec = Exec::Folded { kind: Kind::Float, reuse: false };
+    let parts = [frozen.shallow_clone(), trained.shallow_clone()];
+
+    let whole = conv.forward(&Tensor::cat(&parts, 1), exec);
+    whole.square().sum(Kind::Float).backward();
+    let want: Vec<Tensor> = vs.trainable_variables().iter().map(|t| t.grad().copy()).collect();
+    let want_input = trained.grad().copy();
+    for mut t in vs.trainable_variables() {
+        t.zero_grad();
+    }
+    let mut trained_grad = trained.grad();
+    let _ = trained_grad.zero_();
+
+    let split = conv.forward_parts(&parts, exec);
+    let scale = whole.abs().max().double_value(&[]);
+    assert!(scale > 1e-2, "outputs too small to test anything ({scale})");
+    assert!(max_diff(&whole, &split) < 1e-5 * scale.max(1.0), "outputs differ");
+    split.square().sum(Kind::Float).backward();
+    for (want, t) in want.iter().zip(vs.trainable_variables()) {
+        let d = max_diff(want, &t.grad());
+        assert!(d < 1e-5 * want.abs().max().double_value(&[]).max(1.0), "gradients differ by {d}");
+    }
+    assert!(max_diff(&want_input, &trained.grad()) < 1e-4, "input gradients differ");
+    assert!(!frozen.grad().defined(), "the frozen part got a gradient");
+}

@@ -122,6 +122,11 @@ impl ConvBnRelu {
     fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
         self.0.forward_relu(xs, exec)
     }
+
+    /// Of the channel concatenation of `parts` ([`ConvBn::forward_parts`]).
+    fn forward_parts(&self, parts: &[Tensor], exec: Exec) -> Tensor {
+        self.0.forward_parts_relu(parts, exec)
+    }
 }
 
 /// The U-Net "double conv": two [`ConvBnRelu`].
@@ -234,7 +239,7 @@ impl UNet {
         let merged: Vec<Tensor> = (0..5)
             .map(|i| {
                 let parts: Vec<Tensor> = streams.iter().map(|l| to_kind(&l[i], kind)).collect();
-                self.merges[i].forward(&Tensor::cat(&parts, 1), exec)
+                self.merges[i].forward_parts(&parts, exec)
             })
             .collect();
         let value = self.value.forward(&merged[4], exec);

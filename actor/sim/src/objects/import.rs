@@ -203,7 +203,7 @@ pub fn object_from_mesh(
     rebuilt.positions.shrink_to_fit();
     let radius = rebuilt.radius();
     let pieces = pieces.iter().map(|p| super::ConvexPiece::of(p)).collect::<Result<_, _>>()?;
-    Ok(ObjectModel { name, family: "imported".into(), shape, mesh: rebuilt, pieces, radius })
+    Ok(ObjectModel::new(name, "imported".into(), shape, rebuilt, pieces, radius))
 }
 
 /// Parses the `v` and `f` records of a Wavefront OBJ (polygons fanned into triangles; 1-based

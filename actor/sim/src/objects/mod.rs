@@ -11,8 +11,10 @@ use crate::rng::{SimRng, splitmix};
 use crate::{SimError, Split};
 use families::{NOVEL_FAMILIES, Piece, TRAIN_FAMILIES};
 use rapier3d::math::{Mat3, Pose, Vec3};
+use rapier3d::parry::mass_properties::MassProperties;
 use rapier3d::parry::shape::SharedShape;
 use std::path::PathBuf;
+use std::sync::OnceLock;
 
 /// Instances per split for the procedural families (*paper*: GraspNet 28 / 47 / 13).
 pub const SPLIT_SIZES: [usize; 3] = [28, 47, 13];
@@ -32,6 +34,8 @@ pub struct ObjectModel {
     pub pieces: Vec<ConvexPiece>,
     /// Radius of the bounding sphere about the local origin.
     pub radius: f32,
+    /// The shape's mass properties at the first density asked for ([`Self::mass_properties`]).
+    mass: OnceLock<(f32, MassProperties)>,
 }
 
 impl std::fmt::Debug for ObjectModel {
@@ -56,7 +60,34 @@ impl ObjectModel {
             .ok_or_else(|| SimError::BadMesh(format!("{name}: a piece has no convex hull")))?;
         let radius = mesh.radius();
         let pieces = pieces.iter().map(|p| ConvexPiece::of(p)).collect::<Result<_, _>>()?;
-        Ok(Self { name, family, shape, mesh, pieces, radius })
+        Ok(Self::new(name, family, shape, mesh, pieces, radius))
+    }
+
+    /// An object from its parts (mass properties computed when first asked for).
+    pub fn new(
+        name: String,
+        family: String,
+        shape: SharedShape,
+        mesh: RenderMesh,
+        pieces: Vec<ConvexPiece>,
+        radius: f32,
+    ) -> Self {
+        Self { name, family, shape, mesh, pieces, radius, mass: OnceLock::new() }
+    }
+
+    /// The shape's mass properties at `density` (kg/m³), as rapier computes them for a collider
+    /// of that density, bit for bit; computed once per object instead of at every reset (they
+    /// were about 6 % of a 30-object episode's simulation time).
+    pub fn mass_properties(&self, density: f32) -> MassProperties {
+        let compute = || {
+            if density != 0.0 {
+                self.shape.mass_properties(density)
+            } else {
+                MassProperties::default()
+            }
+        };
+        let &(cached_density, cached) = self.mass.get_or_init(|| (density, compute()));
+        if cached_density == density { cached } else { compute() }
     }
 
     /// The nearest hit of a local-frame ray (origin inside a piece = 0) within `max_t`.
