@@ -2,7 +2,9 @@
 //! convs, no descriptor heads) equals the plain conv + batch norm forward within 1e-5 in outputs
 //! and gradients, with batch-norm statistics far from their 0/1 initialization; reused folds
 //! follow weight changes; bf16 stays close to f32 and trains f32 parameters; the trainable
-//! tensors keep the names and shapes checkpoints written before these changes hold.
+//! tensors keep the names and shapes checkpoints written before these changes hold; a merge
+//! conv run as one conv per part equals the conv of the concatenation, and gives the frozen part
+//! no gradient.
 
 use super::cods::{CodsNet, CodsNetSpec, InputMode};
 use super::policy::{PolicyNet, PolicySpec};
