@@ -1,55 +1,21 @@
 //! Where the arm's approach collides: for every valid cell of the states an oracle episode passes
 //! through (`episodes` bins of `objects` objects from `split`, seeds `seed..`), plans the
-//! approach as [`pickfleet_sim::arm::Arm::approach`] does and, where it touches something, names
-//! the first link and obstacle. Prints one JSON object: cells clear / IK failures / collisions,
+//! approach with the environment's own arm ([`pickfleet_sim::arm::Arm::approach_with_contact`])
+//! and, where it touches something, names the first link and obstacle. Prints one JSON object: cells clear / IK failures / collisions,
 //! collisions by (link, obstacle), and the collision share of cells by the grasp point's height
 //! above the basket floor and by its distance to the nearest wall. What a policy has to learn to
 //! avoid, and whether the image shows it.
 //! Usage: `cargo run --release -p pickfleet-sim --example collision_map -- --split test
 //! --objects 20 --episodes 5 [--seed 0]`.
 
-use pickfleet_sim::arm::Arm;
+use pickfleet_sim::arm::Approach;
 use pickfleet_sim::rng::SimRng;
 use pickfleet_sim::{Env, Oracle, OracleConfig, Pixel, Policy, SimConfig, Split};
-use rapier3d::math::Vec3;
 use std::collections::BTreeMap;
 
 const LINKS: [&str; 6] = ["upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3", "cup"];
 const OBSTACLES: [&str; 6] =
     ["table", "floor", "far wall (+x)", "near wall (-x, robot side)", "wall +y", "wall -y"];
-
-/// Outcome of one approach: clear, IK failure, or the first (link, obstacle) contact.
-enum Outcome {
-    Clear,
-    Ik,
-    Contact(usize, usize),
-}
-
-fn approach(arm: &Arm, config: &SimConfig, point: Vec3, normal: Vec3) -> Outcome {
-    let c = &config.arm;
-    let waypoints = [
-        point + Vec3::Z * c.pregrasp_height_m,
-        point + normal * c.approach_m,
-        point - normal * c.overshoot_m,
-    ];
-    let mut joints = arm.home;
-    let mut previous = waypoints[0];
-    for (w, target) in waypoints.iter().enumerate() {
-        let steps = if w == 0 { 1 } else { c.interpolation_steps + 1 };
-        for s in 1..=steps {
-            let p = previous + (*target - previous) * (s as f32 / steps as f32);
-            match arm.solve(p, normal, &joints) {
-                Some(q) => joints = q,
-                None => return Outcome::Ik,
-            }
-            if let Some((link, obstacle)) = arm.first_contact(&joints) {
-                return Outcome::Contact(link, obstacle);
-            }
-        }
-        previous = *target;
-    }
-    Outcome::Clear
-}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -60,8 +26,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seed: u64 = value("--seed").map_or(Ok(0), |s| s.parse())?;
     let config = SimConfig::default();
     let mut env = Env::new(&config, split)?;
-    let home = Vec3::new(0.0, 0.0, config.basket.wall_height_m + 0.15);
-    let arm = Arm::new(&config.arm, config.suction.cup_radius_m, env.scene().statics.clone(), home);
     let (half_x, half_y) = (config.basket.inner_x_m / 2.0, config.basket.inner_y_m / 2.0);
     let floor = config.basket.wall_thickness_m;
 
@@ -83,23 +47,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         continue;
                     }
                     let Some(g) = env.grasp_for(Pixel { x, y }) else { continue };
-                    let outcome = approach(&arm, &config, g.point, g.normal);
+                    let (outcome, contact) = env.arm().approach_with_contact(g.point, g.normal);
                     let wall = (half_x - g.point.x.abs()).min(half_y - g.point.y.abs()).max(0.0);
                     let h = ((g.point.z - floor).max(0.0) / 0.02) as usize;
                     let w = (wall / 0.01) as usize;
-                    let hit = matches!(outcome, Outcome::Contact(..));
+                    let hit = contact.is_some();
                     for (bins, i) in [(&mut by_height, h), (&mut by_wall, w)] {
                         let bin = &mut bins[i.min(7)];
                         bin.0 += 1;
                         bin.1 += usize::from(hit);
                     }
-                    match outcome {
-                        Outcome::Clear => clear += 1,
-                        Outcome::Ik => ik += 1,
-                        Outcome::Contact(link, obstacle) => {
+                    match (outcome, contact) {
+                        (_, Some((link, obstacle))) => {
                             let key = format!("{} x {}", LINKS[link], OBSTACLES[obstacle]);
                             *contacts.entry(key).or_default() += 1;
                         }
+                        (Approach::IkFailure, _) => ik += 1,
+                        _ => clear += 1,
                     }
                 }
             }

@@ -386,6 +386,11 @@ impl Env {
         self.timings
     }
 
+    /// The arm that plans every approach (IK and collision checks against the basket).
+    pub fn arm(&self) -> &Arm {
+        &self.arm
+    }
+
     /// The scene (objects, poses, textures).
     pub fn scene(&self) -> &Scene {
         &self.scene

@@ -108,11 +108,6 @@ impl Arm {
         out
     }
 
-    /// Whether any link or the cup touches an obstacle at joints `q`.
-    pub fn in_collision(&self, q: &Joints) -> bool {
-        self.first_contact(q).is_some()
-    }
-
     /// The first (capsule, obstacle) pair in contact at joints `q`: capsules 0–4 are the links
     /// from the upper arm to wrist 3, 5 the cup; obstacle 0 is the table, 1 the basket floor,
     /// 2–5 its walls.
@@ -128,6 +123,16 @@ impl Arm {
     /// `approach_m` out along the normal, then `overshoot_m` past the surface, with
     /// `interpolation_steps` checked poses between waypoints.
     pub fn approach(&self, point: Vec3, normal: Vec3) -> Approach {
+        self.approach_with_contact(point, normal).0
+    }
+
+    /// [`Self::approach`], and on a collision the first (capsule, obstacle) pair in contact
+    /// (numbered as in [`Self::first_contact`]).
+    pub fn approach_with_contact(
+        &self,
+        point: Vec3,
+        normal: Vec3,
+    ) -> (Approach, Option<(usize, usize)>) {
         let c = &self.config;
         let waypoints = [
             point + Vec3::Z * c.pregrasp_height_m,
@@ -142,15 +147,17 @@ impl Arm {
                 let p = previous + (*target - previous) * (s as f32 / steps as f32);
                 match self.solve(p, normal, &joints) {
                     Some(q) => joints = q,
-                    None => return Approach::IkFailure,
+                    None => return (Approach::IkFailure, None),
                 }
-                if c.check_collisions && self.in_collision(&joints) {
-                    return Approach::Collision;
+                if c.check_collisions
+                    && let Some(contact) = self.first_contact(&joints)
+                {
+                    return (Approach::Collision, Some(contact));
                 }
             }
             previous = *target;
         }
-        Approach::Clear(joints)
+        (Approach::Clear(joints), None)
     }
 }
 
