@@ -12,8 +12,9 @@ tests show the trajectories are equal) and their ratio is what vectorizing buys.
 the vector form reset a bin is left out of both. PyBullet plays its own bins (at most T steps
 each, as the others), random valid actions.
 
-pickfleet runs with `sim.arm.check_collisions=false` by default: the PyBullet bin has no arm,
-and with the arm checks a random pick ends most episodes within a few steps (`--arm` keeps them).
+pickfleet runs with `sim.arm.check_collisions=false` and `sim.grasp.plan_mask=false` by default:
+the PyBullet bin has no arm, and with the arm checks a random pick ends most episodes within a few
+steps (`--arm` keeps them, and the planned valid mask).
 Pin it to one core for per-core figures: `taskset -c 0 python ops/bench/python_env_bench.py`.
 Prints one JSON object: per-round rates, medians, per-step times, ratios.
 """
@@ -125,7 +126,7 @@ def main():
     ap.add_argument("--no-pybullet", action="store_true")
     args = ap.parse_args()
 
-    overrides = [] if args.arm else ["sim.arm.check_collisions=false"]
+    overrides = [] if args.arm else ["sim.arm.check_collisions=false", "sim.grasp.plan_mask=false"]
     kw = dict(split="train", objects=args.objects, resolution=args.resolution, overrides=overrides)
     k = args.envs
     single = ClutteredBinEnv(**kw)

@@ -9,6 +9,7 @@ use crate::config::SimConfig;
 use crate::grasp::{self, Grasp};
 use crate::metrics::{EndCause, EpisodeStats};
 use crate::objects::{ObjectModel, ObjectSet};
+use crate::plan_mask::PlanCache;
 use crate::render::camera::{self, CameraPose, Intrinsics};
 use crate::render::raster::Buffers;
 use crate::render::texture::Texture;
@@ -141,6 +142,9 @@ pub struct StepTimings {
     pub arm: Duration,
     /// Re-settling after a pick.
     pub settle: Duration,
+    /// Planning every valid cell's approach for the valid mask (`sim.grasp.plan_mask`; part of
+    /// `render`).
+    pub plan_mask: Duration,
 }
 
 /// One simulated bin.
@@ -162,6 +166,7 @@ pub struct Env {
     split: Split,
     lost_in_drop: usize,
     skipped: Vec<(std::path::PathBuf, String)>,
+    plan_cache: PlanCache,
 }
 
 impl std::fmt::Debug for Env {
@@ -198,6 +203,7 @@ impl Env {
             timings: StepTimings::default(),
             split,
             lost_in_drop: 0,
+            plan_cache: PlanCache::default(),
         };
         env.render_empty();
         env.render_obs();
@@ -231,6 +237,7 @@ impl Env {
             self.scene.basket_texture = Texture::random(&mut rng);
         }
         self.camera = camera::top_camera(&self.config.camera, Some(&mut rng));
+        self.plan_cache.forget();
         self.scene.drop_objects(&models, &mut rng);
         self.lost_in_drop = self.scene.lost;
         self.stats = EpisodeStats {
@@ -494,5 +501,25 @@ impl Env {
             self.config.camera.action_stride,
             self.config.grasp.valid_height_m,
         );
+        if self.config.grasp.plan_mask {
+            let started = Instant::now();
+            self.clear_unplannable_cells();
+            self.timings.plan_mask = started.elapsed();
+        }
+    }
+
+    /// Clears the valid cells whose approach [`Arm::approach`] does not plan clear (see
+    /// [`crate::plan_mask`]).
+    fn clear_unplannable_cells(&mut self) {
+        let (width, _) = self.action_size();
+        let mut valid = std::mem::take(&mut self.obs.valid);
+        let stride = self.config.camera.action_stride;
+        let mut cache = std::mem::take(&mut self.plan_cache);
+        cache.apply(&mut valid, &self.obs.depth, self.intrinsics.width, stride, |cell| {
+            self.grasp_for(Pixel { x: cell % width, y: cell / width })
+                .is_some_and(|g| matches!(self.arm.approach(g.point, g.normal), Approach::Clear(_)))
+        });
+        self.plan_cache = cache;
+        self.obs.valid = valid;
     }
 }

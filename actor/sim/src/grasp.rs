@@ -7,6 +7,10 @@ use crate::render::camera::{CameraPose, Intrinsics};
 use rapier3d::glamx::SymmetricEigen3;
 use rapier3d::math::{Mat3, Vec3};
 
+/// The PCA normal's window reaches at most this many pixels each way from its pixel: a grasp
+/// reads no depth pixel farther away.
+pub const MAX_NORMAL_REACH_PX: usize = 8;
+
 /// A grasp: where the cup goes and along which normal it approaches.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Grasp {
@@ -76,7 +80,7 @@ fn neighbourhood_normal(
 ) -> Option<Vec3> {
     let z = depth[y * k.width + x];
     // A window just wide enough for the radius at this depth, at most 8 pixels each way.
-    let reach = ((c.normal_radius_m * k.fx / z).ceil() as usize).clamp(1, 8);
+    let reach = ((c.normal_radius_m * k.fx / z).ceil() as usize).clamp(1, MAX_NORMAL_REACH_PX);
     let mut near: Vec<(f32, Vec3)> = Vec::with_capacity((2 * reach + 1).pow(2));
     let radius2 = c.normal_radius_m * c.normal_radius_m;
     for ny in y.saturating_sub(reach)..(y + reach + 1).min(k.height) {

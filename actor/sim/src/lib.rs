@@ -6,8 +6,8 @@
 //! [`scene`] (table, basket, rapier drop and settle) → [`render`] (software rasterizer: RGB,
 //! depth, segmentation, surface coordinates; texture randomization) → [`grasp`] (valid mask,
 //! point, PCA normal, 60° clip) → [`suction`] (7-ray rule, optional seal model) → [`arm`] (UR5
-//! FK/IK and approach collision checks) → [`env`](mod@env) (episodes, rewards, terminal rules) →
-//! [`metrics`] (completion, average picked, success rate, losses, end causes). [`heuristics`]
+//! FK/IK and approach collision checks; [`plan_mask`] clears the cells it cannot plan) →
+//! [`env`](mod@env) (episodes, rewards, terminal rules) → [`metrics`] (completion, average picked, success rate, losses, end causes). [`heuristics`]
 //! are the baseline policies, [`policy`] the seam every picker implements and the one
 //! [`evaluate`] loop, [`oracle`] the privileged upper bound, [`pickability`] the drop-alone
 //! check of object sets; [`capture`] renders settled scenes from many poses and [`dataset`]
@@ -41,6 +41,7 @@ pub mod metrics;
 pub mod objects;
 pub mod oracle;
 pub mod pickability;
+pub mod plan_mask;
 pub mod policy;
 pub mod render;
 pub mod rng;

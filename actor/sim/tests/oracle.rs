@@ -1,6 +1,7 @@
 //! The oracle and `Env::predict`: the prediction for a cell is what `Env::step` then reports
-//! (over whole episodes, for the oracle's cells and for random ones), a copied scene settles as
-//! the original, and an oracle evaluation is deterministic and explains its incomplete episodes.
+//! (over whole episodes, for the oracle's cells and for random ones), the planned valid mask
+//! leaves no unsafe cell, a copied scene settles as the original, and an oracle evaluation is
+//! deterministic and explains its incomplete episodes.
 
 use pickfleet_sim::oracle::losses_if_picked;
 use pickfleet_sim::policy::Policy;
@@ -74,6 +75,41 @@ fn random_cells_are_predicted_too_ik_failures_and_collisions_included() {
     }
     assert!(unsafe_steps > 0 && picks > 0, "unsafe {unsafe_steps}, picks {picks}");
     assert!(env.predict(Pixel { x: w, y: 0 }).is_err());
+}
+
+#[test]
+fn with_the_planned_mask_no_valid_cell_ends_an_episode_unsafely() {
+    let mut config = SimConfig::default();
+    config.camera.resolution = 64;
+    config.grasp.plan_mask = false;
+    let mut height_only = Env::new(&config, Split::Test).unwrap();
+    config.grasp.plan_mask = true;
+    let mut planned = Env::new(&config, Split::Test).unwrap();
+    let (w, _) = planned.action_size();
+    let (mut cleared, mut steps) = (0, 0);
+    for seed in 0..6 {
+        height_only.reset_with(seed, 12);
+        planned.reset_with(seed, 12);
+        let (h, p) = (height_only.observation(), planned.observation());
+        assert_eq!(h.depth, p.depth, "the same scene");
+        // The planned mask is the height mask less exactly the cells whose approach is unsafe.
+        for (cell, (&hv, &pv)) in h.valid.iter().zip(&p.valid).enumerate() {
+            assert!(hv || !pv, "cell {cell} valid only in the planned mask");
+            if hv {
+                let unsafe_cell =
+                    planned.predict(Pixel { x: cell % w, y: cell / w }).unwrap().is_unsafe();
+                assert_eq!(pv, !unsafe_cell, "cell {cell}");
+                cleared += usize::from(unsafe_cell);
+            }
+        }
+        let mut rng = SimRng::new(seed);
+        while !planned.is_done() {
+            let cell = heuristics::random_valid(planned.observation(), &mut rng);
+            assert!(!step_as_predicted(&mut planned, cell).is_unsafe(), "seed {seed}");
+            steps += 1;
+        }
+    }
+    assert!(cleared > 0 && steps > 0, "cleared {cleared}, steps {steps}");
 }
 
 #[test]

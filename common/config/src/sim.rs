@@ -189,6 +189,13 @@ pub struct GraspConfig {
     /// The approach normal is clipped to at most this angle from vertical, degrees. Default 60
     /// (*paper*).
     pub max_normal_angle_deg: f32,
+    /// Also clear every cell whose approach the arm cannot plan (no IK solution within the
+    /// limits, or a link or the cup touching the basket or the table on the way): the motion
+    /// check a picking cell runs before it moves, against its own fixed geometry and the
+    /// observed surface only. With `false` (the reference code's height-only mask) such a cell
+    /// can be chosen and ends the episode. When no cell is left, the height-only mask stands.
+    /// Default false (the paper's task: the policy learns which cells are safe).
+    pub plan_mask: bool,
 }
 
 impl Default for GraspConfig {
@@ -198,6 +205,7 @@ impl Default for GraspConfig {
             normal_radius_m: 0.03,
             normal_neighbours: 20,
             max_normal_angle_deg: 60.0,
+            plan_mask: false,
         }
     }
 }

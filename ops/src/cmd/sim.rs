@@ -124,6 +124,7 @@ fn bench(args: BenchArgs) -> Result<()> {
     reset_ms.push(started.elapsed().as_secs_f64() * 1e3);
     let (mut step_ms, mut render_ms, mut settle_ms, mut grasp_ms, mut arm_ms) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut plan_mask_ms = Vec::new();
     let mut picks = 0usize;
     let (mut settle_steps, mut settle_capped) = (Vec::new(), 0usize);
     let mut total_step_s = 0.0;
@@ -146,6 +147,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         render_ms.push(timings.render.as_secs_f64() * 1e3);
         grasp_ms.push(timings.grasp.as_secs_f64() * 1e3);
         arm_ms.push(timings.arm.as_secs_f64() * 1e3);
+        plan_mask_ms.push(timings.plan_mask.as_secs_f64() * 1e3);
         if step.info.picked {
             picks += 1;
             settle_ms.push(timings.settle.as_secs_f64() * 1e3);
@@ -170,6 +172,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         "settles_at_step_cap": settle_capped,
         "grasp_ms_median": median(&mut grasp_ms),
         "arm_ms_median": median(&mut arm_ms),
+        "plan_mask_ms_median": median(&mut plan_mask_ms),
         "reset_ms_median": median(&mut reset_ms),
         "steps_per_s": step_ms.len() as f64 / total_step_s.max(1e-9),
         "env_heap_mb": peak_env_bytes as f64 / 1e6,

@@ -45,9 +45,13 @@ pub fn mul(a: &Transform, b: &Transform) -> Transform {
     m
 }
 
+/// `ALPHA[i].sin_cos()`, computed once.
+static ALPHA_SIN_COS: std::sync::LazyLock<[(f64, f64); 6]> =
+    std::sync::LazyLock::new(|| ALPHA.map(f64::sin_cos));
+
 fn dh(theta: f64, i: usize) -> Transform {
     let (st, ct) = theta.sin_cos();
-    let (sa, ca) = ALPHA[i].sin_cos();
+    let (sa, ca) = ALPHA_SIN_COS[i];
     [
         [ct, -st * ca, st * sa, A[i] * ct],
         [st, ct * ca, -ct * sa, A[i] * st],
@@ -81,7 +85,14 @@ fn wrap(angle: f64) -> f64 {
 /// within 0.1 mm and 1 mrad; empty when the pose is out of reach. `q6_hint` is used for the
 /// free wrist-3 angle at a wrist singularity.
 pub fn inverse(t: &Transform, q6_hint: f64) -> Vec<Joints> {
-    let mut solutions = Vec::with_capacity(8);
+    candidates(t, q6_hint).into_iter().filter(|q| matches(&forward(q), t)).collect()
+}
+
+/// The closed form's candidates for `t`, in a fixed order, before the check that their forward
+/// kinematics reproduce it ([`inverse`] keeps those that do; a caller that wants one solution
+/// can check only the ones it would take).
+pub fn candidates(t: &Transform, q6_hint: f64) -> Candidates {
+    let mut solutions = Candidates::default();
     let a = D6 * t[1][2] - t[1][3];
     let b = D6 * t[0][2] - t[0][3];
     let r = a * a + b * b;
@@ -143,14 +154,38 @@ pub fn inverse(t: &Transform, q6_hint: f64) -> Vec<Joints> {
             for k in 0..2 {
                 let (s23, c23) = (q2s[k] + q3s[k]).sin_cos();
                 let q4 = (c23 * x04y - s23 * x04x).atan2(x04x * c23 + x04y * s23);
-                let q = [q1, q2s[k], q3s[k], q4, q5, q6].map(wrap);
-                if matches(&forward(&q), t) {
-                    solutions.push(q);
-                }
+                solutions.push([q1, q2s[k], q3s[k], q4, q5, q6].map(wrap));
             }
         }
     }
     solutions
+}
+
+/// Up to 8 IK candidates, kept on the stack.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Candidates {
+    joints: [Joints; 8],
+    len: usize,
+}
+
+impl Candidates {
+    fn push(&mut self, q: Joints) {
+        self.joints[self.len] = q;
+        self.len += 1;
+    }
+
+    /// The candidates, in the closed form's order.
+    pub fn as_slice(&self) -> &[Joints] {
+        &self.joints[..self.len]
+    }
+}
+
+impl IntoIterator for Candidates {
+    type Item = Joints;
+    type IntoIter = std::iter::Take<std::array::IntoIter<Joints, 8>>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.joints.into_iter().take(self.len)
+    }
 }
 
 /// Whether two transforms agree within 0.1 mm and about 1 mrad.

@@ -75,10 +75,21 @@ impl Arm {
         let pose = self.flange_pose(point, normal);
         let min = self.config.joint_min.map(f64::from);
         let max = self.config.joint_max.map(f64::from);
-        kinematics::inverse(&pose, reference[5])
-            .iter()
-            .filter_map(|q| kinematics::within_limits(q, reference, &min, &max))
-            .min_by(|a, b| distance(a, reference).total_cmp(&distance(b, reference)))
+        // The nearest within the limits among the candidates that reproduce the pose: only the
+        // ones nearer than every verified one are checked (forward kinematics is most of the cost).
+        let candidates = kinematics::candidates(&pose, reference[5]);
+        let mut placed: Vec<(f64, usize, Joints)> = Vec::with_capacity(8);
+        for (i, q) in candidates.as_slice().iter().enumerate() {
+            if let Some(limited) = kinematics::within_limits(q, reference, &min, &max) {
+                placed.push((distance(&limited, reference), i, limited));
+            }
+        }
+        // Stable, so ties keep the candidates' order (as `min_by` over them would).
+        placed.sort_by(|a, b| a.0.total_cmp(&b.0));
+        placed.into_iter().find_map(|(_, i, limited)| {
+            kinematics::matches(&kinematics::forward(&candidates.as_slice()[i]), &pose)
+                .then_some(limited)
+        })
     }
 
     /// World-frame capsules of the links and the cup for joints `q`.

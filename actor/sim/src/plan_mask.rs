@@ -1,0 +1,143 @@
+//! The planned valid mask (`sim.grasp.plan_mask`): a height-valid cell stays valid only when the
+//! arm's approach to its grasp plans clear — the same [`Arm::approach`](crate::arm::Arm::approach)
+//! that `Env::step` then executes, so a valid cell never ends an episode with a collision or an IK
+//! failure. Planning a cell costs about 0.1 ms, so the answers are kept for the episode and a cell
+//! is planned again only when a depth pixel its grasp reads (its normal's window of at most
+//! [`MAX_NORMAL_REACH_PX`] pixels each way) changed: exact, because a grasp is a function of those
+//! pixels, the episode's camera and the config alone.
+
+use crate::grasp::{self, MAX_NORMAL_REACH_PX};
+
+/// Per-episode answers of the planner, one per action cell.
+#[derive(Debug, Default, Clone)]
+pub struct PlanCache {
+    /// The depth image the answers were planned on (empty: nothing planned this episode).
+    depth: Vec<f32>,
+    /// `Some(clear)` for the cells planned on `depth`.
+    clear: Vec<Option<bool>>,
+}
+
+impl PlanCache {
+    /// Forgets every answer (a new episode: a new camera pose).
+    pub fn forget(&mut self) {
+        self.depth.clear();
+        self.clear.clear();
+    }
+
+    /// Clears the cells of `valid` (height-valid cells of an action map over a `width`-pixel-wide
+    /// `depth` image, one cell per `stride` × `stride` block) for which `plan_clear(cell)` is
+    /// false, asking it only for cells not answered on an unchanged neighbourhood. Leaves `valid`
+    /// as it was when no cell would be left.
+    pub fn apply(
+        &mut self,
+        valid: &mut [bool],
+        depth: &[f32],
+        width: usize,
+        stride: usize,
+        mut plan_clear: impl FnMut(usize) -> bool,
+    ) {
+        let action_width = width / stride;
+        if self.depth.len() == depth.len() && self.clear.len() == valid.len() {
+            let changed = ChangedPixels::between(&self.depth, depth, width);
+            for (cell, answer) in self.clear.iter_mut().enumerate() {
+                if answer.is_some() {
+                    let (x, y) =
+                        grasp::image_pixel(cell % action_width, cell / action_width, stride);
+                    if changed.any_within(x, y, MAX_NORMAL_REACH_PX) {
+                        *answer = None;
+                    }
+                }
+            }
+        } else {
+            self.clear = vec![None; valid.len()];
+        }
+        self.depth.clear();
+        self.depth.extend_from_slice(depth);
+        let mut any_left = false;
+        let mut planned = vec![true; valid.len()];
+        for (cell, v) in valid.iter().enumerate() {
+            if *v {
+                let clear = *self.clear[cell].get_or_insert_with(|| plan_clear(cell));
+                planned[cell] = clear;
+                any_left |= clear;
+            }
+        }
+        if any_left {
+            for (v, clear) in valid.iter_mut().zip(planned) {
+                *v &= clear;
+            }
+        }
+    }
+}
+
+/// A summed-area table of the pixels that differ between two depth images.
+struct ChangedPixels {
+    width: usize,
+    height: usize,
+    /// `(width + 1) × (height + 1)` prefix sums.
+    sums: Vec<u32>,
+}
+
+impl ChangedPixels {
+    fn between(before: &[f32], after: &[f32], width: usize) -> Self {
+        let height = after.len() / width;
+        let mut sums = vec![0u32; (width + 1) * (height + 1)];
+        for y in 0..height {
+            let mut row = 0u32;
+            for x in 0..width {
+                let i = y * width + x;
+                row += u32::from(before[i].to_bits() != after[i].to_bits());
+                sums[(y + 1) * (width + 1) + x + 1] = sums[y * (width + 1) + x + 1] + row;
+            }
+        }
+        Self { width, height, sums }
+    }
+
+    /// Whether any pixel within `reach` of (x, y), both ways on both axes, changed.
+    fn any_within(&self, x: usize, y: usize, reach: usize) -> bool {
+        let (x0, y0) = (x.saturating_sub(reach), y.saturating_sub(reach));
+        let (x1, y1) = ((x + reach + 1).min(self.width), (y + reach + 1).min(self.height));
+        let at = |x: usize, y: usize| self.sums[y * (self.width + 1) + x];
+        at(x1, y1) + at(x0, y0) - at(x0, y1) - at(x1, y0) > 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_cells_near_a_changed_pixel_are_planned_again() {
+        let (width, stride) = (64, 2);
+        let cells = (width / stride) * (width / stride);
+        let mut depth = vec![1.0f32; width * width];
+        let mut cache = PlanCache::default();
+        let mut valid = vec![true; cells];
+        let mut asked = Vec::new();
+        cache.apply(&mut valid, &depth, width, stride, |c| {
+            asked.push(c);
+            c % 2 == 0
+        });
+        assert_eq!(asked.len(), cells);
+        assert!(valid.iter().enumerate().all(|(c, v)| *v == (c % 2 == 0)));
+        // One pixel changes: only the cells whose window holds it are asked again.
+        depth[10 * width + 40] = 0.9;
+        asked.clear();
+        let mut valid = vec![true; cells];
+        cache.apply(&mut valid, &depth, width, stride, |c| {
+            asked.push(c);
+            true
+        });
+        let near = |c: &usize| {
+            let (x, y) = grasp::image_pixel(c % 32, c / 32, stride);
+            x.abs_diff(40) <= MAX_NORMAL_REACH_PX && y.abs_diff(10) <= MAX_NORMAL_REACH_PX
+        };
+        assert!(!asked.is_empty() && asked.iter().all(near));
+        assert_eq!(asked.len(), (0..cells).filter(near).count());
+        // Nothing left clear: the height-only mask stands.
+        cache.forget();
+        let mut valid = vec![true; cells];
+        cache.apply(&mut valid, &depth, width, stride, |_| false);
+        assert!(valid.iter().all(|v| *v));
+    }
+}
