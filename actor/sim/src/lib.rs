@@ -3,15 +3,15 @@
 //!
 //! The pipeline, one module per stage:
 //! [`objects`] (procedural families and the OBJ/URDF importer, split into train / test / novel) →
-//! [`scene`] (table, basket, rapier drop and settle) → [`render`] (software rasterizer: RGB,
-//! depth, segmentation, surface coordinates; texture randomization) → [`grasp`] (valid mask,
-//! point, PCA normal, 60° clip) → [`suction`] (7-ray rule, optional seal model) → [`arm`] (UR5
-//! FK/IK and approach collision checks; [`plan_mask`] clears the cells it cannot plan) →
-//! [`env`](mod@env) (episodes, rewards, terminal rules) → [`metrics`] (completion, average picked, success rate, losses, end causes). [`heuristics`]
-//! are the baseline policies, [`policy`] the seam every picker implements and the one
-//! [`evaluate`] loop, [`oracle`] the privileged upper bound, [`pickability`] the drop-alone
-//! check of object sets; [`capture`] renders settled scenes from many poses and [`dataset`]
-//! stores them for CODs. The `[sim]` config section lives in `pickfleet-config` and is
+//! [`scene`] (table, basket, rapier drop and settle) → [`render`] (software rasterizer: RGB, depth,
+//! segmentation, surface coordinates; texture randomization) → [`grasp`] (valid mask, point, PCA
+//! normal, 60° clip) → [`suction`] (7-ray rule, optional seal model) → [`arm`] (UR5 FK/IK and
+//! approach collision checks; [`plan_mask`] clears the cells it cannot plan) → [`env`](mod@env)
+//! (episodes, rewards, terminal rules) → [`metrics`] (completion, average picked, success rate,
+//! losses, end causes). [`heuristics`] are the baseline policies, [`policy`] the seam every picker
+//! implements and the one [`evaluate`] loop, [`oracle`] the privileged upper bound, [`pickability`]
+//! the drop-alone check of object sets; [`capture`] renders settled scenes from many poses and
+//! [`dataset`] stores them for CODs. The `[sim]` config section lives in `pickfleet-config` and is
 //! re-exported as [`config`].
 //!
 //! The API others build on:

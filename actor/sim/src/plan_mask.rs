@@ -1,7 +1,7 @@
 //! The planned valid mask (`sim.grasp.plan_mask`): a height-valid cell stays valid only when the
 //! arm's approach to its grasp plans clear — the same [`Arm::approach`](crate::arm::Arm::approach)
 //! that `Env::step` then executes, so a valid cell never ends an episode with a collision or an IK
-//! failure. Planning a cell costs about 0.1 ms, so the answers are kept for the episode and a cell
+//! failure. Planning a cell costs about 0.05 ms, so the answers are kept for the episode and a cell
 //! is planned again only when a depth pixel its grasp reads (its normal's window of at most
 //! [`MAX_NORMAL_REACH_PX`] pixels each way) changed: exact, because a grasp is a function of those
 //! pixels, the episode's camera and the config alone.
@@ -53,19 +53,11 @@ impl PlanCache {
         }
         self.depth.clear();
         self.depth.extend_from_slice(depth);
-        let mut any_left = false;
-        let mut planned = vec![true; valid.len()];
-        for (cell, v) in valid.iter().enumerate() {
-            if *v {
-                let clear = *self.clear[cell].get_or_insert_with(|| plan_clear(cell));
-                planned[cell] = clear;
-                any_left |= clear;
-            }
-        }
-        if any_left {
-            for (v, clear) in valid.iter_mut().zip(planned) {
-                *v &= clear;
-            }
+        let planned: Vec<bool> = (valid.iter().enumerate())
+            .map(|(cell, &v)| v && *self.clear[cell].get_or_insert_with(|| plan_clear(cell)))
+            .collect();
+        if planned.contains(&true) {
+            valid.copy_from_slice(&planned);
         }
     }
 }
