@@ -157,6 +157,7 @@ impl LearnerTelemetry {
         m.policy_loss.set(report.stats.policy_loss);
         m.value_loss.set(report.stats.value_loss);
         m.entropy.set(report.stats.entropy);
+        m.unsafe_mass.set(report.stats.unsafe_mass);
         m.update_seconds.observe(report.update_secs);
         if let Some(secs) = report.broadcast_secs {
             m.broadcast_seconds.observe(secs);

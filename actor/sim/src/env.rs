@@ -43,6 +43,9 @@ pub struct Obs {
     pub depth: Vec<f32>,
     /// Action-map-sized mask (see [`Env::action_size`]), true = pickable.
     pub valid: Vec<bool>,
+    /// The height-valid cells whose approach the arm plans clear, action-map-sized; empty unless
+    /// `sim.grasp.plan_mask` or `sim.grasp.plan_labels` is on.
+    pub safe: Vec<bool>,
 }
 
 /// What happened in a step.
@@ -142,8 +145,8 @@ pub struct StepTimings {
     pub arm: Duration,
     /// Re-settling after a pick.
     pub settle: Duration,
-    /// Planning every valid cell's approach for the valid mask (`sim.grasp.plan_mask`; part of
-    /// `render`).
+    /// Planning every valid cell's approach for the valid mask or its labels
+    /// (`sim.grasp.plan_mask`, `sim.grasp.plan_labels`; part of `render`).
     pub plan_mask: Duration,
 }
 
@@ -462,6 +465,7 @@ impl Env {
             + self.obs.rgb.capacity()
             + self.obs.depth.capacity() * 4
             + self.obs.valid.capacity()
+            + self.obs.safe.capacity()
             + self.empty_depth.capacity() * 4
             + self.scene.approx_heap_bytes()
             + self.statics.table.heap_bytes()
@@ -501,25 +505,35 @@ impl Env {
             self.config.camera.action_stride,
             self.config.grasp.valid_height_m,
         );
-        if self.config.grasp.plan_mask {
+        self.obs.safe.clear();
+        let (plan_mask, plan_labels) = (self.config.grasp.plan_mask, self.config.grasp.plan_labels);
+        if plan_mask || plan_labels {
             let started = Instant::now();
-            self.clear_unplannable_cells();
+            self.obs.safe = self.plannable_cells();
+            if plan_mask && self.obs.safe.contains(&true) {
+                self.obs.valid.copy_from_slice(&self.obs.safe);
+            }
             self.timings.plan_mask = started.elapsed();
         }
     }
 
-    /// Clears the valid cells whose approach [`Arm::approach`] does not plan clear (see
-    /// [`crate::plan_mask`]).
-    fn clear_unplannable_cells(&mut self) {
+    /// The valid cells whose approach [`Arm::approach`] plans clear (see [`crate::plan_mask`]).
+    fn plannable_cells(&mut self) -> Vec<bool> {
         let (width, _) = self.action_size();
-        let mut valid = std::mem::take(&mut self.obs.valid);
         let stride = self.config.camera.action_stride;
         let mut cache = std::mem::take(&mut self.plan_cache);
-        cache.apply(&mut valid, &self.obs.depth, self.intrinsics.width, stride, |cell| {
-            self.grasp_for(Pixel { x: cell % width, y: cell / width })
-                .is_some_and(|g| matches!(self.arm.approach(g.point, g.normal), Approach::Clear(_)))
-        });
+        let safe = cache.planned(
+            &self.obs.valid,
+            &self.obs.depth,
+            self.intrinsics.width,
+            stride,
+            |cell| {
+                self.grasp_for(Pixel { x: cell % width, y: cell / width }).is_some_and(|g| {
+                    matches!(self.arm.approach(g.point, g.normal), Approach::Clear(_))
+                })
+            },
+        );
         self.plan_cache = cache;
-        self.obs.valid = valid;
+        safe
     }
 }

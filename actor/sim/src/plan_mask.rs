@@ -24,18 +24,17 @@ impl PlanCache {
         self.clear.clear();
     }
 
-    /// Clears the cells of `valid` (height-valid cells of an action map over a `width`-pixel-wide
-    /// `depth` image, one cell per `stride` × `stride` block) for which `plan_clear(cell)` is
-    /// false, asking it only for cells not answered on an unchanged neighbourhood. Leaves `valid`
-    /// as it was when no cell would be left.
-    pub fn apply(
+    /// The cells of `valid` (height-valid cells of an action map over a `width`-pixel-wide `depth`
+    /// image, one cell per `stride` × `stride` block) for which `plan_clear(cell)` is true, asking
+    /// it only for cells not answered on an unchanged neighbourhood.
+    pub fn planned(
         &mut self,
-        valid: &mut [bool],
+        valid: &[bool],
         depth: &[f32],
         width: usize,
         stride: usize,
         mut plan_clear: impl FnMut(usize) -> bool,
-    ) {
+    ) -> Vec<bool> {
         let action_width = width / stride;
         if self.depth.len() == depth.len() && self.clear.len() == valid.len() {
             let changed = ChangedPixels::between(&self.depth, depth, width);
@@ -53,12 +52,9 @@ impl PlanCache {
         }
         self.depth.clear();
         self.depth.extend_from_slice(depth);
-        let planned: Vec<bool> = (valid.iter().enumerate())
+        (valid.iter().enumerate())
             .map(|(cell, &v)| v && *self.clear[cell].get_or_insert_with(|| plan_clear(cell)))
-            .collect();
-        if planned.contains(&true) {
-            valid.copy_from_slice(&planned);
-        }
+            .collect()
     }
 }
 
@@ -105,18 +101,18 @@ mod tests {
         let mut depth = vec![1.0f32; width * width];
         let mut cache = PlanCache::default();
         let mut valid = vec![true; cells];
+        valid[3] = false;
         let mut asked = Vec::new();
-        cache.apply(&mut valid, &depth, width, stride, |c| {
+        let planned = cache.planned(&valid, &depth, width, stride, |c| {
             asked.push(c);
             c % 2 == 0
         });
-        assert_eq!(asked.len(), cells);
-        assert!(valid.iter().enumerate().all(|(c, v)| *v == (c % 2 == 0)));
+        assert_eq!(asked.len(), cells - 1, "an invalid cell is not planned");
+        assert!(planned.iter().enumerate().all(|(c, v)| *v == (c % 2 == 0)));
         // One pixel changes: only the cells whose window holds it are asked again.
         depth[10 * width + 40] = 0.9;
         asked.clear();
-        let mut valid = vec![true; cells];
-        cache.apply(&mut valid, &depth, width, stride, |c| {
+        cache.planned(&valid, &depth, width, stride, |c| {
             asked.push(c);
             true
         });
@@ -125,11 +121,10 @@ mod tests {
             x.abs_diff(40) <= MAX_NORMAL_REACH_PX && y.abs_diff(10) <= MAX_NORMAL_REACH_PX
         };
         assert!(!asked.is_empty() && asked.iter().all(near));
-        assert_eq!(asked.len(), (0..cells).filter(near).count());
-        // Nothing left clear: the height-only mask stands.
+        assert_eq!(asked.len(), (0..cells).filter(|c| *c != 3).filter(near).count());
+        // After `forget` every cell is planned again.
         cache.forget();
-        let mut valid = vec![true; cells];
-        cache.apply(&mut valid, &depth, width, stride, |_| false);
-        assert!(valid.iter().all(|v| *v));
+        let planned = cache.planned(&valid, &depth, width, stride, |_| false);
+        assert!(planned.iter().all(|v| !*v));
     }
 }

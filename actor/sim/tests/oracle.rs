@@ -78,11 +78,14 @@ fn random_cells_are_predicted_too_ik_failures_and_collisions_included() {
 }
 
 #[test]
-fn with_the_planned_mask_no_valid_cell_ends_an_episode_unsafely() {
+fn with_the_planned_mask_no_valid_cell_ends_an_episode_unsafely_and_labels_mark_the_same_cells() {
     let mut config = SimConfig::default();
     config.camera.resolution = 64;
     config.grasp.plan_mask = false;
     let mut height_only = Env::new(&config, Split::Test).unwrap();
+    config.grasp.plan_labels = true;
+    let mut labelled = Env::new(&config, Split::Test).unwrap();
+    config.grasp.plan_labels = false;
     config.grasp.plan_mask = true;
     let mut planned = Env::new(&config, Split::Test).unwrap();
     let (w, _) = planned.action_size();
@@ -90,8 +93,12 @@ fn with_the_planned_mask_no_valid_cell_ends_an_episode_unsafely() {
     for seed in 0..6 {
         height_only.reset_with(seed, 12);
         planned.reset_with(seed, 12);
-        let (h, p) = (height_only.observation(), planned.observation());
+        labelled.reset_with(seed, 12);
+        let (h, p, l) = (height_only.observation(), planned.observation(), labelled.observation());
         assert_eq!(h.depth, p.depth, "the same scene");
+        // Labels leave the valid mask height-only and mark what the planned mask keeps.
+        assert!(h.safe.is_empty());
+        assert_eq!((&l.valid, &l.safe), (&h.valid, &p.valid), "seed {seed}");
         // The planned mask is the height mask less exactly the cells whose approach is unsafe.
         for (cell, (&hv, &pv)) in h.valid.iter().zip(&p.valid).enumerate() {
             assert!(hv || !pv, "cell {cell} valid only in the planned mask");

@@ -14,6 +14,8 @@ pub(super) struct Pending {
     pub rgb: Vec<u8>,
     pub depth: Vec<f32>,
     pub valid: Vec<bool>,
+    /// The planner's safe-cell labels (empty when the environment makes none).
+    pub safe: Vec<bool>,
 }
 
 /// An environment of the actor and what it is in the middle of.
@@ -43,12 +45,14 @@ impl EnvSlot {
     }
 
     /// Steps the environment at `decision` from its current observation and records the step
-    /// (observation, action, behaviour log-probability, value, reward) into the pending chunk.
+    /// (observation and its safe-cell labels if any, action, behaviour log-probability, value,
+    /// reward) into the pending chunk.
     pub fn step(&mut self, decision: Decision) -> Result<Step, RolloutError> {
         let obs = self.env.observation();
         self.pending.rgb.extend_from_slice(&obs.rgb);
         self.pending.depth.extend_from_slice(&obs.depth);
         self.pending.valid.extend_from_slice(&obs.valid);
+        self.pending.safe.extend_from_slice(&obs.safe);
         let step = self.env.step(decision.pixel)?;
         self.pending.steps.push(StepRecord {
             episode_id: self.episode_id,
@@ -88,6 +92,7 @@ impl EnvSlot {
             taken.depth,
             taken.valid,
         )?;
+        let chunk = if taken.safe.is_empty() { chunk } else { chunk.with_safe(taken.safe)? };
         Ok(Some(chunk))
     }
 }

@@ -80,6 +80,12 @@ impl Config {
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
         self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
         self.pipeline.validate().map_err(|e| prefixed("pipeline", e))?;
+        if self.learner.safety_coef > 0.0 && !self.sim.grasp.plan_labels {
+            return Err(InvalidValue::new(
+                "learner.safety_coef",
+                "needs the planner's labels: set sim.grasp.plan_labels = true",
+            ));
+        }
         if self.learner.lockstep {
             if self.fleet.actors != 1 {
                 return Err(InvalidValue::new(

@@ -201,6 +201,12 @@ pub struct LearnerConfig {
     pub entropy_coef: f64,
     /// Weight of the smooth-L1 value loss. Default 0.5.
     pub value_coef: f64,
+    /// Weight of the safety term: −log(1 − p_unsafe), where p_unsafe is the probability the
+    /// policy gives to the valid cells the arm's planner labelled unsafe (collision or no IK on
+    /// the approach; labels from `sim.grasp.plan_labels`, which it needs). A training signal for
+    /// every cell of every step, where the reward only tells about the cell taken. Default 0 (off;
+    /// the paper's loss).
+    pub safety_coef: f64,
     /// Discount γ. Default 0.3 (*paper*).
     pub gamma: f64,
     /// GAE λ. Default 1.0 (*code*).
@@ -247,6 +253,7 @@ impl Default for LearnerConfig {
             clip_epsilon: 0.2,
             entropy_coef: 0.001,
             value_coef: 0.5,
+            safety_coef: 0.0,
             gamma: 0.3,
             gae_lambda: 1.0,
             epochs: 3,
@@ -409,7 +416,11 @@ impl LearnerConfig {
         positive("lr", self.lr)?;
         positive("clip_epsilon", self.clip_epsilon)?;
         positive("max_grad_norm", self.max_grad_norm)?;
-        for (key, value) in [("entropy_coef", self.entropy_coef), ("value_coef", self.value_coef)] {
+        for (key, value) in [
+            ("entropy_coef", self.entropy_coef),
+            ("value_coef", self.value_coef),
+            ("safety_coef", self.safety_coef),
+        ] {
             if !(value >= 0.0 && value.is_finite()) {
                 return Err(InvalidValue::new(key, format!("must be >= 0, got {value}")));
             }

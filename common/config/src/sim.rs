@@ -196,6 +196,11 @@ pub struct GraspConfig {
     /// can be chosen and ends the episode. When no cell is left, the height-only mask stands.
     /// Default false (the paper's task: the policy learns which cells are safe).
     pub plan_mask: bool,
+    /// Plan every height-valid cell's approach as `plan_mask` does, but only report the answers
+    /// (`Obs::safe`, sent with the trajectories) and leave the valid mask as it is: training
+    /// labels for the learner's safety term (`learner.safety_coef`); the policy still chooses among
+    /// the height-valid cells, so the task stays the paper's. Default false.
+    pub plan_labels: bool,
 }
 
 impl Default for GraspConfig {
@@ -206,6 +211,7 @@ impl Default for GraspConfig {
             normal_neighbours: 20,
             max_normal_angle_deg: 60.0,
             plan_mask: false,
+            plan_labels: false,
         }
     }
 }

@@ -124,6 +124,9 @@ pub struct LearnerMetrics {
     pub value_loss: FloatGauge,
     /// See `policy_loss`.
     pub entropy: FloatGauge,
+    /// `pickfleet_learner_unsafe_mass`: the probability the policy gives to the cells the
+    /// planner labels unsafe, mean over the last update's labelled samples (0 without labels).
+    pub unsafe_mass: FloatGauge,
     /// `pickfleet_learner_policy_lag`: learner version minus chunk version, per chunk.
     pub policy_lag: Histogram,
     /// `pickfleet_learner_weight_version`: the newest weights version.
@@ -148,6 +151,7 @@ impl LearnerMetrics {
             policy_loss: FloatGauge::default(),
             value_loss: FloatGauge::default(),
             entropy: FloatGauge::default(),
+            unsafe_mass: FloatGauge::default(),
             policy_lag: Histogram::new([0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0]),
             weight_version: Gauge::default(),
             broadcast_seconds: Histogram::new(exponential_buckets(0.0001, 2.0, 16)),
@@ -181,6 +185,11 @@ impl LearnerMetrics {
             "pickfleet_learner_entropy",
             "Policy entropy of the last update",
             metrics.entropy.clone(),
+        );
+        r.register(
+            "pickfleet_learner_unsafe_mass",
+            "Probability the policy gives to cells the planner labels unsafe, last update",
+            metrics.unsafe_mass.clone(),
         );
         r.register(
             "pickfleet_learner_policy_lag",

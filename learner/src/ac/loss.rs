@@ -1,7 +1,7 @@
 //! The clipped actor-critic loss (DESIGN §6, PPO-style): the probability ratio against the
 //! behaviour (actor's) log-probability, clipped to [1 − ε, 1 + ε]; a smooth-L1 value loss against
 //! the GAE returns; an entropy bonus. Also the advantage normalization and the global
-//! gradient-norm clip the update applies.
+//! gradient-norm clip the update applies; and the safety term over the planner's labels.
 
 use tch::{Kind, Reduction, Tensor};
 
@@ -31,6 +31,10 @@ pub struct LossParts {
     pub clip_fraction: f64,
     /// Mean of (old − new) log-probability: an estimate of KL(behaviour ‖ current).
     pub approx_kl: f64,
+    /// The safety term, before its weight (0 when the minibatch has no labels).
+    pub safety: f64,
+    /// Mean probability of the cells labelled unsafe, over the labelled samples.
+    pub unsafe_mass: f64,
 }
 
 /// The loss for one minibatch. All inputs are `[N]`: log-probabilities of the taken actions
@@ -66,7 +70,29 @@ pub fn clipped_loss(
         total,
         clip_fraction,
         approx_kl,
+        safety: 0.0,
+        unsafe_mass: 0.0,
     }
+}
+
+/// The safety term of one minibatch: −log(1 − p_unsafe) per sample, where p_unsafe is the
+/// probability `log_probs` (`[N, cells]`, masked, with graph) gives to the cells `unsafe_cells`
+/// marks (`[N, cells]` bool: valid but labelled unsafe by the planner; all false for a sample
+/// without labels, which then adds nothing), averaged over the `labelled` samples (`[N]` bool).
+/// Returns the term (with graph) and the mean p_unsafe over the labelled samples, detached.
+pub fn safety_loss(log_probs: &Tensor, unsafe_cells: &Tensor, labelled: &Tensor) -> (Tensor, f64) {
+    let p_unsafe = log_probs.exp().masked_fill(&unsafe_cells.logical_not(), 0.0).sum_dim_intlist(
+        -1,
+        false,
+        Kind::Float,
+    );
+    let labelled = labelled.to_kind(Kind::Float);
+    let count = labelled.sum(Kind::Float).clamp_min(1.0);
+    let per_sample = -(p_unsafe.neg() + 1.0).clamp_min(1e-6).log();
+    let term = (per_sample * &labelled).sum(Kind::Float) / &count;
+    let mass =
+        tch::no_grad(|| ((&p_unsafe * &labelled).sum(Kind::Float) / &count).double_value(&[]));
+    (term, mass)
 }
 
 /// Advantages shifted to mean 0 and scaled to unit standard deviation; fewer than two samples,
@@ -143,6 +169,26 @@ mod tests {
         let grad = Vec::<f32>::try_from(new.grad()).unwrap();
         assert!(grad[0].abs() < 1e-7, "{grad:?}");
         assert!((grad[1] + 0.55).abs() < 1e-6, "{grad:?}");
+    }
+
+    #[test]
+    fn the_safety_term_only_weighs_labelled_samples_and_pushes_unsafe_cells_down() {
+        // Two samples over three cells, uniform: sample 0 has cell 2 unsafe (p = 1/3), sample 1
+        // has no labels. Term = −ln(2/3) (the labelled one only), mass 1/3.
+        let logits = Tensor::zeros([2, 3], (Kind::Float, tch::Device::Cpu)).set_requires_grad(true);
+        let log_probs = logits.log_softmax(-1, Kind::Float);
+        let unsafe_cells =
+            Tensor::from_slice(&[false, false, true, false, false, false]).reshape([2, 3]);
+        let labelled = Tensor::from_slice(&[true, false]);
+        let (term, mass) = safety_loss(&log_probs, &unsafe_cells, &labelled);
+        assert!((term.double_value(&[]) + (2.0f64 / 3.0).ln()).abs() < 1e-6);
+        assert!((mass - 1.0 / 3.0).abs() < 1e-6);
+        term.backward();
+        let g = Vec::<f32>::try_from(logits.grad().flatten(0, -1)).unwrap();
+        // Descending the gradient lowers the unsafe logit and raises the safe ones; the unlabelled
+        // sample gets no gradient.
+        assert!(g[2] > 0.0 && g[0] < 0.0 && g[1] < 0.0, "{g:?}");
+        assert!(g[3..].iter().all(|x| x.abs() < 1e-9), "{g:?}");
     }
 
     #[test]

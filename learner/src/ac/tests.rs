@@ -173,3 +173,35 @@ fn an_update_stopped_before_its_first_minibatch_changes_nothing() {
     assert!(trainer.update_until(&batch(0), &stop).is_some());
     assert!(trainer.optimizer_steps() > 0);
 }
+
+#[test]
+fn the_safety_term_moves_probability_off_the_cells_labelled_unsafe() {
+    let dir = tempfile::tempdir().unwrap();
+    let config =
+        pickfleet_config::LearnerConfig { safety_coef: 5.0, lr: 1e-2, ..Config::default().learner };
+    let mut trainer = Trainer::new(policy(dir.path()), &config, 1);
+    // The right half of the 16 × 16 action map is labelled unsafe in every step.
+    let labelled = |c: TrajectoryChunk| {
+        let safe = (0..c.valid.len()).map(|i| i % 16 < 8).collect();
+        c.with_safe(safe).unwrap()
+    };
+    let mut b = Batcher::new(0.3, 1.0, 4);
+    b.offer(labelled(chunk(6, 3)), 0);
+    b.offer(labelled(chunk(4, 4)), 0);
+    let batch = b.take(8).unwrap();
+    let first = trainer.update(&batch);
+    assert!((first.unsafe_mass - 0.5).abs() < 0.1, "untrained: about half, {}", first.unsafe_mass);
+    let mut last = first;
+    for _ in 0..5 {
+        last = trainer.update(&batch);
+    }
+    assert!(
+        last.unsafe_mass < first.unsafe_mass - 0.1,
+        "{} → {}",
+        first.unsafe_mass,
+        last.unsafe_mass
+    );
+    assert!(last.safety_loss < first.safety_loss);
+    // A batch without labels reports none.
+    assert_eq!(trainer.update(&self::batch(0)).unsafe_mass, 0.0);
+}

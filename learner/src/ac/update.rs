@@ -3,7 +3,7 @@
 //! Also the trainer's checkpoint form (weights, Adam moments, counters, RNG).
 
 use super::batch::Batch;
-use super::loss::{LossWeights, clip_grad_norm, clipped_loss, normalize_advantages};
+use super::loss::{LossWeights, clip_grad_norm, clipped_loss, normalize_advantages, safety_loss};
 use pickfleet_config::LearnerConfig;
 use pickfleet_nets::adam::{Adam, AdamConfig};
 use pickfleet_nets::checkpoint::NamedTensor;
@@ -23,6 +23,11 @@ pub struct UpdateStats {
     pub entropy: f64,
     pub clip_fraction: f64,
     pub approx_kl: f64,
+    /// The safety term (`learner.safety_coef`), before its weight.
+    pub safety_loss: f64,
+    /// Probability given to the cells the planner labelled unsafe, over the labelled samples
+    /// (0 when the batch has no labels).
+    pub unsafe_mass: f64,
     /// Global gradient norm before clipping.
     pub grad_norm: f64,
     /// Steps in the batch.
@@ -40,6 +45,16 @@ struct BatchTensors {
     old_log_probs: Tensor,
     advantages: Tensor,
     returns: Tensor,
+    /// The planner's labels, when some chunk of the batch has them.
+    labels: Option<SafetyLabels>,
+}
+
+/// `[N, cells]` valid cells labelled unsafe (all false in a row without labels) and `[N]` which
+/// rows have labels.
+#[derive(Debug)]
+struct SafetyLabels {
+    unsafe_cells: Tensor,
+    labelled: Tensor,
 }
 
 impl BatchTensors {
@@ -52,6 +67,10 @@ impl BatchTensors {
             old_log_probs: rows(&self.old_log_probs),
             advantages: rows(&self.advantages),
             returns: rows(&self.returns),
+            labels: self.labels.as_ref().map(|l| SafetyLabels {
+                unsafe_cells: rows(&l.unsafe_cells),
+                labelled: rows(&l.labelled),
+            }),
         }
     }
 }
@@ -138,6 +157,8 @@ impl Trainer {
                 stats.entropy += parts.entropy;
                 stats.clip_fraction += parts.clip_fraction;
                 stats.approx_kl += parts.approx_kl;
+                stats.safety_loss += parts.safety;
+                stats.unsafe_mass += parts.unsafe_mass;
                 stats.minibatches += 1;
             }
         }
@@ -148,6 +169,8 @@ impl Trainer {
             &mut stats.entropy,
             &mut stats.clip_fraction,
             &mut stats.approx_kl,
+            &mut stats.safety_loss,
+            &mut stats.unsafe_mass,
             &mut stats.grad_norm,
         ] {
             *v /= n;
@@ -178,6 +201,7 @@ impl Trainer {
             old_log_probs: to(&old),
             advantages: to(&adv),
             returns: to(&ret),
+            labels: safety_labels(batch, samples, device),
         }
     }
 
@@ -213,7 +237,7 @@ impl Trainer {
         if self.config.normalize_advantages {
             advantages = normalize_advantages(&advantages);
         }
-        clipped_loss(
+        let mut parts = clipped_loss(
             &new_log_probs,
             &rows.old_log_probs,
             &advantages,
@@ -221,7 +245,16 @@ impl Trainer {
             &rows.returns,
             &entropy,
             weights,
-        )
+        );
+        if let Some(labels) = &rows.labels {
+            let (term, mass) = safety_loss(&log_probs, &labels.unsafe_cells, &labels.labelled);
+            parts.safety = term.double_value(&[]);
+            parts.unsafe_mass = mass;
+            if self.config.safety_coef > 0.0 {
+                parts.total = &parts.total + term * self.config.safety_coef;
+            }
+        }
+        parts
     }
 
     /// Trainable weights as plain tensors (for the checkpoint store).
@@ -270,6 +303,43 @@ fn named((name, t): (String, Tensor)) -> NamedTensor {
 fn tensor(t: &NamedTensor) -> (String, Tensor) {
     let shape: Vec<i64> = t.shape.iter().map(|&d| d as i64).collect();
     (t.name.clone(), Tensor::from_slice(&t.data).reshape(&shape))
+}
+
+/// The planner's labels of every sample of `batch`, in `samples` order (`None` when no chunk has
+/// them): a cell is unsafe when it is valid and not labelled safe.
+fn safety_labels(
+    batch: &Batch,
+    samples: &[(usize, usize)],
+    device: Device,
+) -> Option<SafetyLabels> {
+    if batch.chunks.iter().all(|c| c.chunk.safe.is_empty()) {
+        return None;
+    }
+    let cells = samples.first().map_or(0, |&(c, _)| {
+        let dims = batch.chunks[c].chunk.dims;
+        dims.map_height as usize * dims.map_width as usize
+    });
+    let mut unsafe_cells = Vec::with_capacity(samples.len() * cells);
+    let mut labelled = Vec::with_capacity(samples.len());
+    for &(c, s) in samples {
+        let chunk = &batch.chunks[c].chunk;
+        let range = s * cells..(s + 1) * cells;
+        if chunk.safe.is_empty() {
+            unsafe_cells.extend(std::iter::repeat_n(false, cells));
+            labelled.push(false);
+        } else {
+            let (valid, safe) = (&chunk.valid[range.clone()], &chunk.safe[range]);
+            unsafe_cells.extend(valid.iter().zip(safe).map(|(v, s)| *v && !*s));
+            labelled.push(true);
+        }
+    }
+    let n = samples.len() as i64;
+    Some(SafetyLabels {
+        unsafe_cells: Tensor::from_slice(&unsafe_cells)
+            .reshape([n, cells as i64])
+            .to_device(device),
+        labelled: Tensor::from_slice(&labelled).to_device(device),
+    })
 }
 
 /// The observation of step `s` of chunk `c`, borrowed from the chunk.

@@ -93,6 +93,7 @@ impl TrainCmd {
             Vec::new()
         };
         let mut last_eval = None;
+        let mut last_update = None;
         let mut eval_error = None;
         let eval_every = config.eval.every_updates;
         let eval_spec = |updates: u64| EvalSpec {
@@ -103,6 +104,7 @@ impl TrainCmd {
         };
         let mut on_update = |l: &LearnerLoop, r: &UpdateReport| {
             let c = r.counters;
+            last_update = Some(r.stats);
             let mut point = CurvePoint {
                 env_steps: c.env_steps,
                 updates: c.updates,
@@ -183,6 +185,7 @@ impl TrainCmd {
             "checkpoint_dir": config.checkpoint.dir,
             "curve_png": out.join("curve.png"),
             "last_eval": last_eval.map(|m| serde_json::to_value(m).unwrap_or_default()),
+            "last_update": last_update.map(|s| serde_json::to_value(s).unwrap_or_default()),
         });
         tracing::info!("train: {summary}");
         self.common.emit_json(&summary);

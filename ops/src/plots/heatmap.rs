@@ -83,6 +83,7 @@ mod tests {
             rgb: vec![100; 8 * 8 * 3],
             depth: vec![0.5; 64],
             valid: vec![true; 16],
+            safe: Vec::new(),
         };
         let mut probs = vec![0.0; 16];
         probs[5] = 1.0; // cell (1, 1) of the 4 × 4 map = image pixels (2..4, 2..4)

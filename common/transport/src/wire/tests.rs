@@ -44,6 +44,33 @@ fn trajectory_round_trip_keeps_every_field() {
     assert_eq!(view.to_owned(), chunk);
 }
 
+/// [`sample_chunk`] with safe-cell labels (every other valid cell).
+fn labelled_chunk(steps: usize, side: u32, map: u32, seed: u8) -> TrajectoryChunk {
+    let chunk = sample_chunk(steps, side, map, seed);
+    let safe = chunk.valid.iter().enumerate().map(|(i, v)| *v && i % 2 == 0).collect();
+    chunk.with_safe(safe).expect("one label per cell")
+}
+
+#[test]
+fn safe_cell_labels_round_trip_and_are_absent_from_chunks_without_them() {
+    let chunk = labelled_chunk(4, 6, 3, 9);
+    let frame = Message::Trajectory(&chunk).encode().unwrap();
+    assert_eq!(frame.len(), Message::Trajectory(&chunk).encoded_len().unwrap());
+    let MessageView::Trajectory(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+    assert!(view.has_safe());
+    assert!((0..view.valid_len()).all(|i| view.safe(i) == chunk.safe[i]));
+    assert_eq!(view.to_owned(), chunk);
+
+    let plain = sample_chunk(4, 6, 3, 9);
+    let frame = Message::Trajectory(&plain).encode().unwrap();
+    let MessageView::Trajectory(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+    assert!(!view.has_safe() && !view.safe(0));
+    assert!(view.to_owned().safe.is_empty());
+
+    let err = sample_chunk(2, 2, 1, 0).with_safe(vec![true; 3]).unwrap_err();
+    assert!(err.to_string().contains("safe has 3 elements"), "{err}");
+}
+
 #[test]
 fn weights_round_trip_and_tensor_access() {
     let weights = sample_weights(11);
@@ -203,6 +230,7 @@ fn corrupted_weights_bytes_fail_the_checksum() {
 fn valid_frames() -> Vec<Vec<u8>> {
     vec![
         frame(),
+        Message::Trajectory(&labelled_chunk(3, 4, 2, 5)).encode().unwrap(),
         Message::Weights(&sample_weights(3)).encode().unwrap(),
         Message::Control(&Control { to: 1, command: Command::Pause }).encode().unwrap(),
         Message::Control(&Control {
@@ -238,7 +266,7 @@ proptest! {
     }
 
     #[test]
-    fn any_changed_byte_is_refused(which in 0usize..4, pos in any::<prop::sample::Index>(), flip in 1u8..=255) {
+    fn any_changed_byte_is_refused(which in 0usize..5, pos in any::<prop::sample::Index>(), flip in 1u8..=255) {
         let mut frame = valid_frames().swap_remove(which);
         let i = pos.index(frame.len());
         frame[i] ^= flip;
@@ -246,7 +274,7 @@ proptest! {
     }
 
     #[test]
-    fn any_cut_is_refused(which in 0usize..4, pos in any::<prop::sample::Index>()) {
+    fn any_cut_is_refused(which in 0usize..5, pos in any::<prop::sample::Index>()) {
         let frame = valid_frames().swap_remove(which);
         let cut = pos.index(frame.len());
         prop_assert!(decode(&frame[..cut]).is_err());

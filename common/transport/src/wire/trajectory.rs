@@ -2,7 +2,8 @@
 //!
 //! Payload: a postcard meta block (actor id, policy version, image sizes, per-step scalars), then
 //! the images raw — RGB u8 `[steps × H × W × 3]`, depth f32 LE `[steps × H × W]` (4-aligned), the
-//! valid mask of the action map bit-packed LSB-first `[steps × h × w]` — no per-element encoding.
+//! valid mask of the action map bit-packed LSB-first `[steps × h × w]`, and, when the chunk has
+//! them, the planner's safe-cell labels packed the same way — no per-element encoding.
 
 use super::codec::{
     Reader, Writer, align_up, checked_product, f32s_from_le, meta_block_len, meta_bytes,
@@ -55,6 +56,8 @@ struct Meta {
     policy_version: u64,
     dims: ImageDims,
     steps: Vec<StepRecord>,
+    /// The safe-cell labels follow the valid mask.
+    has_safe: bool,
 }
 
 /// Consecutive steps of one actor, with their observations. Build it with [`TrajectoryChunk::new`]
@@ -72,6 +75,9 @@ pub struct TrajectoryChunk {
     pub depth: Vec<f32>,
     /// `[steps × h × w]` valid-action mask of the action map.
     pub valid: Vec<bool>,
+    /// `[steps × h × w]` the valid cells the arm's planner found clear (`sim.grasp.plan_labels`),
+    /// or empty: a chunk without labels. Set with [`TrajectoryChunk::with_safe`].
+    pub safe: Vec<bool>,
 }
 
 impl TrajectoryChunk {
@@ -86,9 +92,17 @@ impl TrajectoryChunk {
         depth: Vec<f32>,
         valid: Vec<bool>,
     ) -> Result<Self, WireError> {
-        let chunk = Self { actor_id, policy_version, dims, steps, rgb, depth, valid };
+        let chunk = Self { actor_id, policy_version, dims, steps, rgb, depth, valid, safe: vec![] };
         chunk.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
         Ok(chunk)
+    }
+
+    /// The chunk with the planner's safe-cell labels, one per valid-mask entry (`safe.len()`
+    /// must equal `valid.len()`).
+    pub fn with_safe(mut self, safe: Vec<bool>) -> Result<Self, WireError> {
+        self.safe = safe;
+        self.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
+        Ok(self)
     }
 
     /// Number of steps.
@@ -112,6 +126,10 @@ impl TrajectoryChunk {
                 return Err(format!("{name} has {got} elements, {want} expected"));
             }
         }
+        if !self.safe.is_empty() && self.safe.len() != sizes.valid {
+            let got = self.safe.len();
+            return Err(format!("safe has {got} elements, {} (or none) expected", sizes.valid));
+        }
         Ok(())
     }
 
@@ -123,6 +141,7 @@ impl TrajectoryChunk {
                 policy_version: self.policy_version,
                 dims: self.dims,
                 steps: self.steps.clone(),
+                has_safe: !self.safe.is_empty(),
             },
         )
     }
@@ -130,7 +149,8 @@ impl TrajectoryChunk {
     /// Payload length in bytes.
     pub(crate) fn payload_len(&self) -> Result<usize, WireError> {
         let sizes = Sizes::of(&self.dims, self.steps.len())?;
-        Ok(sizes.payload_len(self.meta()?.len()))
+        let labels = if self.safe.is_empty() { 0 } else { sizes.valid.div_ceil(8) };
+        Ok(sizes.payload_len(self.meta()?.len()) + labels)
     }
 
     /// Writes the payload into `w` (sized by [`Self::payload_len`]).
@@ -141,6 +161,9 @@ impl TrajectoryChunk {
         w.pad_to(4);
         w.put_f32s(&self.depth);
         pack_bits(&self.valid, w.next(self.valid.len().div_ceil(8)));
+        if !self.safe.is_empty() {
+            pack_bits(&self.safe, w.next(self.safe.len().div_ceil(8)));
+        }
         Ok(())
     }
 }
@@ -210,6 +233,7 @@ pub struct TrajectoryView<'a> {
     pub rgb: &'a [u8],
     depth_le: &'a [u8],
     valid_bits: &'a [u8],
+    safe_bits: Option<&'a [u8]>,
 }
 
 impl<'a> TrajectoryView<'a> {
@@ -224,6 +248,11 @@ impl<'a> TrajectoryView<'a> {
         let depth_bytes = checked_product(KIND, &[sizes.depth as u64, 4])?;
         let depth_le = r.take(depth_bytes, "depth")?;
         let valid_bits = r.take(sizes.valid.div_ceil(8), "valid mask")?;
+        let safe_bits = if meta.has_safe {
+            Some(r.take(sizes.valid.div_ceil(8), "safe-cell labels")?)
+        } else {
+            None
+        };
         r.finish()?;
         Ok(Self {
             actor_id: meta.actor_id,
@@ -233,6 +262,7 @@ impl<'a> TrajectoryView<'a> {
             rgb,
             depth_le,
             valid_bits,
+            safe_bits,
         })
     }
 
@@ -257,11 +287,26 @@ impl<'a> TrajectoryView<'a> {
         self.valid_bits[i / 8] & (1 << (i % 8)) != 0
     }
 
+    /// Whether the chunk carries the planner's safe-cell labels.
+    pub fn has_safe(&self) -> bool {
+        self.safe_bits.is_some()
+    }
+
+    /// Whether entry `i` has a safe-cell label set (false in a chunk without labels).
+    pub fn safe(&self, i: usize) -> bool {
+        self.safe_bits.is_some_and(|bits| bits[i / 8] & (1 << (i % 8)) != 0)
+    }
+
     /// An owned chunk (copies the images).
     pub fn to_owned(&self) -> TrajectoryChunk {
         let mut depth = vec![0.0; self.depth_len()];
         self.depth_into(&mut depth);
         let valid = (0..self.valid_len()).map(|i| self.valid(i)).collect();
+        let safe = if self.has_safe() {
+            (0..self.valid_len()).map(|i| self.safe(i)).collect()
+        } else {
+            Vec::new()
+        };
         TrajectoryChunk {
             actor_id: self.actor_id,
             policy_version: self.policy_version,
@@ -270,6 +315,7 @@ impl<'a> TrajectoryView<'a> {
             rgb: self.rgb.to_vec(),
             depth,
             valid,
+            safe,
         }
     }
 }
