@@ -94,6 +94,8 @@ impl TrainCmd {
         };
         let mut last_eval = None;
         let mut last_update = None;
+        // Sum of every update's p_unsafe, for the run's mean.
+        let mut unsafe_mass_sum = 0.0;
         let mut eval_error = None;
         let eval_every = config.eval.every_updates;
         let eval_spec = |updates: u64| EvalSpec {
@@ -105,6 +107,7 @@ impl TrainCmd {
         let mut on_update = |l: &LearnerLoop, r: &UpdateReport| {
             let c = r.counters;
             last_update = Some(r.stats);
+            unsafe_mass_sum += r.stats.unsafe_mass;
             let mut point = CurvePoint {
                 env_steps: c.env_steps,
                 updates: c.updates,
@@ -186,6 +189,7 @@ impl TrainCmd {
             "curve_png": out.join("curve.png"),
             "last_eval": last_eval.map(|m| serde_json::to_value(m).unwrap_or_default()),
             "last_update": last_update.map(|s| serde_json::to_value(s).unwrap_or_default()),
+            "unsafe_mass_mean": unsafe_mass_sum / counters.updates.max(1) as f64,
         });
         tracing::info!("train: {summary}");
         self.common.emit_json(&summary);
