@@ -201,7 +201,7 @@ impl Trainer {
             old_log_probs: to(&old),
             advantages: to(&adv),
             returns: to(&ret),
-            labels: safety_labels(batch, samples, device),
+            labels: safety_labels(batch, samples, &obs, device),
         }
     }
 
@@ -305,33 +305,30 @@ fn tensor(t: &NamedTensor) -> (String, Tensor) {
     (t.name.clone(), Tensor::from_slice(&t.data).reshape(&shape))
 }
 
-/// The planner's labels of every sample of `batch`, in `samples` order (`None` when no chunk has
-/// them): a cell is unsafe when it is valid and not labelled safe.
+/// The planner's labels of every sample of `batch`, in `samples` order, beside their
+/// observations `obs` (`None` when no chunk has labels): a cell is unsafe when it is valid and
+/// not labelled safe.
 fn safety_labels(
     batch: &Batch,
     samples: &[(usize, usize)],
+    obs: &[PickObs<'_>],
     device: Device,
 ) -> Option<SafetyLabels> {
     if batch.chunks.iter().all(|c| c.chunk.safe.is_empty()) {
         return None;
     }
-    let cells = samples.first().map_or(0, |&(c, _)| {
-        let dims = batch.chunks[c].chunk.dims;
-        dims.map_height as usize * dims.map_width as usize
-    });
+    let cells = obs.first().map_or(0, |o| o.valid.len());
     let mut unsafe_cells = Vec::with_capacity(samples.len() * cells);
     let mut labelled = Vec::with_capacity(samples.len());
-    for &(c, s) in samples {
-        let chunk = &batch.chunks[c].chunk;
-        let range = s * cells..(s + 1) * cells;
-        if chunk.safe.is_empty() {
+    for (&(c, s), o) in samples.iter().zip(obs) {
+        let safe = &batch.chunks[c].chunk.safe;
+        if safe.is_empty() {
             unsafe_cells.extend(std::iter::repeat_n(false, cells));
-            labelled.push(false);
         } else {
-            let (valid, safe) = (&chunk.valid[range.clone()], &chunk.safe[range]);
-            unsafe_cells.extend(valid.iter().zip(safe).map(|(v, s)| *v && !*s));
-            labelled.push(true);
+            let safe = &safe[s * cells..(s + 1) * cells];
+            unsafe_cells.extend(o.valid.iter().zip(safe).map(|(v, s)| *v && !*s));
         }
+        labelled.push(!safe.is_empty());
     }
     let n = samples.len() as i64;
     Some(SafetyLabels {

@@ -94,8 +94,9 @@ impl TrainCmd {
         };
         let mut last_eval = None;
         let mut last_update = None;
-        // Sum of every update's p_unsafe, for the run's mean.
-        let mut unsafe_mass_sum = 0.0;
+        // Every update's p_unsafe summed, and this run's updates (a resumed run's counters
+        // start at its checkpoint's), for the run's mean.
+        let (mut unsafe_mass_sum, mut updates_this_run) = (0.0, 0u64);
         let mut eval_error = None;
         let eval_every = config.eval.every_updates;
         let eval_spec = |updates: u64| EvalSpec {
@@ -108,6 +109,7 @@ impl TrainCmd {
             let c = r.counters;
             last_update = Some(r.stats);
             unsafe_mass_sum += r.stats.unsafe_mass;
+            updates_this_run += 1;
             let mut point = CurvePoint {
                 env_steps: c.env_steps,
                 updates: c.updates,
@@ -189,7 +191,7 @@ impl TrainCmd {
             "curve_png": out.join("curve.png"),
             "last_eval": last_eval.map(|m| serde_json::to_value(m).unwrap_or_default()),
             "last_update": last_update.map(|s| serde_json::to_value(s).unwrap_or_default()),
-            "unsafe_mass_mean": unsafe_mass_sum / counters.updates.max(1) as f64,
+            "unsafe_mass_mean": unsafe_mass_sum / updates_this_run.max(1) as f64,
         });
         tracing::info!("train: {summary}");
         self.common.emit_json(&summary);

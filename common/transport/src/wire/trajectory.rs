@@ -186,6 +186,11 @@ fn pack_bits(flags: &[bool], bits: &mut [u8]) {
     }
 }
 
+/// Flag `i` of flags packed by [`pack_bits`].
+fn bit_at(bits: &[u8], i: usize) -> bool {
+    bits[i / 8] & (1 << (i % 8)) != 0
+}
+
 fn check_steps(dims: &ImageDims, steps: &[StepRecord]) -> Result<(), String> {
     for (i, s) in steps.iter().enumerate() {
         if s.action_x >= dims.map_width || s.action_y >= dims.map_height {
@@ -284,7 +289,7 @@ impl<'a> TrajectoryView<'a> {
 
     /// Whether entry `i` of the valid mask is set.
     pub fn valid(&self, i: usize) -> bool {
-        self.valid_bits[i / 8] & (1 << (i % 8)) != 0
+        bit_at(self.valid_bits, i)
     }
 
     /// Whether the chunk carries the planner's safe-cell labels.
@@ -294,7 +299,7 @@ impl<'a> TrajectoryView<'a> {
 
     /// Whether entry `i` has a safe-cell label set (false in a chunk without labels).
     pub fn safe(&self, i: usize) -> bool {
-        self.safe_bits.is_some_and(|bits| bits[i / 8] & (1 << (i % 8)) != 0)
+        self.safe_bits.is_some_and(|bits| bit_at(bits, i))
     }
 
     /// An owned chunk (copies the images).
