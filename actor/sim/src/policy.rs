@@ -169,8 +169,7 @@ pub fn evaluate(
     spec: &EvalSpec,
     mut on_episode: impl FnMut(usize, &EpisodeStats),
 ) -> Result<Metrics, EvalError> {
-    let mut sim = sim.clone();
-    sim.grasp.plan_labels = false;
+    let sim = sim.without_labels();
     let mut env = Env::new(&sim, spec.split)?;
     let mut episodes = Vec::with_capacity(spec.episodes);
     for e in 0..spec.episodes {

@@ -83,7 +83,8 @@ impl Config {
         if self.learner.safety_coef > 0.0 && !self.sim.grasp.plan_labels {
             return Err(InvalidValue::new(
                 "learner.safety_coef",
-                "needs the planner's labels: set sim.grasp.plan_labels = true",
+                "needs the planner's labels: set sim.grasp.plan_labels = true, or learner.safety_coef = 0 \
+                 for the paper's loss",
             ));
         }
         if self.learner.lockstep {

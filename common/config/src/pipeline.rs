@@ -21,7 +21,8 @@ pub struct PipelineConfig {
     /// CODs training stage: iterations (one image pair each). Default 8000.
     pub cods_iterations: u64,
     /// Fleet training stage: environment steps the learner receives in all (across
-    /// invocations; `learner.total_env_steps` of the fleet). Default 20000.
+    /// invocations; `learner.total_env_steps` of the fleet). Default 90000: what the shipped
+    /// policy trained on, 2 hours of the default fleet on a 2-core CPU without AMX.
     pub fleet_env_steps: u64,
     /// Evaluation table stage: episodes of each cell of `eval.cells`. Default 20.
     pub eval_episodes: usize,
@@ -34,7 +35,7 @@ impl Default for PipelineConfig {
             dataset_scenes: 60,
             dataset_views: 20,
             cods_iterations: 8000,
-            fleet_env_steps: 20_000,
+            fleet_env_steps: 90_000,
             eval_episodes: 20,
         }
     }

@@ -204,8 +204,8 @@ pub struct LearnerConfig {
     /// Weight of the safety term: −log(1 − p_unsafe), where p_unsafe is the probability the
     /// policy gives to the valid cells the arm's planner labelled unsafe (collision or no IK on
     /// the approach; labels from `sim.grasp.plan_labels`, which it needs). A training signal for
-    /// every cell of every step, where the reward only tells about the cell taken. Default 0 (off;
-    /// the paper's loss).
+    /// every cell of every step, where the reward only tells about the cell taken. Default 10
+    /// (0 = off, the paper's loss).
     pub safety_coef: f64,
     /// Discount γ. Default 0.3 (*paper*).
     pub gamma: f64,
@@ -253,7 +253,7 @@ impl Default for LearnerConfig {
             clip_epsilon: 0.2,
             entropy_coef: 0.001,
             value_coef: 0.5,
-            safety_coef: 0.0,
+            safety_coef: 10.0,
             gamma: 0.3,
             gae_lambda: 1.0,
             epochs: 3,

@@ -9,8 +9,9 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
-    /// Objects dropped into the basket at the start of an episode. Default 10 (the paper trains
-    /// with 10 and tests with 20 and 30).
+    /// Objects dropped into the basket at the start of an episode. Default 20 (the paper trains
+    /// with 10 and tests with 20 and 30; the planner's labels from 20-object bins taught the
+    /// safety the test bins need, docs/results/learning.md).
     pub num_objects: usize,
     /// `[sim.camera]`.
     pub camera: CameraConfig,
@@ -35,7 +36,7 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
-            num_objects: 10,
+            num_objects: 20,
             camera: CameraConfig::default(),
             basket: BasketConfig::default(),
             objects: ObjectsConfig::default(),
@@ -199,7 +200,8 @@ pub struct GraspConfig {
     /// Plan every height-valid cell's approach as `plan_mask` does, but only report the answers
     /// (`Obs::safe`, sent with the trajectories) and leave the valid mask as it is: training
     /// labels for the learner's safety term (`learner.safety_coef`); the policy still chooses among
-    /// the height-valid cells, so the task stays the paper's. Default false.
+    /// the height-valid cells, so the task stays the paper's. Only training makes them
+    /// ([`SimConfig::without_labels`]). Default true.
     pub plan_labels: bool,
 }
 
@@ -211,7 +213,7 @@ impl Default for GraspConfig {
             normal_neighbours: 20,
             max_normal_angle_deg: 60.0,
             plan_mask: false,
-            plan_labels: false,
+            plan_labels: true,
         }
     }
 }
@@ -348,6 +350,14 @@ fn non_negative(key: &str, value: f32) -> Result<(), InvalidValue> {
 }
 
 impl SimConfig {
+    /// This config without the planner's training labels (`grasp.plan_labels`): for evaluations
+    /// and any environment whose steps no learner reads, so they do not pay for the planning.
+    pub fn without_labels(&self) -> SimConfig {
+        let mut sim = self.clone();
+        sim.grasp.plan_labels = false;
+        sim
+    }
+
     /// `(height, width)` of the action map: the image size divided by `camera.action_stride`
     /// (what `Env::action_size` reports, without building an environment).
     pub fn action_map(&self) -> (usize, usize) {

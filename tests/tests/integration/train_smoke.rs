@@ -30,7 +30,8 @@ fn train_writes_checkpoints_and_a_curve_that_eval_and_resume_use() {
     assert!(updates >= 2, "{summary}");
     assert_eq!(summary["version"].as_u64(), Some(updates));
     assert!(summary["last_eval"]["completion"].is_number(), "periodic eval ran: {summary}");
-    assert_eq!(summary["unsafe_mass_mean"].as_f64(), Some(0.0), "no labels: {summary}");
+    let mass = summary["unsafe_mass_mean"].as_f64().unwrap();
+    assert!((0.0..1.0).contains(&mass), "the default labels' p_unsafe: {summary}");
     let csv = std::fs::read_to_string(dir.path().join("curve.csv")).unwrap();
     assert_eq!(csv.lines().count() as u64, 1 + updates, "{csv}");
     assert_eq!(&std::fs::read(dir.path().join("curve.png")).unwrap()[1..4], b"PNG");
@@ -121,26 +122,23 @@ fn every_baseline_trains_on_smoke_and_its_checkpoint_evaluates() {
 #[test]
 fn with_the_planners_labels_the_learner_weighs_the_cells_labelled_unsafe() {
     let dir = tempfile::tempdir().unwrap();
-    // Fuller bins than smoke's 3 objects, so that some valid cells are unsafe in most steps.
-    let labels = [
-        "--set",
-        "sim.grasp.plan_labels=true",
-        "--set",
-        "learner.safety_coef=1.0",
-        "--set",
-        "sim.num_objects=8",
-    ];
-    let summary = train(dir.path(), &labels);
+    // The labels and the term are the defaults; fuller bins than smoke's 3 objects, so that some
+    // valid cells are unsafe in most steps.
+    let summary = train(dir.path(), &["--set", "sim.num_objects=8"]);
     let mass = summary["unsafe_mass_mean"].as_f64().unwrap();
     assert!(mass > 0.0 && mass < 1.0, "some valid cells are labelled unsafe: {summary}");
     assert!(summary["last_update"]["safety_loss"].as_f64().unwrap() >= 0.0, "{summary}");
 
-    // The term without its labels is refused before anything starts, naming both keys.
-    let out = pickfleet(&["config", "--set", "learner.safety_coef=1.0"]);
+    // The term without its labels is refused before anything starts, naming both keys; the
+    // paper's loss switches both off.
+    let out = pickfleet(&["config", "--set", "sim.grasp.plan_labels=false"]);
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         stderr.contains("learner.safety_coef") && stderr.contains("sim.grasp.plan_labels"),
         "{stderr}"
     );
+    let paper_loss = ["config", "--set", "sim.grasp.plan_labels=false", "--set"];
+    let out = pickfleet(&[&paper_loss[..], &["learner.safety_coef=0"]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
