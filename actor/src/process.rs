@@ -90,7 +90,7 @@ pub fn build(config: &Config, actor_id: u32) -> Result<ActorLoop, ProcessError> 
     }
     pickfleet_nets::model_card::log_cods_source(&format!("actor {actor_id}"), cods);
     let envs = (0..config.actor.envs.max(1))
-        .map(|_| Env::new(&config.sim, Split::Train))
+        .map(|_| Env::for_learner(&config.sim, Split::Train))
         .collect::<Result<Vec<_>, _>>()?;
     let spec = PolicySpec::from_config(config);
     let device = tch::Device::Cpu;

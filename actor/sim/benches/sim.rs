@@ -9,8 +9,7 @@ use rapier3d::math::Vec3;
 use std::hint::black_box;
 
 fn env_with(objects: usize, seed: u64) -> Env {
-    let mut env =
-        Env::new(&SimConfig::default().without_labels(), Split::Train).expect("default config");
+    let mut env = Env::new(&SimConfig::default(), Split::Train).expect("default config");
     env.reset_with(seed, objects);
     env
 }

@@ -13,7 +13,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let split: Split = value("--split").map_or(Ok(Split::Test), |s| s.parse())?;
     let objects: usize = value("--objects").map_or(Ok(30), |s| s.parse())?;
     let episodes: u64 = value("--episodes").map_or(Ok(50), |s| s.parse())?;
-    let mut env = Env::new(&SimConfig::default().without_labels(), split)?;
+    let mut env = Env::new(&SimConfig::default(), split)?;
     let (mut lost, mut worst, mut above_rim, mut redropped) = (0usize, 0usize, 0usize, 0usize);
     let mut not_at_rest = 0usize;
     let rim = SimConfig::default().basket.wall_height_m;

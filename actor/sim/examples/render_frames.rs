@@ -8,7 +8,7 @@ fn main() -> Result<(), pickfleet_sim::SimError> {
     let mut args = std::env::args().skip(1);
     let frames: usize = args.next().and_then(|a| a.parse().ok()).unwrap_or(200);
     let seed: u64 = args.next().and_then(|a| a.parse().ok()).unwrap_or(1);
-    let mut env = Env::new(&SimConfig::default().without_labels(), Split::Train)?;
+    let mut env = Env::new(&SimConfig::default(), Split::Train)?;
     env.reset_with(seed, 30);
     let total: std::time::Duration = (0..frames).map(|_| env.rerender()).sum();
     println!(

@@ -18,7 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let value = |key: &str| args.iter().position(|a| a == key).and_then(|i| args.get(i + 1));
     let objects: usize = value("--objects").map_or(Ok(30), |s| s.parse())?;
     let steps: usize = value("--steps").map_or(Ok(200), |s| s.parse())?;
-    let mut env = Env::new(&SimConfig::default().without_labels(), Split::Train)?;
+    let mut env = Env::new(&SimConfig::default(), Split::Train)?;
     let mut rng = SimRng::new(0);
     let mut seed = 0;
     env.reset_with(seed, objects);

@@ -179,8 +179,17 @@ impl std::fmt::Debug for Env {
 }
 
 impl Env {
-    /// An environment over `split`'s objects; call [`Env::reset`] before stepping.
+    /// An environment over `split`'s objects; call [`Env::reset`] before stepping. It never
+    /// makes the planner's training labels (`grasp.plan_labels`): only [`Env::for_learner`] does.
     pub fn new(config: &SimConfig, split: Split) -> Result<Env, SimError> {
+        let mut config = config.clone();
+        config.grasp.plan_labels = false;
+        Self::for_learner(&config, split)
+    }
+
+    /// [`Env::new`] with the planner's training labels in every observation (`Obs::safe`) when
+    /// `grasp.plan_labels` is on: for the actors, whose steps a learner reads.
+    pub fn for_learner(config: &SimConfig, split: Split) -> Result<Env, SimError> {
         config.validate()?;
         let set = ObjectSet::load(&config.objects, split)?;
         let scene = Scene::new(config);

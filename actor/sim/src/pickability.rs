@@ -105,7 +105,7 @@ pub fn split_pickability(
     seeds: Range<u64>,
     all: bool,
 ) -> Result<Vec<InstancePickability>, SimError> {
-    let mut env = Env::new(&config.without_labels(), split)?;
+    let mut env = Env::new(config, split)?;
     let models = env.object_models().to_vec();
     Ok(models.iter().map(|m| instance_pickability(&mut env, m, seeds.clone(), all)).collect())
 }

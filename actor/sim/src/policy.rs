@@ -161,16 +161,14 @@ pub enum EvalError {
 }
 
 /// Plays `spec.episodes` episodes with `policy` and aggregates the paper's metrics.
-/// `on_episode(i, stats)` is called after each episode (progress bars, logs). The planner's
-/// training labels (`sim.grasp.plan_labels`) are not made: nothing here reads them.
+/// `on_episode(i, stats)` is called after each episode (progress bars, logs).
 pub fn evaluate(
     policy: &mut dyn Policy,
     sim: &SimConfig,
     spec: &EvalSpec,
     mut on_episode: impl FnMut(usize, &EpisodeStats),
 ) -> Result<Metrics, EvalError> {
-    let sim = sim.without_labels();
-    let mut env = Env::new(&sim, spec.split)?;
+    let mut env = Env::new(sim, spec.split)?;
     let mut episodes = Vec::with_capacity(spec.episodes);
     for e in 0..spec.episodes {
         let seed = spec.seed.wrapping_add(e as u64);

@@ -61,7 +61,7 @@ fn pixel_of(
 
 #[test]
 fn rasterized_depth_matches_physics_ray_casts() {
-    let config = SimConfig::default().without_labels();
+    let config = SimConfig::default();
     let mut env = Env::new(&config, Split::Train).unwrap();
     env.reset_with(11, 15);
     let (camera, k) = env.camera();
@@ -89,7 +89,7 @@ fn rasterized_depth_matches_physics_ray_casts() {
 
 #[test]
 fn flat_top_is_vertical_and_steep_slopes_are_clipped() {
-    let config = SimConfig::default().without_labels();
+    let config = SimConfig::default();
     let half = Vec3::new(0.04, 0.04, 0.02);
     let scene = scene_with_box(&config, half, Rot3::IDENTITY, Vec3::new(0.0, 0.0, 0.01 + half.z));
     let (depth, k, camera) = render_depth(&scene, &config);
@@ -115,7 +115,7 @@ fn flat_top_is_vertical_and_steep_slopes_are_clipped() {
 
 #[test]
 fn suction_holds_the_top_centre_but_not_the_edge_or_a_tiny_object() {
-    let config = SimConfig::default().without_labels();
+    let config = SimConfig::default();
     let half = Vec3::new(0.03, 0.03, 0.02);
     let top = 0.01 + 2.0 * half.z;
     let scene = scene_with_box(&config, half, Rot3::IDENTITY, Vec3::new(0.0, 0.0, 0.01 + half.z));
@@ -145,7 +145,7 @@ fn suction_holds_the_top_centre_but_not_the_edge_or_a_tiny_object() {
 
 #[test]
 fn arm_reaches_the_basket_fails_out_of_reach_and_hits_walls() {
-    let config = SimConfig::default().without_labels();
+    let config = SimConfig::default();
     let env = Env::new(&config, Split::Train).unwrap();
     let scene = Scene::new(&config);
     let arm = pickfleet_sim::arm::Arm::new(
@@ -169,7 +169,7 @@ fn arm_reaches_the_basket_fails_out_of_reach_and_hits_walls() {
 }
 
 fn run_episode(seed: u64) -> (Vec<f32>, Vec<Vec<u8>>, Vec<Vec<f32>>) {
-    let mut config = SimConfig::default().without_labels();
+    let mut config = SimConfig::default();
     config.camera.resolution = 64;
     let mut env = Env::new(&config, Split::Test).unwrap();
     let obs = env.reset_with(seed, 8);
@@ -203,7 +203,7 @@ fn one_seed_gives_the_same_episode() {
 
 #[test]
 fn episodes_follow_the_reward_table_and_end() {
-    let mut config = SimConfig::default().without_labels();
+    let mut config = SimConfig::default();
     config.camera.resolution = 64;
     let mut env = Env::new(&config, Split::Train).unwrap();
     env.reset_with(3, 5);
@@ -234,7 +234,7 @@ fn episodes_follow_the_reward_table_and_end() {
 
 #[test]
 fn bad_input_is_refused_with_clear_errors() {
-    let mut config = SimConfig::default().without_labels();
+    let mut config = SimConfig::default();
     config.camera.resolution = 32;
     let mut env = Env::new(&config, Split::Novel).unwrap();
     env.reset_with(1, 3);
@@ -242,7 +242,7 @@ fn bad_input_is_refused_with_clear_errors() {
     let err = env.step(Pixel { x: w, y: 0 }).unwrap_err();
     assert!(err.to_string().contains("outside"), "{err}");
     assert!(env.step(Pixel { x: 0, y: h + 7 }).is_err());
-    let mut bad = SimConfig::default().without_labels();
+    let mut bad = SimConfig::default();
     bad.grasp.max_normal_angle_deg = 120.0;
     assert!(matches!(Env::new(&bad, Split::Train), Err(SimError::Config(_))));
     let nan = vec![Vec3::new(f32::NAN, 0.0, 0.0), Vec3::X, Vec3::Y, Vec3::Z];
@@ -250,7 +250,7 @@ fn bad_input_is_refused_with_clear_errors() {
     let flat = vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(1.0, 1.0, 0.0)];
     assert!(ObjectModel::from_pieces("f".into(), "x".into(), &[flat]).is_err());
     assert!("validation".parse::<Split>().is_err());
-    let mut missing = SimConfig::default().without_labels();
+    let mut missing = SimConfig::default();
     missing.objects.dir = "/nonexistent/pickfleet".into();
     assert!(matches!(Env::new(&missing, Split::Train), Err(SimError::Io(..))));
 }
@@ -258,7 +258,7 @@ fn bad_input_is_refused_with_clear_errors() {
 #[test]
 fn multi_view_surface_points_correspond() {
     use pickfleet_sim::capture::StaticScene;
-    let mut config = SimConfig::default().without_labels();
+    let mut config = SimConfig::default();
     config.camera.resolution = 64;
     let scene = StaticScene::new(&config, Split::Train, 9, 6).unwrap();
     let k = Intrinsics::square(96, 60.0);
@@ -315,7 +315,7 @@ fn imported_obj_and_urdf_objects_drive_an_episode() {
         cube.replace("30", "0.03").replace("20", "0.02").replace("15", "0.015"),
     )
     .unwrap();
-    let mut config = SimConfig::default().without_labels();
+    let mut config = SimConfig::default();
     config.camera.resolution = 64;
     config.objects.dir = dir.clone();
     config.objects.split_ratio = [1.0, 1.0, 1.0];
@@ -339,7 +339,7 @@ fn imported_obj_and_urdf_objects_drive_an_episode() {
 fn thirty_dropped_objects_stay_in_the_basket() {
     // Dropped in columns of five from above the whole pile, about one object per 30-object
     // episode bounced over the walls (47 in seeds 0-49 of the test split).
-    let mut env = Env::new(&SimConfig::default().without_labels(), Split::Test).unwrap();
+    let mut env = Env::new(&SimConfig::default(), Split::Test).unwrap();
     let (mut lost, mut redropped) = (0, 0);
     for seed in 0..6 {
         env.reset_with(seed, 30);

@@ -31,7 +31,7 @@ fn step_as_predicted(env: &mut Env, cell: Pixel) -> Prediction {
 
 #[test]
 fn the_oracles_prediction_is_what_the_step_reports_over_whole_episodes() {
-    let config = SimConfig::default().without_labels();
+    let config = SimConfig::default();
     let mut env = Env::new(&config, Split::Test).unwrap();
     let mut oracle = Oracle::new(OracleConfig::default());
     let (mut picks, mut steps) = (0, 0);
@@ -53,7 +53,7 @@ fn the_oracles_prediction_is_what_the_step_reports_over_whole_episodes() {
 
 #[test]
 fn random_cells_are_predicted_too_ik_failures_and_collisions_included() {
-    let mut config = SimConfig::default().without_labels();
+    let mut config = SimConfig::default();
     config.camera.resolution = 64;
     let mut env = Env::new(&config, Split::Train).unwrap();
     let (w, h) = env.action_size();
@@ -79,12 +79,12 @@ fn random_cells_are_predicted_too_ik_failures_and_collisions_included() {
 
 #[test]
 fn with_the_planned_mask_no_valid_cell_ends_an_episode_unsafely_and_labels_mark_the_same_cells() {
-    let mut config = SimConfig::default().without_labels();
+    let mut config = SimConfig::default();
     config.camera.resolution = 64;
     config.grasp.plan_mask = false;
     let mut height_only = Env::new(&config, Split::Test).unwrap();
     config.grasp.plan_labels = true;
-    let mut labelled = Env::new(&config, Split::Test).unwrap();
+    let mut labelled = Env::for_learner(&config, Split::Test).unwrap();
     config.grasp.plan_labels = false;
     config.grasp.plan_mask = true;
     let mut planned = Env::new(&config, Split::Test).unwrap();
@@ -121,7 +121,7 @@ fn with_the_planned_mask_no_valid_cell_ends_an_episode_unsafely_and_labels_mark_
 
 #[test]
 fn a_copied_scene_settles_exactly_as_the_original() {
-    let mut env = Env::new(&SimConfig::default().without_labels(), Split::Train).unwrap();
+    let mut env = Env::new(&SimConfig::default(), Split::Train).unwrap();
     env.reset_with(4, 20);
     assert_eq!(losses_if_picked(&env, env.scene().objects.len()), None);
     let mut copy = env.scene().clone();
@@ -145,7 +145,7 @@ fn a_copied_scene_settles_exactly_as_the_original() {
 
 #[test]
 fn an_oracle_evaluation_is_deterministic_and_accounts_for_every_episode() {
-    let config = SimConfig::default().without_labels();
+    let config = SimConfig::default();
     let spec = EvalSpec { split: Split::Novel, objects: 10, episodes: 4, seed: 11 };
     let (m, d) = evaluate_oracle(&config, &spec, OracleConfig::default(), |_, _| {}).unwrap();
     let (m2, d2) = evaluate_oracle(&config, &spec, OracleConfig::default(), |_, _| {}).unwrap();

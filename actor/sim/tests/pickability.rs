@@ -10,7 +10,7 @@ use pickfleet_sim::{Env, SimConfig, Split};
 use rapier3d::math::Vec3;
 
 fn every_instance_is_pickable(seeds: u64) {
-    let config = SimConfig::default().without_labels();
+    let config = SimConfig::default();
     let mut failing = Vec::new();
     for split in Split::ALL {
         for i in split_pickability(&config, split, 0..seeds, false).unwrap() {
@@ -56,7 +56,7 @@ fn has_hole(model: &ObjectModel) -> bool {
 
 #[test]
 fn the_novel_ring_has_a_hole_no_train_or_test_instance_has() {
-    let config = SimConfig::default().without_labels();
+    let config = SimConfig::default();
     let models = |split| Env::new(&config, split).unwrap().object_models().to_vec();
     let novel = models(Split::Novel);
     let rings: Vec<_> = novel.iter().filter(|m| m.family == "ring").collect();

@@ -200,8 +200,8 @@ pub struct GraspConfig {
     /// Plan every height-valid cell's approach as `plan_mask` does, but only report the answers
     /// (`Obs::safe`, sent with the trajectories) and leave the valid mask as it is: training
     /// labels for the learner's safety term (`learner.safety_coef`); the policy still chooses among
-    /// the height-valid cells, so the task stays the paper's. Only training makes them
-    /// ([`SimConfig::without_labels`]). Default true.
+    /// the height-valid cells, so the task stays the paper's. Only the actors' environments make
+    /// them (`Env::for_learner`); evaluations and every other environment never do. Default true.
     pub plan_labels: bool,
 }
 
@@ -350,14 +350,6 @@ fn non_negative(key: &str, value: f32) -> Result<(), InvalidValue> {
 }
 
 impl SimConfig {
-    /// This config without the planner's training labels (`grasp.plan_labels`): for evaluations
-    /// and any environment whose steps no learner reads, so they do not pay for the planning.
-    pub fn without_labels(&self) -> SimConfig {
-        let mut sim = self.clone();
-        sim.grasp.plan_labels = false;
-        sim
-    }
-
     /// `(height, width)` of the action map: the image size divided by `camera.action_stride`
     /// (what `Env::action_size` reports, without building an environment).
     pub fn action_map(&self) -> (usize, usize) {

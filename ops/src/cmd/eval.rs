@@ -155,7 +155,7 @@ impl EvalCmd {
             loaded.policy.describe()
         );
         if let Some(path) = &self.heatmap {
-            let mut env = Env::new(&config.sim.without_labels(), split)?;
+            let mut env = Env::new(&config.sim, split)?;
             let obs = env.reset_with(config.eval.seed, objects);
             let u = f64::from(SimRng::derive(config.eval.seed, stream::EVAL_POLICY).unit());
             let d = heatmap::write(&loaded.policy, &obs, self.greedy, u, path)?;

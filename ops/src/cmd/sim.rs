@@ -1,6 +1,5 @@
 //! `pickfleet sim render` (drop N objects, write RGB, depth, segmentation, normals and valid-mask
-//! PNGs) and `pickfleet sim bench` (time the environment's stages; DESIGN §3). Both step the
-//! environment as evaluations do, without the planner's training labels (`sim.grasp.plan_labels`).
+//! PNGs) and `pickfleet sim bench` (time the environment's stages; DESIGN §3).
 
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
@@ -69,7 +68,7 @@ impl SimCmd {
 fn render(args: RenderArgs) -> Result<()> {
     let config = args.common.load_config()?;
     let split: Split = args.split.parse()?;
-    let mut env = Env::new(&config.sim.without_labels(), split)?;
+    let mut env = Env::new(&config.sim, split)?;
     let objects = args.objects.unwrap_or(config.sim.num_objects);
     let obs = env.reset_with(args.seed, objects);
     std::fs::create_dir_all(&args.out)
@@ -116,7 +115,7 @@ fn render(args: RenderArgs) -> Result<()> {
 fn bench(args: BenchArgs) -> Result<()> {
     let config = args.common.load_config()?;
     let split: Split = args.split.parse()?;
-    let mut env = Env::new(&config.sim.without_labels(), split)?;
+    let mut env = Env::new(&config.sim, split)?;
     let mut rng = SimRng::new(config.seed);
     let mut seed = config.seed;
     let mut reset_ms = Vec::new();

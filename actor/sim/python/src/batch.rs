@@ -191,7 +191,7 @@ impl VecSim {
         let slots = (0..num_envs)
             .map(|i| {
                 Ok(Slot {
-                    env: Env::new(&config.sim.without_labels(), split).map_err(sim_error)?,
+                    env: Env::new(&config.sim, split).map_err(sim_error)?,
                     seed: i as u64,
                     episodes: 0,
                     needs_reset: true,

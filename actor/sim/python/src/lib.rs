@@ -68,7 +68,7 @@ impl Sim {
         let split = parse_split(split)?;
         let config = config_from(config_toml, origin, &overrides)?;
         let objects = check_objects(objects.unwrap_or(config.sim.num_objects))?;
-        let env = Env::new(&config.sim.without_labels(), split).map_err(sim_error)?;
+        let env = Env::new(&config.sim, split).map_err(sim_error)?;
         Ok(Self { env, objects, split, config_toml: config.to_toml() })
     }
 
