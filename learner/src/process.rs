@@ -40,25 +40,27 @@ pub struct LearnerOptions {
 /// exist; by default the shipped model under `models/`), or — for `"untrained"` — an untrained
 /// CODs network of shape `[cods.net]` seeded from `seed`, written once next to the checkpoints
 /// (`<checkpoint.dir>/cods-untrained.safetensors`) and reused after. Every process of a fleet
-/// must use the same file (its hash is checked), so the path returned is absolute.
+/// must use the same file (its hash is checked); `launch` starts its children in its own working
+/// directory, so the path is returned as given, and the checkpoints' stored config names the
+/// file as the user did (relative to the repository root by default), not by a path of this
+/// machine: a run folder copied to another clone loads there.
 pub fn resolve_cods_weights(config: &Config) -> Result<PathBuf, ProcessError> {
     let given = &config.policy.cods_weights;
-    let path = if given.as_os_str() == model_card::UNTRAINED {
+    if given.as_os_str() == model_card::UNTRAINED {
         let path = config.checkpoint.dir.join(model_card::UNTRAINED_FILE);
         if !path.is_file() {
             write_untrained_cods(config, &path)?;
         }
-        path
+        Ok(path)
     } else if given.is_file() {
-        given.clone()
+        Ok(given.clone())
     } else {
-        return Err(ProcessError::Cods(format!(
+        Err(ProcessError::Cods(format!(
             "policy.cods_weights = {} does not exist (train one with `pickfleet cods train`, or \
              set it to \"untrained\")",
             given.display()
-        )));
-    };
-    std::path::absolute(&path).map_err(|e| ProcessError::Cods(format!("{}: {e}", path.display())))
+        )))
+    }
 }
 
 fn write_untrained_cods(config: &Config, path: &Path) -> Result<(), ProcessError> {
@@ -195,4 +197,23 @@ pub fn run(
         counters.env_steps
     );
     Ok(counters)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The CODs file is named as the user named it (tests run in the crate's folder), so a
+    /// checkpoint's stored config holds no path of the machine it was trained on.
+    #[test]
+    fn cods_weights_keep_the_path_as_given() {
+        let mut config = Config::default();
+        let shipped = PathBuf::from("../models/cods-rgbd-128/weights.safetensors");
+        config.policy.cods_weights = shipped.clone();
+        assert_eq!(resolve_cods_weights(&config).expect("shipped CODs file"), shipped);
+
+        config.policy.cods_weights = PathBuf::from("../models/no-such/weights.safetensors");
+        let err = resolve_cods_weights(&config).expect_err("missing file").to_string();
+        assert!(err.contains("../models/no-such/weights.safetensors"), "{err}");
+    }
 }
