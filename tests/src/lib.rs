@@ -54,7 +54,10 @@ pub fn last_json(out: &Output) -> serde_json::Value {
 
 /// The repository root (for config/*.toml).
 pub fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+    // At run time (cargo sets it for tests), not `env!`: a build folder shared by checkouts at
+    // other paths keeps the compile-time value of whichever checkout built this crate.
+    let tests = PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("run by cargo test"));
+    tests.parent().expect("tests/ has a parent").to_path_buf()
 }
 
 /// A name no other test (or test run) uses at the same time: prefix, process id and a counter.

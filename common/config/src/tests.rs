@@ -4,7 +4,11 @@ use super::*;
 use std::path::PathBuf;
 
 fn repo_file(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(name)
+    // At run time (cargo sets it for tests), not `env!`: a build folder shared by checkouts at
+    // other paths keeps the compile-time value of whichever checkout built this crate.
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("run by cargo test"))
+        .join("../..")
+        .join(name)
 }
 
 fn keys_of(value: &toml::Value, prefix: &str, out: &mut Vec<String>) {

@@ -158,9 +158,12 @@ mod tests {
     /// gets a rate; not timed: only that it runs and reports.
     #[test]
     fn actor_bench_runs_on_the_smoke_config() {
-        let smoke = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/smoke.toml");
+        // At run time (cargo sets it for tests): a build folder shared by checkouts at other
+        // paths keeps the compile-time value of the checkout that built it.
+        let ops = std::env::var("CARGO_MANIFEST_DIR").expect("run by cargo test");
+        let smoke = format!("{ops}/../config/smoke.toml");
         let argv = ["bench", "--envs", "1,2", "--steps", "4", "--warm-up-steps", "2"];
-        let more = ["--rounds", "1", "--config", smoke];
+        let more = ["--rounds", "1", "--config", smoke.as_str()];
         let cli = Cli::try_parse_from(argv.iter().chain(&more)).expect("flags parse");
         let mut config = cli.args.common.load_config().expect("smoke config");
         let dir = tempfile::tempdir().expect("tempdir");

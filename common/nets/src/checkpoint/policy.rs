@@ -106,7 +106,10 @@ mod tests {
     /// A smoke-sized config whose CODs file lies in `dir`, and a checkpoint of its fresh
     /// policy in `dir/ckpts` (with the hash as a state field, or only as the old comment).
     fn checkpoint(dir: &Path, legacy: bool) -> (Config, PathBuf) {
-        let smoke = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/smoke.toml");
+        // At run time (cargo sets it for tests): a shared build folder keeps the compile-time
+        // path of whichever checkout built this crate.
+        let nets = PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test"));
+        let smoke = nets.join("../../config/smoke.toml");
         let mut config = pickfleet_config::load(Some(&smoke), &[]).expect("smoke config");
         let cods = dir.join("cods.safetensors");
         let (vs, _net) = CodsNet::seeded(config.cods.net.spec(), 1);

@@ -293,8 +293,11 @@ proptest! {
 /// steps are about 0.46 MB each: the default 4 MiB limit refused chunks of 9 steps and more).
 #[test]
 fn a_full_chunk_at_the_paper_size_fits_paper_tomls_frame_limit() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/paper.toml");
-    let paper = pickfleet_config::load(Some(std::path::Path::new(path)), &[]).unwrap();
+    // At run time (cargo sets it for tests): a shared build folder keeps the compile-time path
+    // of whichever checkout built this crate.
+    let crate_dir = std::env::var_os("CARGO_MANIFEST_DIR").expect("run by cargo test");
+    let path = std::path::Path::new(&crate_dir).join("../../config/paper.toml");
+    let paper = pickfleet_config::load(Some(&path), &[]).unwrap();
     let side = paper.sim.camera.resolution as u32;
     let chunk = super::synthetic::trajectory(0, 0, side, paper.actor.chunk_steps);
     let len = Message::Trajectory(&chunk).encoded_len().unwrap();
