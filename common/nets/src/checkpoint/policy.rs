@@ -60,6 +60,8 @@ pub fn load_policy(path: &Path, device: Device) -> Result<LoadedPolicy, LoadErro
     let origin = dir.join("config.toml").display().to_string();
     let config = pickfleet_config::load_str(&checkpoint.config_toml, &origin, &[])
         .map_err(|source| LoadError::Config { path: dir.clone(), source })?;
+    let mut config = config;
+    config.policy.cods_weights = locate_cods(&config.policy.cods_weights, &dir);
     let spec = PolicySpec::from_config(&config);
     let policy = PolicyNet::new(spec, &config.policy.cods_weights, device, config.seed)?;
     let recorded = Some(checkpoint.state.cods_sha256.clone()).filter(|h| !h.is_empty());
@@ -87,6 +89,24 @@ pub fn load_policy(path: &Path, device: Device) -> Result<LoadedPolicy, LoadErro
     Ok(LoadedPolicy { policy, config, state: checkpoint.state, path: dir })
 }
 
+/// Where a checkpoint's CODs file is: its stored path when that exists from the working directory
+/// (or is absolute), else the first folder above the checkpoint that holds the stored relative
+/// path — runs keep their checkpoints inside the clone whose `models/` they name, so `eval
+/// --policy` works from any directory. The SHA-256 check after it refuses a different file.
+fn locate_cods(stored: &Path, checkpoint_dir: &Path) -> PathBuf {
+    if stored.is_absolute() || stored.exists() {
+        return stored.to_path_buf();
+    }
+    let Ok(dir) = std::path::absolute(checkpoint_dir) else {
+        return stored.to_path_buf();
+    };
+    dir.ancestors()
+        .skip(1)
+        .map(|folder| folder.join(stored))
+        .find(|candidate| candidate.is_file())
+        .unwrap_or_else(|| stored.to_path_buf())
+}
+
 /// The `# cods_sha256 = …` line that checkpoints written before `CheckpointState::cods_sha256`
 /// existed have at the top of their stored config.
 fn legacy_cods_hash(config_toml: &str) -> Option<String> {
@@ -106,6 +126,11 @@ mod tests {
     /// A smoke-sized config whose CODs file lies in `dir`, and a checkpoint of its fresh
     /// policy in `dir/ckpts` (with the hash as a state field, or only as the old comment).
     fn checkpoint(dir: &Path, legacy: bool) -> (Config, PathBuf) {
+        checkpoint_naming(dir, legacy, None)
+    }
+
+    /// As [`checkpoint`], the stored config naming the CODs file `stored` when given.
+    fn checkpoint_naming(dir: &Path, legacy: bool, stored: Option<&Path>) -> (Config, PathBuf) {
         // At run time (cargo sets it for tests): a shared build folder keeps the compile-time
         // path of whichever checkout built this crate.
         let nets = PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test"));
@@ -131,10 +156,14 @@ mod tests {
             })
             .collect();
         let hash = policy.cods_hash().to_string();
+        let mut stored_config = config.clone();
+        if let Some(stored) = stored {
+            stored_config.policy.cods_weights = stored.to_path_buf();
+        }
         let (cods_sha256, config_toml) = if legacy {
-            (String::new(), format!("# cods_sha256 = {hash}\n{}", config.to_toml()))
+            (String::new(), format!("# cods_sha256 = {hash}\n{}", stored_config.to_toml()))
         } else {
-            (hash, config.to_toml())
+            (hash, stored_config.to_toml())
         };
         let store = CheckpointStore::new(dir.join("ckpts"), 2);
         let mut state = CheckpointState { version: 4, ..Default::default() };
@@ -158,5 +187,21 @@ mod tests {
             let error = load_policy(&path, Device::Cpu).expect_err("another CODs file");
             assert!(matches!(error, LoadError::CodsChanged { .. }), "legacy {legacy}: {error}");
         }
+    }
+
+    /// A checkpoint naming its CODs file relative to a folder above it (a run inside a clone,
+    /// `models/…`) loads from a working directory where that relative path does not exist.
+    #[test]
+    fn a_relative_cods_path_is_found_above_the_checkpoint() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (config, path) =
+            checkpoint_naming(dir.path(), false, Some(Path::new("cods.safetensors")));
+        assert!(!Path::new("cods.safetensors").exists(), "not in the crate's folder");
+        let loaded = load_policy(&path, Device::Cpu).expect("found above the checkpoint");
+        assert_eq!(loaded.config.policy.cods_weights, config.policy.cods_weights);
+
+        std::fs::remove_file(&config.policy.cods_weights).expect("remove CODs");
+        let error = load_policy(&path, Device::Cpu).expect_err("no CODs file anywhere");
+        assert!(matches!(error, LoadError::Policy(_)), "{error}");
     }
 }
