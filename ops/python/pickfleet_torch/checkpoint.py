@@ -143,6 +143,20 @@ def _recorded_cods_sha256(directory: Path, config_text: str) -> str | None:
     return match.group(1) if match else None
 
 
+def locate_cods(stored: str | Path, directory: Path) -> Path:
+    """Where a checkpoint's CODs file is, by pickfleet's own rule (``load_policy`` in
+    ``common/nets/src/checkpoint/policy.rs``): the stored path when it exists from the working
+    directory (or is absolute), else the first folder above the checkpoint that holds the stored
+    relative path (runs keep their checkpoints inside the clone whose ``models/`` they name)."""
+    stored = Path(stored)
+    if stored.is_absolute() or stored.exists():
+        return stored
+    for folder in directory.absolute().parents:
+        if (folder / stored).is_file():
+            return folder / stored
+    return stored
+
+
 def load_policy(checkpoint: str | Path, cods_weights: str | Path | None = None,
                 device: str | torch.device = "cpu") -> PolicyNet:
     """The policy of a checkpoint directory (or of the newest whole one in a checkpoint folder),
@@ -161,7 +175,8 @@ def load_policy(checkpoint: str | Path, cods_weights: str | Path | None = None,
         raise CheckpointError(f"{directory / 'config.toml'}: {e.args[0]}") from None
     policy = PolicyNet(spec)
     if spec.has_cods:
-        cods = Path(cods_weights) if cods_weights is not None else Path(config["policy"]["cods_weights"])
+        cods = (Path(cods_weights) if cods_weights is not None
+                else locate_cods(config["policy"]["cods_weights"], directory))
         if not cods.is_file():
             raise CheckpointError(f"CODs weights file {cods} (named by {directory}) does not exist")
         recorded = _recorded_cods_sha256(directory, text)

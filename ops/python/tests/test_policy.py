@@ -7,6 +7,7 @@ refusals: a changed CODs file, a damaged checkpoint, a folder without one."""
 import hashlib
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ import torch
 
 from torch_support import run_json, rust_binary
 from pickfleet_torch import CheckpointError, PolicyNet, PolicySpec, load_policy, read_safetensors
-from pickfleet_torch.checkpoint import resolve_checkpoint
+from pickfleet_torch.checkpoint import locate_cods, resolve_checkpoint
 
 VARIANTS = ["cods_depth", "depth_only", "cods_only"]
 
@@ -185,3 +186,17 @@ def test_probabilities_agree_for_random_weights_far_from_uniform(smoke_checkpoin
           f"max |p - p_rust| = {np.abs(ours - probs).max():.3g}")
     assert np.abs(ours - probs).max() <= 1e-4
     assert abs(float(our_value[0]) - float(value)) <= 1e-4 * max(1.0, abs(float(value)))
+
+
+def test_a_relative_cods_path_is_found_above_the_checkpoint(tmp_path, monkeypatch):
+    """pickfleet's rule: from the working directory, else from the folders above the checkpoint."""
+    clone = tmp_path / "clone"
+    (clone / "models").mkdir(parents=True)
+    (clone / "models" / "cods.safetensors").write_bytes(b"")
+    checkpoint = clone / "runs" / "r" / "checkpoints" / "ckpt-1"
+    checkpoint.mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    assert locate_cods("models/cods.safetensors", checkpoint) == clone / "models" / "cods.safetensors"
+    assert locate_cods("models/missing.safetensors", checkpoint) == Path("models/missing.safetensors")
+    monkeypatch.chdir(clone)
+    assert locate_cods("models/cods.safetensors", checkpoint) == Path("models/cods.safetensors")
