@@ -138,7 +138,12 @@ fn with_the_planners_labels_the_learner_weighs_the_cells_labelled_unsafe() {
         stderr.contains("learner.safety_coef") && stderr.contains("sim.grasp.plan_labels"),
         "{stderr}"
     );
-    let paper_loss = ["config", "--set", "sim.grasp.plan_labels=false", "--set"];
-    let out = pickfleet(&[&paper_loss[..], &["learner.safety_coef=0"]].concat());
+    let out = pickfleet(&[
+        "config",
+        "--set",
+        "sim.grasp.plan_labels=false",
+        "--set",
+        "learner.safety_coef=0",
+    ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }

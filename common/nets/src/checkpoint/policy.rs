@@ -58,9 +58,8 @@ pub fn load_policy(path: &Path, device: Device) -> Result<LoadedPolicy, LoadErro
         (loaded.path, loaded.checkpoint)
     };
     let origin = dir.join("config.toml").display().to_string();
-    let config = pickfleet_config::load_str(&checkpoint.config_toml, &origin, &[])
+    let mut config = pickfleet_config::load_str(&checkpoint.config_toml, &origin, &[])
         .map_err(|source| LoadError::Config { path: dir.clone(), source })?;
-    let mut config = config;
     config.policy.cods_weights = locate_cods(&config.policy.cods_weights, &dir);
     let spec = PolicySpec::from_config(&config);
     let policy = PolicyNet::new(spec, &config.policy.cods_weights, device, config.seed)?;
