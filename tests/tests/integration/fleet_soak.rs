@@ -26,15 +26,32 @@ const FD_SLACK: usize = 3;
 /// Threads a process may gain after the warm-up; a thread per chunk, update, checkpoint or
 /// evaluation passes it within seconds.
 const THREAD_SLACK: u64 = 4;
-/// RSS a process may gain between the end of the warm-up and the end of the soak, in KiB.
-/// Measured (docs/soak.md, this smoke fleet on a two-core machine): after the warm-up the
-/// learner moves within 2.5 MB (a sample in an update or between two), every other process
-/// within 1 MB. In those 80 s the learner takes in at least one 8-step chunk of about 55 KiB
-/// on the wire (32×32 RGB-D and step records) per update, and makes 105 updates at a load
-/// average of 10–45, 550 on a quiet machine: keeping each chunk as received adds 6–30 MB,
-/// keeping it decoded into tensors several times that, and keeping a weights frame (about
-/// 530 KiB at smoke sizes) per update or per evaluation over 50 MB.
+/// RSS a process may gain from the first half of the counted samples to the second, in KiB, by
+/// `ops/bench/soak.py`'s rule ([`rss_growth`]). Measured (docs/soak.md, this smoke fleet on a
+/// two-core machine): after the warm-up the learner moves within 2.5 MB at a load average of
+/// 10–45 and creeps by up to 10 MB on a quiet machine (577 updates: torch's allocator settling,
+/// as in the first half hour of the long soaks), every other process within 1 MB. In those 80 s
+/// the learner takes in at least one 8-step chunk of about 55 KiB on the wire (32×32 RGB-D and
+/// step records) per update, and makes 105 updates at a load average of 10–45, 550 on a quiet
+/// machine: keeping each chunk as received adds 6–30 MB (about half of it from one half to the
+/// next), keeping it decoded into tensors several times that, and keeping a weights frame
+/// (about 530 KiB at smoke sizes) per update or per evaluation over 50 MB.
 const RSS_SLACK_KIB: u64 = 8 * 1024;
+
+/// Growth of RSS over the counted samples `after` (in time order), robust to where one sample
+/// falls, as `ops/bench/soak.py` measures it: split at the middle, the rise of the second half's
+/// lowest RSS over the first half's lowest and the rise of its highest over the first half's
+/// highest, and the smaller of the two. A leak raises both; a sample that lands inside an update
+/// raises only the highest, one that lands between two lowers only the lowest.
+fn rss_growth(after: &[&Sample]) -> u64 {
+    let (first, second) = after.split_at(after.len() / 2);
+    let range = |half: &[&Sample]| {
+        let rss = half.iter().map(|s| s.rss_kib);
+        (rss.clone().min().unwrap_or(0), rss.max().unwrap_or(0))
+    };
+    let ((low_1, high_1), (low_2, high_2)) = (range(first), range(second));
+    low_2.saturating_sub(low_1).min(high_2.saturating_sub(high_1))
+}
 
 /// One sample of one process.
 #[derive(Debug, Clone)]
@@ -168,21 +185,18 @@ fn a_two_minute_shm_fleet_grows_no_memory_fds_threads_or_shared_memory_files() {
             samples.iter().filter(|(at, _)| *at >= WARM_UP).map(|(_, s)| s).collect();
         assert!(after.len() >= 6, "{name}: too few samples after the warm-up: {samples:?}");
         let base = after[0];
-        let rss_max = after.iter().map(|s| s.rss_kib).max().unwrap_or(0);
+        let rss_grew = rss_growth(&after);
         let fds_max = after.iter().map(|s| s.fds).max().unwrap_or(0);
         let threads_max = after.iter().map(|s| s.threads).max().unwrap_or(0);
         report.push(format!(
-            "{name}: RSS {} -> max {rss_max} KiB (+{}), fds {} -> max {fds_max}, threads {} -> \
-             max {threads_max}",
-            base.rss_kib,
-            rss_max.saturating_sub(base.rss_kib),
-            base.fds,
-            base.threads
+            "{name}: RSS {} KiB, +{rss_grew} from the first half to the second, fds {} -> max \
+             {fds_max}, threads {} -> max {threads_max}",
+            base.rss_kib, base.fds, base.threads
         ));
         assert!(
-            rss_max <= base.rss_kib + RSS_SLACK_KIB,
-            "{name}: RSS grew from {} to {rss_max} KiB after the warm-up: {samples:?}",
-            base.rss_kib
+            rss_grew <= RSS_SLACK_KIB,
+            "{name}: RSS grew by {rss_grew} KiB from the first half of the counted samples to the \
+             second: {samples:?}"
         );
         assert!(
             fds_max <= base.fds + FD_SLACK,
@@ -215,4 +229,22 @@ fn a_two_minute_shm_fleet_grows_no_memory_fds_threads_or_shared_memory_files() {
     assert!(status.success(), "the fleet did not stop cleanly: {status}");
     let left: Vec<&PathBuf> = seen.iter().filter(|f| f.exists()).collect();
     assert!(left.is_empty(), "files of the stopped fleet are left: {left:?}");
+}
+
+#[test]
+fn rss_growth_by_halves_ignores_one_sample_inside_an_update_and_catches_a_leak() {
+    let at = |rss: &[u64]| -> Vec<Sample> {
+        rss.iter().map(|&rss_kib| Sample { pid: 1, rss_kib, fds: 0, threads: 0 }).collect()
+    };
+    let refs = |s: &[Sample]| -> u64 { rss_growth(&s.iter().collect::<Vec<_>>()) };
+    // The CI failure: a low sample first, a high one last, level otherwise.
+    let flat =
+        at(&[487_476, 487_364, 492_228, 491_660, 496_596, 495_104, 495_376, 494_616, 497_152]);
+    assert_eq!(refs(&flat), 497_152 - 492_228);
+    // One spike inside an update in the second half raises only the highest.
+    let spike = at(&[100, 100, 100, 100, 100, 20_100, 100, 100]);
+    assert_eq!(refs(&spike), 0);
+    // A leak of 1 MiB per sample raises both.
+    let leak: Vec<u64> = (0..9).map(|i| 400_000 + i * 1024).collect();
+    assert!(refs(&at(&leak)) >= 4 * 1024, "{}", refs(&at(&leak)));
 }
