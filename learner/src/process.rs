@@ -160,6 +160,7 @@ impl LearnerTelemetry {
         m.value_loss.set(report.stats.value_loss);
         m.entropy.set(report.stats.entropy);
         m.unsafe_mass.set(report.stats.unsafe_mass);
+        m.safety_margin_inside.set(report.stats.margin_inside);
         m.update_seconds.observe(report.update_secs);
         if let Some(secs) = report.broadcast_secs {
             m.broadcast_seconds.observe(secs);

@@ -80,12 +80,19 @@ impl Config {
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
         self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
         self.pipeline.validate().map_err(|e| prefixed("pipeline", e))?;
-        if self.learner.safety_coef > 0.0 && !self.sim.grasp.plan_labels {
-            return Err(InvalidValue::new(
-                "learner.safety_coef",
-                "needs the planner's labels: set sim.grasp.plan_labels = true, or learner.safety_coef = 0 \
-                 for the paper's loss",
-            ));
+        for (key, coef) in [
+            ("learner.safety_coef", self.learner.safety_coef),
+            ("learner.safety_margin_coef", self.learner.safety_margin_coef),
+        ] {
+            if coef > 0.0 && !self.sim.grasp.plan_labels {
+                return Err(InvalidValue::new(
+                    key,
+                    format!(
+                        "needs the planner's labels: set sim.grasp.plan_labels = true, or {key} = 0 \
+                         for the paper's loss"
+                    ),
+                ));
+            }
         }
         if self.learner.lockstep {
             if self.fleet.actors != 1 {

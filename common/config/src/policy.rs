@@ -207,6 +207,15 @@ pub struct LearnerConfig {
     /// every cell of every step, where the reward only tells about the cell taken. Default 10
     /// (0 = off, the paper's loss).
     pub safety_coef: f64,
+    /// Weight of the safety margin term: max(0, `safety_margin` − (ℓ_safe − ℓ_unsafe)), where
+    /// ℓ_safe and ℓ_unsafe are the highest log-probabilities of a valid cell the planner labels
+    /// safe and of one it labels unsafe: it keeps the most likely cell (the greedy pick) safe by
+    /// a margin, and does not fade as p_unsafe falls. Needs `sim.grasp.plan_labels`. Default 0
+    /// (off; measured in docs/results/learning.md).
+    pub safety_margin_coef: f64,
+    /// The margin of that term, in nats (log-probability). Default 4: the most likely unsafe
+    /// cell at most e⁻⁴ ≈ 1.8 % as likely as the most likely safe one.
+    pub safety_margin: f64,
     /// Discount γ. Default 0.3 (*paper*).
     pub gamma: f64,
     /// GAE λ. Default 1.0 (*code*).
@@ -254,6 +263,8 @@ impl Default for LearnerConfig {
             entropy_coef: 0.001,
             value_coef: 0.5,
             safety_coef: 10.0,
+            safety_margin_coef: 0.0,
+            safety_margin: 4.0,
             gamma: 0.3,
             gae_lambda: 1.0,
             epochs: 3,
@@ -416,10 +427,12 @@ impl LearnerConfig {
         positive("lr", self.lr)?;
         positive("clip_epsilon", self.clip_epsilon)?;
         positive("max_grad_norm", self.max_grad_norm)?;
+        positive("safety_margin", self.safety_margin)?;
         for (key, value) in [
             ("entropy_coef", self.entropy_coef),
             ("value_coef", self.value_coef),
             ("safety_coef", self.safety_coef),
+            ("safety_margin_coef", self.safety_margin_coef),
         ] {
             if !(value >= 0.0 && value.is_finite()) {
                 return Err(InvalidValue::new(key, format!("must be >= 0, got {value}")));

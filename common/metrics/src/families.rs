@@ -127,6 +127,10 @@ pub struct LearnerMetrics {
     /// `pickfleet_learner_unsafe_mass`: the probability the policy gives to the cells the
     /// planner labels unsafe, mean over the last update's labelled samples (0 without labels).
     pub unsafe_mass: FloatGauge,
+    /// `pickfleet_learner_safety_margin_inside`: the share of the last update's labelled samples
+    /// whose most likely unsafe cell is within `learner.safety_margin` of their most likely safe
+    /// one (0 without labels).
+    pub safety_margin_inside: FloatGauge,
     /// `pickfleet_learner_policy_lag`: learner version minus chunk version, per chunk.
     pub policy_lag: Histogram,
     /// `pickfleet_learner_weight_version`: the newest weights version.
@@ -152,6 +156,7 @@ impl LearnerMetrics {
             value_loss: FloatGauge::default(),
             entropy: FloatGauge::default(),
             unsafe_mass: FloatGauge::default(),
+            safety_margin_inside: FloatGauge::default(),
             policy_lag: Histogram::new([0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0]),
             weight_version: Gauge::default(),
             broadcast_seconds: Histogram::new(exponential_buckets(0.0001, 2.0, 16)),
@@ -190,6 +195,12 @@ impl LearnerMetrics {
             "pickfleet_learner_unsafe_mass",
             "Probability the policy gives to cells the planner labels unsafe, last update",
             metrics.unsafe_mass.clone(),
+        );
+        r.register(
+            "pickfleet_learner_safety_margin_inside",
+            "Share of labelled samples whose best unsafe cell is within the safety margin of \
+             their best safe one, last update",
+            metrics.safety_margin_inside.clone(),
         );
         r.register(
             "pickfleet_learner_policy_lag",

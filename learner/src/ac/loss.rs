@@ -1,7 +1,7 @@
 //! The clipped actor-critic loss (DESIGN §6, PPO-style): the probability ratio against the
 //! behaviour (actor's) log-probability, clipped to [1 − ε, 1 + ε]; a smooth-L1 value loss against
 //! the GAE returns; an entropy bonus. Also the advantage normalization and the global
-//! gradient-norm clip the update applies; and the safety term over the planner's labels.
+//! gradient-norm clip the update applies; and the two safety terms over the planner's labels.
 
 use tch::{Kind, Reduction, Tensor};
 
@@ -35,6 +35,9 @@ pub struct LossParts {
     pub safety: f64,
     /// Mean probability of the cells labelled unsafe, over the labelled samples.
     pub unsafe_mass: f64,
+    /// Share of labelled samples whose best unsafe cell is within `learner.safety_margin` of
+    /// their best safe one.
+    pub margin_inside: f64,
 }
 
 /// The loss for one minibatch. All inputs are `[N]`: log-probabilities of the taken actions
@@ -72,6 +75,7 @@ pub fn clipped_loss(
         approx_kl,
         safety: 0.0,
         unsafe_mass: 0.0,
+        margin_inside: 0.0,
     }
 }
 
@@ -93,6 +97,42 @@ pub fn safety_loss(log_probs: &Tensor, unsafe_cells: &Tensor, labelled: &Tensor)
     let mass =
         tch::no_grad(|| ((&p_unsafe * &labelled).sum(Kind::Float) / &count).double_value(&[]));
     (term, mass)
+}
+
+/// The safety margin term of one minibatch: max(0, `margin` − (ℓ_safe − ℓ_unsafe)) per sample,
+/// where ℓ_safe is the highest log-probability (`log_probs`, `[N, cells]`, with graph) of a
+/// valid cell the planner labels safe and ℓ_unsafe the highest of a cell it labels unsafe
+/// (`unsafe_cells`), averaged over the `labelled` samples; a sample without an unsafe or without
+/// a safe valid cell adds 0. It is what a greedy pick needs (its most likely cell safe, by
+/// `margin` nats), and unlike −log(1 − p_unsafe) it does not fade as p_unsafe falls: while a
+/// sample is inside the margin its two cells get a gradient of 1 each, and none once it is out.
+/// Returns the term (with graph) and the share of labelled samples inside the margin, detached.
+pub fn safety_margin_loss(
+    log_probs: &Tensor,
+    valid: &Tensor,
+    unsafe_cells: &Tensor,
+    labelled: &Tensor,
+    margin: f64,
+) -> (Tensor, f64) {
+    let safe_cells = valid.logical_and(&unsafe_cells.logical_not());
+    let best = |cells: &Tensor| {
+        let (best, _) = log_probs.masked_fill(&cells.logical_not(), -1e30).max_dim(-1, false);
+        best
+    };
+    let both = unsafe_cells
+        .any_dim(-1, false)
+        .logical_and(&safe_cells.any_dim(-1, false))
+        .logical_and(labelled);
+    // Rows without both kinds of cell read a meaningless gap: give them `margin` (no gradient).
+    let gap = (best(&safe_cells) - best(unsafe_cells)).where_self(&both, &Tensor::from(margin));
+    let hinge = (-gap + margin).clamp_min(0.0);
+    let labelled = labelled.to_kind(Kind::Float);
+    let count = labelled.sum(Kind::Float).clamp_min(1.0);
+    let term = (&hinge * &labelled).sum(Kind::Float) / &count;
+    let inside = tch::no_grad(|| {
+        (hinge.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) / &count).double_value(&[])
+    });
+    (term, inside)
 }
 
 /// Advantages shifted to mean 0 and scaled to unit standard deviation; fewer than two samples,
@@ -189,6 +229,40 @@ mod tests {
         // sample gets no gradient.
         assert!(g[2] > 0.0 && g[0] < 0.0 && g[1] < 0.0, "{g:?}");
         assert!(g[3..].iter().all(|x| x.abs() < 1e-9), "{g:?}");
+    }
+
+    #[test]
+    fn the_margin_term_pushes_the_best_unsafe_cell_under_the_best_safe_one_until_the_margin() {
+        // Four cells, cell 3 invalid. Sample 0: logits (2, 1, 0) over the valid cells, cell 0
+        // unsafe: best safe log-prob is cell 1's, gap ℓ1 − ℓ0 = −1, hinge 1.5 − (−1) = 2.5.
+        // Sample 1: cell 2 unsafe, gap 2 > the margin: 0. Sample 2 is labelled but has no unsafe
+        // cell: 0. Sample 3 has no labels. Term = 2.5 / 3 labelled; one of three inside.
+        let row = [2.0f32, 1.0, 0.0, 0.0];
+        let logits = Tensor::from_slice(&[row, row, row, row].concat())
+            .reshape([4, 4])
+            .set_requires_grad(true);
+        let valid = Tensor::from_slice(&[[true, true, true, false]; 4].concat()).reshape([4, 4]);
+        let log_probs = pickfleet_nets::policy_io::masked_log_probs(&logits, &valid);
+        let unsafe_cells = Tensor::from_slice(
+            &[
+                [true, false, false, false],
+                [false, false, true, false],
+                [false; 4],
+                [true, false, false, false],
+            ]
+            .concat(),
+        )
+        .reshape([4, 4]);
+        let labelled = Tensor::from_slice(&[true, true, true, false]);
+        let (term, inside) = safety_margin_loss(&log_probs, &valid, &unsafe_cells, &labelled, 1.5);
+        assert!((term.double_value(&[]) - 2.5 / 3.0).abs() < 1e-5, "{}", term.double_value(&[]));
+        assert!((inside - 1.0 / 3.0).abs() < 1e-6, "{inside}");
+        term.backward();
+        let g = Vec::<f32>::try_from(logits.grad().flatten(0, -1)).unwrap();
+        // Sample 0 only: +1/3 on the unsafe cell's logit, −1/3 on the best safe one's (the
+        // log-softmax's shared part cancels in the difference), nothing elsewhere.
+        assert!((g[0] - 1.0 / 3.0).abs() < 1e-5 && (g[1] + 1.0 / 3.0).abs() < 1e-5, "{g:?}");
+        assert!(g[2..].iter().all(|x| x.abs() < 1e-6), "{g:?}");
     }
 
     #[test]

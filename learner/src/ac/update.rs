@@ -3,7 +3,10 @@
 //! Also the trainer's checkpoint form (weights, Adam moments, counters, RNG).
 
 use super::batch::Batch;
-use super::loss::{LossWeights, clip_grad_norm, clipped_loss, normalize_advantages, safety_loss};
+use super::loss::{
+    LossWeights, clip_grad_norm, clipped_loss, normalize_advantages, safety_loss,
+    safety_margin_loss,
+};
 use pickfleet_config::LearnerConfig;
 use pickfleet_nets::adam::{Adam, AdamConfig};
 use pickfleet_nets::checkpoint::NamedTensor;
@@ -28,6 +31,10 @@ pub struct UpdateStats {
     /// Probability given to the cells the planner labelled unsafe, over the labelled samples
     /// (0 when the batch has no labels).
     pub unsafe_mass: f64,
+    /// Share of the labelled samples whose most likely unsafe cell is within
+    /// `learner.safety_margin` nats of their most likely safe one (0 when the batch has no labels):
+    /// how often a greedy pick there is unsafe or close to it.
+    pub margin_inside: f64,
     /// Global gradient norm before clipping.
     pub grad_norm: f64,
     /// Steps in the batch.
@@ -159,6 +166,7 @@ impl Trainer {
                 stats.approx_kl += parts.approx_kl;
                 stats.safety_loss += parts.safety;
                 stats.unsafe_mass += parts.unsafe_mass;
+                stats.margin_inside += parts.margin_inside;
                 stats.minibatches += 1;
             }
         }
@@ -171,6 +179,7 @@ impl Trainer {
             &mut stats.approx_kl,
             &mut stats.safety_loss,
             &mut stats.unsafe_mass,
+            &mut stats.margin_inside,
             &mut stats.grad_norm,
         ] {
             *v /= n;
@@ -252,6 +261,17 @@ impl Trainer {
             parts.unsafe_mass = mass;
             if self.config.safety_coef > 0.0 {
                 parts.total = &parts.total + term * self.config.safety_coef;
+            }
+            let (term, inside) = safety_margin_loss(
+                &log_probs,
+                &rows.input.valid,
+                &labels.unsafe_cells,
+                &labels.labelled,
+                self.config.safety_margin,
+            );
+            parts.margin_inside = inside;
+            if self.config.safety_margin_coef > 0.0 {
+                parts.total = &parts.total + term * self.config.safety_margin_coef;
             }
         }
         parts

@@ -128,22 +128,30 @@ fn with_the_planners_labels_the_learner_weighs_the_cells_labelled_unsafe() {
     let mass = summary["unsafe_mass_mean"].as_f64().unwrap();
     assert!(mass > 0.0 && mass < 1.0, "some valid cells are labelled unsafe: {summary}");
     assert!(summary["last_update"]["safety_loss"].as_f64().unwrap() >= 0.0, "{summary}");
+    let inside = summary["last_update"]["margin_inside"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&inside), "{summary}");
 
     // The term without its labels is refused before anything starts, naming both keys; the
-    // paper's loss switches both off.
-    let out = pickfleet(&["config", "--set", "sim.grasp.plan_labels=false"]);
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    // paper's loss switches both off; so is the margin term.
+    let config = |sets: &[&str]| {
+        let mut args = vec!["config"];
+        sets.iter().for_each(|set| args.extend(["--set", set]));
+        let out = pickfleet(&args);
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (code, stderr) = config(&["sim.grasp.plan_labels=false"]);
+    assert_eq!(code, Some(2));
     assert!(
         stderr.contains("learner.safety_coef") && stderr.contains("sim.grasp.plan_labels"),
         "{stderr}"
     );
-    let out = pickfleet(&[
-        "config",
-        "--set",
+    let (code, stderr) = config(&["sim.grasp.plan_labels=false", "learner.safety_coef=0"]);
+    assert_eq!(code, Some(0), "{stderr}");
+    let (code, stderr) = config(&[
         "sim.grasp.plan_labels=false",
-        "--set",
         "learner.safety_coef=0",
+        "learner.safety_margin_coef=1",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(code, Some(2));
+    assert!(stderr.contains("learner.safety_margin_coef"), "{stderr}");
 }
