@@ -256,19 +256,28 @@ impl Trainer {
             weights,
         );
         if let Some(labels) = &rows.labels {
-            let (term, mass) = safety_loss(&log_probs, &labels.unsafe_cells, &labels.labelled);
+            // Both terms are read for their statistics on every labelled minibatch; a term
+            // joins the loss (and builds a graph) only when its weight is set.
+            let weighted = |coef: f64, term: &dyn Fn() -> (Tensor, f64)| {
+                if coef > 0.0 { term() } else { tch::no_grad(term) }
+            };
+            let (term, mass) = weighted(self.config.safety_coef, &|| {
+                safety_loss(&log_probs, &labels.unsafe_cells, &labels.labelled)
+            });
             parts.safety = term.double_value(&[]);
             parts.unsafe_mass = mass;
             if self.config.safety_coef > 0.0 {
                 parts.total = &parts.total + term * self.config.safety_coef;
             }
-            let (term, inside) = safety_margin_loss(
-                &log_probs,
-                &rows.input.valid,
-                &labels.unsafe_cells,
-                &labels.labelled,
-                self.config.safety_margin,
-            );
+            let (term, inside) = weighted(self.config.safety_margin_coef, &|| {
+                safety_margin_loss(
+                    &log_probs,
+                    &rows.input.valid,
+                    &labels.unsafe_cells,
+                    &labels.labelled,
+                    self.config.safety_margin,
+                )
+            });
             parts.margin_inside = inside;
             if self.config.safety_margin_coef > 0.0 {
                 parts.total = &parts.total + term * self.config.safety_margin_coef;
