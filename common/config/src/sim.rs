@@ -119,6 +119,11 @@ pub struct ObjectsConfig {
     pub vhacd_resolution: u32,
     /// Seed of the procedural instance shapes (the splits are fixed by it). Default 2024.
     pub family_seed: u64,
+    /// Procedural instances of the train families in the train split. Default 28 (the paper's
+    /// train split). More draws new shapes of the same families from the train split's own
+    /// random stream (the first 28 stay the same; test instances are never among them): more
+    /// object variety to train on. The procedural families only: refused with `dir`.
+    pub train_instances: usize,
     /// Refuse the whole imported set at the first unusable file instead of skipping it with a
     /// warning. Default false.
     pub strict: bool,
@@ -133,6 +138,7 @@ impl Default for ObjectsConfig {
             max_hulls: 16,
             vhacd_resolution: 48,
             family_seed: 2024,
+            train_instances: 28,
             strict: false,
         }
     }
@@ -402,6 +408,16 @@ impl SimConfig {
             ));
         }
         positive("objects.import_scale", o.import_scale)?;
+        if o.train_instances == 0 || o.train_instances > 10_000 {
+            return Err(InvalidValue::new("objects.train_instances", "must be 1 to 10000"));
+        }
+        if !o.dir.as_os_str().is_empty() && o.train_instances != 28 {
+            return Err(InvalidValue::new(
+                "objects.train_instances",
+                "applies to the procedural families only: an imported set (objects.dir) \
+                 is divided by objects.split_ratio",
+            ));
+        }
         if o.max_hulls == 0 {
             return Err(InvalidValue::new("objects.max_hulls", "must be at least 1"));
         }
@@ -490,5 +506,13 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "suction.ray_offset_m");
         let c = SimConfig { num_objects: 0, ..SimConfig::default() };
         assert_eq!(c.validate().unwrap_err().key, "num_objects");
+        let mut c = SimConfig::default();
+        c.objects.train_instances = 0;
+        assert_eq!(c.validate().unwrap_err().key, "objects.train_instances");
+        let mut c = SimConfig::default();
+        (c.objects.dir, c.objects.train_instances) = ("meshes".into(), 280);
+        assert_eq!(c.validate().unwrap_err().key, "objects.train_instances");
+        c.objects.train_instances = 28;
+        c.validate().unwrap();
     }
 }

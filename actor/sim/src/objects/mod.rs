@@ -200,7 +200,7 @@ impl ObjectSet {
     /// The split's objects: imported from `config.dir` when it is set, else procedural.
     pub fn load(config: &ObjectsConfig, split: Split) -> Result<Self, SimError> {
         let (objects, skipped) = if config.dir.as_os_str().is_empty() {
-            (procedural(config.family_seed, split)?, Vec::new())
+            (procedural(config.family_seed, split, config.train_instances)?, Vec::new())
         } else {
             let loaded = import::load_split_reporting(config, split)?;
             (loaded.objects, loaded.skipped)
@@ -213,10 +213,16 @@ impl ObjectSet {
 }
 
 /// The procedural instances of a split. Train and test draw different instances of the train
-/// families; novel uses the held-out families.
-pub fn procedural(family_seed: u64, split: Split) -> Result<Vec<ObjectModel>, SimError> {
+/// families (from different random streams); novel uses the held-out families. The train split
+/// holds `train_instances` of them (the paper's [`SPLIT_SIZES`]`[0]` by default); instance `i` is
+/// the same whatever the count.
+pub fn procedural(
+    family_seed: u64,
+    split: Split,
+    train_instances: usize,
+) -> Result<Vec<ObjectModel>, SimError> {
     let (families, count, stream) = match split {
-        Split::Train => (TRAIN_FAMILIES, SPLIT_SIZES[0], 1),
+        Split::Train => (TRAIN_FAMILIES, train_instances, 1),
         Split::Test => (TRAIN_FAMILIES, SPLIT_SIZES[1], 2),
         Split::Novel => (NOVEL_FAMILIES, SPLIT_SIZES[2], 3),
     };
@@ -244,9 +250,9 @@ mod tests {
 
     #[test]
     fn splits_have_the_paper_sizes_and_distinct_families() {
-        let train = procedural(2024, Split::Train).unwrap();
-        let test = procedural(2024, Split::Test).unwrap();
-        let novel = procedural(2024, Split::Novel).unwrap();
+        let train = procedural(2024, Split::Train, SPLIT_SIZES[0]).unwrap();
+        let test = procedural(2024, Split::Test, SPLIT_SIZES[0]).unwrap();
+        let novel = procedural(2024, Split::Novel, SPLIT_SIZES[0]).unwrap();
         assert_eq!((train.len(), test.len(), novel.len()), (28, 47, 13));
         for o in train.iter().chain(&test).chain(&novel) {
             let (lo, hi) = bounds(o.mesh.positions.iter().copied());
@@ -257,5 +263,25 @@ mod tests {
         // Test instances are new shapes of the train families.
         assert_ne!(train[0].mesh.positions, test[0].mesh.positions);
         assert_eq!(train[0].family, test[0].family);
+    }
+
+    #[test]
+    fn more_train_instances_keep_the_papers_and_never_meet_a_test_instance() {
+        let paper = procedural(2024, Split::Train, SPLIT_SIZES[0]).unwrap();
+        let more = procedural(2024, Split::Train, 100).unwrap();
+        let test = procedural(2024, Split::Test, 100).unwrap();
+        assert_eq!(more.len(), 100);
+        assert_eq!(test.len(), SPLIT_SIZES[1], "train_instances moves the train split only");
+        for (a, b) in paper.iter().zip(&more) {
+            assert_eq!((&a.name, &a.mesh.positions), (&b.name, &b.mesh.positions));
+        }
+        let names: std::collections::HashSet<_> = more.iter().map(|o| &o.name).collect();
+        assert_eq!(names.len(), 100, "instance names are unique");
+        for o in &more {
+            let (lo, hi) = bounds(o.mesh.positions.iter().copied());
+            let size = (hi - lo).max_element();
+            assert!((0.025..=0.16).contains(&size), "{} is {size} m", o.name);
+            assert!(test.iter().all(|t| t.mesh.positions != o.mesh.positions), "{}", o.name);
+        }
     }
 }
