@@ -21,8 +21,9 @@ pub struct PipelineConfig {
     /// CODs training stage: iterations (one image pair each). Default 8000.
     pub cods_iterations: u64,
     /// Fleet training stage: environment steps the learner receives in all (across
-    /// invocations; `learner.total_env_steps` of the fleet). Default 90000: what the shipped
-    /// policy trained on, 2 hours of the default fleet on a 2-core CPU without AMX.
+    /// invocations; `learner.total_env_steps` of the fleet). Default 180000: what the shipped
+    /// policy trained on (about 80 minutes of the default fleet on a 2-core AMD EPYC at 36–40 env
+    /// steps/s, 4 hours on a 2-core CPU without AVX-512 BF16 at 12–13).
     pub fleet_env_steps: u64,
     /// Evaluation table stage: episodes of each cell of `eval.cells`. Default 20.
     pub eval_episodes: usize,
@@ -35,7 +36,7 @@ impl Default for PipelineConfig {
             dataset_scenes: 60,
             dataset_views: 20,
             cods_iterations: 8000,
-            fleet_env_steps: 90_000,
+            fleet_env_steps: 180_000,
             eval_episodes: 20,
         }
     }
