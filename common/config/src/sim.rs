@@ -138,11 +138,15 @@ impl Default for ObjectsConfig {
             max_hulls: 16,
             vhacd_resolution: 48,
             family_seed: 2024,
-            train_instances: 28,
+            train_instances: PAPER_TRAIN_INSTANCES,
             strict: false,
         }
     }
 }
+
+/// Procedural instances in the paper's train split (GraspNet's 28): the default of
+/// `objects.train_instances`, the only value an imported set takes.
+pub const PAPER_TRAIN_INSTANCES: usize = 28;
 
 /// `[sim.physics]`: rapier stepping, drop and settle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -411,7 +415,7 @@ impl SimConfig {
         if o.train_instances == 0 || o.train_instances > 10_000 {
             return Err(InvalidValue::new("objects.train_instances", "must be 1 to 10000"));
         }
-        if !o.dir.as_os_str().is_empty() && o.train_instances != 28 {
+        if !o.dir.as_os_str().is_empty() && o.train_instances != PAPER_TRAIN_INSTANCES {
             return Err(InvalidValue::new(
                 "objects.train_instances",
                 "applies to the procedural families only: an imported set (objects.dir) \
@@ -512,7 +516,7 @@ mod tests {
         let mut c = SimConfig::default();
         (c.objects.dir, c.objects.train_instances) = ("meshes".into(), 280);
         assert_eq!(c.validate().unwrap_err().key, "objects.train_instances");
-        c.objects.train_instances = 28;
+        c.objects.train_instances = PAPER_TRAIN_INSTANCES;
         c.validate().unwrap();
     }
 }

@@ -5,7 +5,7 @@
 pub mod families;
 pub mod import;
 
-use crate::config::ObjectsConfig;
+use crate::config::{ObjectsConfig, PAPER_TRAIN_INSTANCES};
 use crate::mesh::RenderMesh;
 use crate::rng::{SimRng, splitmix};
 use crate::{SimError, Split};
@@ -17,7 +17,7 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 
 /// Instances per split for the procedural families (*paper*: GraspNet 28 / 47 / 13).
-pub const SPLIT_SIZES: [usize; 3] = [28, 47, 13];
+pub const SPLIT_SIZES: [usize; 3] = [PAPER_TRAIN_INSTANCES, 47, 13];
 
 /// One object of a set: its name, physics shape and render mesh (local frame, metres).
 #[derive(Clone)]
