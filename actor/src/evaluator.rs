@@ -3,12 +3,14 @@
 //! count it as one), and every `eval.every_updates` versions runs `eval.train_episodes` episodes
 //! of each cell of `eval.cells` through the simulator's one `evaluate` loop with the
 //! [`NetworkPolicy`], exporting the paper's metrics as `pickfleet_eval_*{split,objects}` with
-//! the weights version they belong to. Every evaluation uses the same seeds (`eval.seed`…), so
-//! versions are compared on the same bins. A stop (SIGINT/SIGTERM) ends it within one policy
+//! the weights version they belong to, and appending them to `eval.csv` in `checkpoint.dir` (beside
+//! the learner's `curve.csv`, see [`pickfleet_metrics::curve`]). Every evaluation uses the same
+//! seeds (`eval.seed`…), so versions are compared on the same bins. A stop (SIGINT/SIGTERM) ends it within one policy
 //! decision: the evaluation in progress is abandoned.
 
 use crate::network::{NetworkPolicy, WeightsSource};
 use pickfleet_config::{Config, EvalCell};
+use pickfleet_metrics::curve::{self, EvalLog, EvalRow};
 use pickfleet_metrics::{EvalMetrics, MetricsServer};
 use pickfleet_nets::{PolicyNet, PolicySpec};
 use pickfleet_sim::metrics::Metrics;
@@ -132,6 +134,7 @@ pub fn run(
     let factory = TransportFactory::new(&config.transport, transport_metrics);
     let mut transport = factory.evaluator(id)?;
 
+    let mut eval_log = Some(EvalLog::open(&config.checkpoint.dir.join(curve::EVAL_FILE)));
     let every = config.eval.every_updates;
     let mut counters = EvaluatorCounters::default();
     if every == 0 {
@@ -181,6 +184,12 @@ pub fn run(
                 m.episodes
             );
         }
+        let rows = results.iter().map(|(cell, m)| eval_row(version, cell, m)).collect();
+        if let Some(Err(e)) = eval_log.as_mut().map(|log| log.record(rows)) {
+            // The metrics endpoint still has every evaluation: the file is reported once.
+            tracing::warn!("evaluator {id}: evaluations no longer written to a file: {e}");
+            eval_log = None;
+        }
         metrics.weight_version.set(version as i64);
         metrics.seconds.set(started.elapsed().as_secs_f64());
         metrics.runs.inc();
@@ -202,6 +211,19 @@ fn receive(
     })?;
     result?;
     Ok(got)
+}
+
+/// One cell's metrics as a row of `eval.csv`.
+fn eval_row(version: u64, cell: &EvalCell, m: &Metrics) -> EvalRow {
+    EvalRow {
+        version,
+        split: cell.split.clone(),
+        objects: cell.objects,
+        episodes: m.episodes,
+        completion: m.completion,
+        avg_picked: m.avg_picked,
+        success_rate_all: m.success_rate_all,
+    }
 }
 
 /// One cell's metrics into the `pickfleet_eval_*` families.

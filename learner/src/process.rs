@@ -1,9 +1,12 @@
 //! The learner process (`pickfleet learner`, started by `pickfleet launch`): the learner loop of
 //! [`crate::ac`] over the configured transport (shm or zenoh), with its Prometheus endpoint,
-//! checkpoints, and a clean stop on SIGINT/SIGTERM (a final checkpoint is written).
+//! checkpoints, the learning curve (`curve.csv` in `checkpoint.dir`, one row per update, see
+//! [`pickfleet_metrics::curve`]), and a clean stop on SIGINT/SIGTERM (a final checkpoint is
+//! written).
 
 use crate::ac::{LearnerCounters, LearnerError, LearnerLoop, Trainer, UpdateReport};
 use pickfleet_config::Config;
+use pickfleet_metrics::curve::{self, CurveLog, CurvePoint};
 use pickfleet_metrics::{LearnerMetrics, MetricsServer};
 use pickfleet_nets::checkpoint::CheckpointStore;
 use pickfleet_nets::{CodsNet, PolicyNet, PolicySpec, model_card, weights};
@@ -189,8 +192,11 @@ pub fn run(
     let mut transport = factory.learner()?;
     let mut last = learner.counters();
     telemetry.metrics.weight_version.set(last.version as i64);
-    let counters = learner
-        .run(transport.as_mut(), stop, &mut |_, report| telemetry.record(report, &mut last))?;
+    let mut curve = LearningCurve::open(&config, &last);
+    let counters = learner.run(transport.as_mut(), stop, &mut |_, report| {
+        telemetry.record(report, &mut last);
+        curve.append(report);
+    })?;
     tracing::info!(
         "learner stopped at version {} after {} updates, {} env steps",
         counters.version,
@@ -198,6 +204,39 @@ pub fn run(
         counters.env_steps
     );
     Ok(counters)
+}
+
+/// The learner's `curve.csv`: a row per update. Training does not depend on it: a file that
+/// cannot be written is reported once and the curve stops (the metrics endpoint still has it).
+struct LearningCurve {
+    log: Option<CurveLog>,
+}
+
+impl LearningCurve {
+    fn open(config: &Config, counters: &LearnerCounters) -> Self {
+        let path = config.checkpoint.dir.join(curve::CURVE_FILE);
+        let log = CurveLog::open(&path, counters.env_steps, counters.updates)
+            .inspect_err(|e| tracing::warn!("learning curve not written: {e}"))
+            .ok();
+        Self { log }
+    }
+
+    fn append(&mut self, report: &UpdateReport) {
+        let Some(log) = &mut self.log else { return };
+        let point = CurvePoint {
+            env_steps: report.counters.env_steps,
+            updates: report.counters.updates,
+            train_return: report.mean_return,
+            policy_loss: Some(report.stats.policy_loss),
+            value_loss: Some(report.stats.value_loss),
+            entropy: Some(report.stats.entropy),
+            ..Default::default()
+        };
+        if let Err(e) = log.append(&point) {
+            tracing::warn!("learning curve stopped: {e}");
+            self.log = None;
+        }
+    }
 }
 
 #[cfg(test)]

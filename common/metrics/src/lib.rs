@@ -2,8 +2,9 @@
 //! OpenMetrics text on `/metrics` ([`scrape`] reads it back). Metric families themselves are
 //! registered by the subsystem that owns them (actor, learner, transport) into the registry this
 //! module serves; [`process`] adds the process's own memory, file descriptors and threads to
-//! every endpoint that [`serve_configured`] starts.
+//! every endpoint that [`serve_configured`] starts. [`curve`] owns the learning curve's files.
 
+pub mod curve;
 mod families;
 pub mod process;
 pub mod scrape;

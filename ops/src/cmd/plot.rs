@@ -1,11 +1,14 @@
 //! `pickfleet plot --run NAME=PATH … --out FILE.png`: the learning curves of several runs in one
 //! picture, against env steps — periodic evaluation (completion, success rate per pick) and the
-//! training return — for ablations and baselines side by side. PATH is a `curve.csv` that
-//! `pickfleet train` wrote, or the folder holding it.
+//! training return — for ablations and baselines side by side. PATH is the folder of a
+//! `curve.csv` (or the file): `pickfleet train`'s `--out`, whose curve holds its evaluations, or
+//! a fleet's `checkpoint.dir` (`pickfleet launch`), where the evaluator's `eval.csv` beside the
+//! learner's curve is joined to it by weights version (the cell of `--cell`).
 
 use crate::plots::curve;
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use pickfleet_metrics::curve::{EVAL_FILE, read_csv, read_eval_csv, with_evaluations};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Args)]
@@ -19,6 +22,9 @@ pub struct PlotCmd {
     /// Points the training return is averaged over (a trailing moving average).
     #[arg(long, default_value_t = 10)]
     smooth: usize,
+    /// The evaluation cell drawn from a fleet's `eval.csv` (`split-objects`).
+    #[arg(long, default_value = "test-20")]
+    cell: String,
 }
 
 /// NAME and the curve file of one `--run NAME=PATH`.
@@ -40,7 +46,19 @@ impl PlotCmd {
         let mut runs = Vec::new();
         for run in &self.runs {
             let (name, file) = parse_run(run)?;
-            let points = curve::read_csv(&file).with_context(|| format!("--run {run}"))?;
+            let mut points = read_csv(&file).with_context(|| format!("--run {run}"))?;
+            let evals = file.with_file_name(EVAL_FILE);
+            if evals.is_file() {
+                let rows = read_eval_csv(&evals).with_context(|| format!("--run {run}"))?;
+                if !rows.iter().any(|r| r.cell() == self.cell) {
+                    bail!(
+                        "--run {run}: {} has no evaluation of --cell {}",
+                        evals.display(),
+                        self.cell
+                    );
+                }
+                points = with_evaluations(points, &rows, &self.cell);
+            }
             runs.push((name, points));
         }
         curve::write_comparison_png(&runs, self.smooth, &self.out)?;

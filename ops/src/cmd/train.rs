@@ -8,13 +8,14 @@
 
 use crate::cmd::progress::Progress;
 use crate::common_args::CommonArgs;
-use crate::plots::curve::{self, CurvePoint};
+use crate::plots::curve as picture;
 use anyhow::{Context, Result};
 use clap::Args;
 use pickfleet_actor::network::NetworkPolicy;
 use pickfleet_config::TransportBackend;
 use pickfleet_learner::ac::{LearnerLoop, UpdateReport};
 use pickfleet_learner::process::LearnerOptions;
+use pickfleet_metrics::curve::{self, CurvePoint};
 use pickfleet_nets::{PolicyNet, PolicySpec};
 use pickfleet_sim::{EvalSpec, Split, evaluate};
 use pickfleet_transport::{TransportFactory, TransportMetrics};
@@ -88,7 +89,7 @@ impl TrainCmd {
         let total = config.learner.total_env_steps;
         let mut progress = Progress::new("train", total.max(1));
         let mut points = if self.resume {
-            earlier_curve(&out.join("curve.csv"), learner.counters().updates)
+            curve::resumed_curve(&out.join(curve::CURVE_FILE), learner.counters().updates)
         } else {
             Vec::new()
         };
@@ -138,8 +139,8 @@ impl TrainCmd {
                     }
                     Err(e) => eval_error = Some(e),
                 }
-                let _ = curve::write_csv(&points, &out.join("curve.csv"));
-                let _ = curve::write_png(&points, &out.join("curve.png"));
+                let _ = curve::write_csv(&points, &out.join(curve::CURVE_FILE));
+                let _ = picture::write_png(&points, &out.join("curve.png"));
             }
             points.push(point);
             progress.set(
@@ -177,8 +178,8 @@ impl TrainCmd {
         if let Some(e) = eval_error {
             return Err(e).context("periodic evaluation");
         }
-        curve::write_csv(&points, &out.join("curve.csv"))?;
-        curve::write_png(&points, &out.join("curve.png"))?;
+        curve::write_csv(&points, &out.join(curve::CURVE_FILE))?;
+        picture::write_png(&points, &out.join("curve.png"))?;
         let summary = serde_json::json!({
             "env_steps": counters.env_steps,
             "actor_env_steps": actor_steps,
@@ -196,44 +197,5 @@ impl TrainCmd {
         tracing::info!("train: {summary}");
         self.common.emit_json(&summary);
         Ok(())
-    }
-}
-
-/// The points of `path` (a resumed run's curve so far) up to the checkpoint it resumes from
-/// (`updates`): later points belong to updates the checkpoint does not hold and are trained
-/// again. A missing or unreadable curve starts a new one (with a warning when unreadable).
-fn earlier_curve(path: &Path, updates: u64) -> Vec<CurvePoint> {
-    if !path.exists() {
-        return Vec::new();
-    }
-    match curve::read_csv(path) {
-        Ok(mut points) => {
-            points.retain(|p| p.updates <= updates);
-            points
-        }
-        Err(e) => {
-            tracing::warn!("{e}; the learning curve starts again at update {updates}");
-            Vec::new()
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_resumed_curve_keeps_the_points_its_checkpoint_holds() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("curve.csv");
-        assert!(earlier_curve(&path, 5).is_empty(), "no curve yet: a new one");
-        let points: Vec<CurvePoint> = (1..=4)
-            .map(|u| CurvePoint { env_steps: 64 * u, updates: u, ..Default::default() })
-            .collect();
-        curve::write_csv(&points, &path).unwrap();
-        let kept = earlier_curve(&path, 2);
-        assert_eq!(kept.iter().map(|p| p.updates).collect::<Vec<_>>(), vec![1, 2]);
-        std::fs::write(&path, "not,a,curve\n").unwrap();
-        assert!(earlier_curve(&path, 2).is_empty(), "an unreadable curve starts again");
     }
 }

@@ -1,54 +1,18 @@
-//! The learning curve of `pickfleet train`: rows of (env steps, metrics) kept in memory, written
-//! as CSV (every value, with a header) and as a PNG drawn with `plotters` (bitmap backend, the
-//! embedded DejaVu Sans font of [`super::fonts`]): four panels against environment steps, each
-//! with a title, labelled axes with ticks and a legend — periodic evaluation (success rate per
-//! pick and completion, 0–1), mean training episode return, policy loss and value loss.
+//! Pictures of the learning curve (its files are [`pickfleet_metrics::curve`]'s): one run's PNG
+//! drawn with `plotters` (bitmap backend, the embedded DejaVu Sans font of [`super::fonts`]):
+//! four panels against environment steps, each with a title, labelled axes with ticks and a
+//! legend — periodic evaluation (success rate per pick and completion, 0–1), mean training
+//! episode return, policy loss and value loss; and the comparison of several runs.
 
 use super::WriteError;
+use pickfleet_metrics::curve::CurvePoint;
 use plotters::prelude::*;
 use std::path::Path;
-
-/// One point of the curve; `None` where the value was not measured at this point.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct CurvePoint {
-    pub env_steps: u64,
-    pub updates: u64,
-    pub eval_success_rate: Option<f64>,
-    pub eval_completion: Option<f64>,
-    pub eval_avg_picked: Option<f64>,
-    pub train_return: Option<f64>,
-    pub policy_loss: Option<f64>,
-    pub value_loss: Option<f64>,
-    pub entropy: Option<f64>,
-}
 
 const WIDTH: u32 = 1200;
 /// Series of at most this many points get a marker on each.
 const MARKERS_UP_TO: usize = 80;
 const HEIGHT: u32 = 800;
-
-/// Writes `points` as CSV.
-pub fn write_csv(points: &[CurvePoint], path: &Path) -> Result<(), WriteError> {
-    let cell = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
-    let mut text = String::from(
-        "env_steps,updates,eval_success_rate,eval_completion,eval_avg_picked,train_return,policy_loss,value_loss,entropy\n",
-    );
-    for p in points {
-        text.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{}\n",
-            p.env_steps,
-            p.updates,
-            cell(p.eval_success_rate),
-            cell(p.eval_completion),
-            cell(p.eval_avg_picked),
-            cell(p.train_return),
-            cell(p.policy_loss),
-            cell(p.value_loss),
-            cell(p.entropy)
-        ));
-    }
-    std::fs::write(path, text).map_err(|e| WriteError(path.to_path_buf(), e.to_string()))
-}
 
 /// One panel: a title, the y axis label, a fixed y range (else the data's), and its series
 /// (legend name, colour, (env steps, value) points).
@@ -193,44 +157,6 @@ fn draw_panels(panels: &[Panel<'_>], grid: (usize, usize), path: &Path) -> Resul
         .map_err(|e| WriteError(path.to_path_buf(), e.to_string()))
 }
 
-/// Reads a `curve.csv` that [`write_csv`] wrote (empty cells: not measured).
-pub fn read_csv(path: &Path) -> Result<Vec<CurvePoint>, WriteError> {
-    let bad = |why: String| WriteError(path.to_path_buf(), why);
-    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-    let mut lines = text.lines();
-    let header = lines.next().unwrap_or_default();
-    if !header.starts_with("env_steps,updates,eval_success_rate") {
-        return Err(bad("not a pickfleet curve.csv (its header differs)".into()));
-    }
-    let mut points = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let cells: Vec<&str> = line.split(',').collect();
-        let row = i + 2;
-        if cells.len() != 9 {
-            return Err(bad(format!("line {row} has {} cells, not 9", cells.len())));
-        }
-        let int = |c: &str| c.parse::<u64>().map_err(|e| bad(format!("line {row}: `{c}`: {e}")));
-        let num = |c: &str| -> Result<Option<f64>, WriteError> {
-            if c.is_empty() {
-                return Ok(None);
-            }
-            c.parse::<f64>().map(Some).map_err(|e| bad(format!("line {row}: `{c}`: {e}")))
-        };
-        points.push(CurvePoint {
-            env_steps: int(cells[0])?,
-            updates: int(cells[1])?,
-            eval_success_rate: num(cells[2])?,
-            eval_completion: num(cells[3])?,
-            eval_avg_picked: num(cells[4])?,
-            train_return: num(cells[5])?,
-            policy_loss: num(cells[6])?,
-            value_loss: num(cells[7])?,
-            entropy: num(cells[8])?,
-        });
-    }
-    Ok(points)
-}
-
 /// The mean of each point with the `window - 1` before it (a trailing moving average).
 fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
     let window = window.max(1);
@@ -305,6 +231,7 @@ pub fn write_comparison_png(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pickfleet_metrics::curve::{read_csv, write_csv};
 
     #[test]
     fn curve_files_hold_every_point() {
@@ -347,7 +274,7 @@ mod tests {
     }
 
     #[test]
-    fn a_written_curve_reads_back_and_runs_compare() {
+    fn runs_read_back_from_their_curves_compare() {
         let dir = tempfile::tempdir().unwrap();
         let points: Vec<CurvePoint> = (0..6)
             .map(|i| CurvePoint {
@@ -361,14 +288,10 @@ mod tests {
         let csv = dir.path().join("curve.csv");
         write_csv(&points, &csv).unwrap();
         let back = read_csv(&csv).unwrap();
-        assert_eq!(back.len(), points.len());
-        assert_eq!(back[3].eval_completion, Some(0.25));
-        assert_eq!(back[4].eval_completion, None);
         let runs = vec![("a".to_string(), back.clone()), ("b".to_string(), back)];
         write_comparison_png(&runs, 3, &dir.path().join("compare.png")).unwrap();
-        std::fs::write(&csv, "x,y\n1,2\n").unwrap();
-        let err = read_csv(&csv).unwrap_err().to_string();
-        assert!(err.contains("not a pickfleet curve.csv"), "{err}");
+        let bytes = std::fs::read(dir.path().join("compare.png")).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
     }
 
     #[test]

@@ -1,9 +1,11 @@
 //! A real fleet — `pickfleet launch` with a learner and two actor processes — runs, updates and
-//! checkpoints on shared memory and on zenoh; a bad config stops it before anything starts.
+//! checkpoints on shared memory and on zenoh; a bad config stops it before anything starts; its
+//! learning curve and evaluations land in the checkpoint folder for `pickfleet plot`.
 
 use crate::fleet_support::{latest_state, launch_args};
+use pickfleet_metrics::curve;
 use pickfleet_tests::{Fleet, pickfleet_bin, repo_root};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 fn two_actor_fleet_trains_and_checkpoints(transport: &str) {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -51,4 +53,50 @@ fn a_bad_config_is_refused_before_any_process_starts() {
     assert!(stderr.contains("unknown config key `fleet.actorz`"), "{stderr}");
     assert!(!stderr.contains("started, pid"), "a process started: {stderr}");
     assert!(std::fs::read_dir(dir.path()).expect("dir").next().is_none(), "files were written");
+}
+
+/// The fleet's learning curve: the learner's `curve.csv` (a row per update, from the first
+/// weights' point) and the evaluator's `eval.csv` in the checkpoint folder, which `pickfleet
+/// plot` joins by weights version.
+#[test]
+fn a_fleet_writes_its_curve_and_evaluations_and_plot_draws_them() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let extra = ["learner.total_env_steps=0".to_string(), "fleet.evaluators=1".to_string()];
+    let fleet = Fleet::start(&launch_args(dir.path(), "shm", 1, &extra));
+    let evals = dir.path().join(curve::EVAL_FILE);
+    let deadline = Instant::now() + Duration::from_secs(180);
+    // Two evaluations: the first weights' and one of a trained version.
+    while curve::read_eval_csv(&evals).map_or(0, |rows| rows.len()) < 2 {
+        assert!(Instant::now() < deadline, "the evaluator wrote no second evaluation in 180 s");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    fleet.interrupt();
+    let (status, _) = fleet.wait(Duration::from_secs(90));
+    assert!(status.success(), "launch failed: {status}");
+
+    let points = curve::read_csv(&dir.path().join(curve::CURVE_FILE)).expect("curve.csv");
+    let updates: Vec<u64> = points.iter().map(|p| p.updates).collect();
+    let last = latest_state(dir.path()).expect("final checkpoint");
+    assert_eq!(updates, (0..=last["updates"].as_u64().expect("updates")).collect::<Vec<_>>());
+    assert!(points[1..].iter().all(|p| p.policy_loss.is_some_and(f64::is_finite)));
+    assert!(points.windows(2).all(|w| w[0].env_steps <= w[1].env_steps), "{points:?}");
+    let rows = curve::read_eval_csv(&evals).expect("eval.csv");
+    assert!(rows.iter().all(|r| r.cell() == "test-3" && r.episodes == 1), "{rows:?}");
+    let joined = curve::with_evaluations(points, &rows, "test-3");
+    assert!(joined.iter().filter(|p| p.eval_completion.is_some()).count() >= 2, "{joined:?}");
+
+    let plot = |cell: &str| {
+        std::process::Command::new(pickfleet_bin())
+            .args(["plot", "--run", &format!("fleet={}", dir.path().display()), "--cell", cell])
+            .arg("--out")
+            .arg(dir.path().join("curves.png"))
+            .output()
+            .expect("run plot")
+    };
+    let drawn = plot("test-3");
+    assert!(drawn.status.success(), "{}", String::from_utf8_lossy(&drawn.stderr));
+    assert_eq!(&std::fs::read(dir.path().join("curves.png")).expect("png")[1..4], b"PNG");
+    let refused = plot("novel-30");
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && stderr.contains("no evaluation of --cell novel-30"));
 }
