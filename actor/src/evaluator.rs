@@ -3,9 +3,10 @@
 //! count it as one), and every `eval.every_updates` versions runs `eval.train_episodes` episodes
 //! of each cell of `eval.cells` through the simulator's one `evaluate` loop with the
 //! [`NetworkPolicy`], exporting the paper's metrics as `pickfleet_eval_*{split,objects}` with
-//! the weights version they belong to, and appending them to `eval.csv` in `checkpoint.dir` (beside
-//! the learner's `curve.csv`, see [`pickfleet_metrics::curve`]). Every evaluation uses the same
-//! seeds (`eval.seed`…), so versions are compared on the same bins. A stop (SIGINT/SIGTERM) ends it within one policy
+//! the weights version they belong to, and writing them to its file in `checkpoint.dir`
+//! (`eval.csv` for evaluator 0, beside the learner's `curve.csv`; see
+//! [`pickfleet_metrics::curve`]). Every evaluation uses the same seeds (`eval.seed`…), so
+//! versions are compared on the same bins. A stop (SIGINT/SIGTERM) ends it within one policy
 //! decision: the evaluation in progress is abandoned.
 
 use crate::network::{NetworkPolicy, WeightsSource};
@@ -134,7 +135,7 @@ pub fn run(
     let factory = TransportFactory::new(&config.transport, transport_metrics);
     let mut transport = factory.evaluator(id)?;
 
-    let mut eval_log = Some(EvalLog::open(&config.checkpoint.dir.join(curve::EVAL_FILE)));
+    let mut eval_log = Some(EvalLog::open(&config.checkpoint.dir.join(curve::eval_file(id))));
     let every = config.eval.every_updates;
     let mut counters = EvaluatorCounters::default();
     if every == 0 {

@@ -13,8 +13,17 @@ use std::path::{Path, PathBuf};
 
 /// The learner's curve in a checkpoint folder.
 pub const CURVE_FILE: &str = "curve.csv";
-/// The evaluator's results in a checkpoint folder.
+/// The first evaluator's results in a checkpoint folder (what `pickfleet plot` joins).
 pub const EVAL_FILE: &str = "eval.csv";
+
+/// The file of evaluator `id`: [`EVAL_FILE`] for evaluator 0, `eval-<id>.csv` for the others
+/// (each writes its own; two writing one file would lose rows).
+pub fn eval_file(id: u32) -> String {
+    match id {
+        0 => EVAL_FILE.to_string(),
+        id => format!("eval-{id}.csv"),
+    }
+}
 
 const CURVE_HEADER: &str = "env_steps,updates,eval_success_rate,eval_completion,eval_avg_picked,train_return,policy_loss,value_loss,entropy";
 const EVAL_HEADER: &str = "version,split,objects,episodes,completion,avg_picked,success_rate_all";
@@ -397,6 +406,7 @@ mod tests {
         assert_eq!(completions, vec![None, Some(0.9), None, None], "version 0 has no point");
         assert_eq!(curve[1].eval_success_rate, Some(0.75));
         assert!(with_evaluations(curve.clone(), &rows, "test-30") == curve);
+        assert_eq!((eval_file(0).as_str(), eval_file(2).as_str()), (EVAL_FILE, "eval-2.csv"));
 
         std::fs::write(&path, format!("{EVAL_HEADER}\n1,test,20,10,,1,1\n")).unwrap();
         let err = read_eval_csv(&path).unwrap_err().to_string();
