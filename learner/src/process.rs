@@ -6,7 +6,7 @@
 
 use crate::ac::{LearnerCounters, LearnerError, LearnerLoop, Trainer, UpdateReport};
 use pickfleet_config::Config;
-use pickfleet_metrics::curve::{self, CurveLog, CurvePoint};
+use pickfleet_metrics::curve::{self, CurveLog};
 use pickfleet_metrics::{LearnerMetrics, MetricsServer};
 use pickfleet_nets::checkpoint::CheckpointStore;
 use pickfleet_nets::{CodsNet, PolicyNet, PolicySpec, model_card, weights};
@@ -223,16 +223,7 @@ impl LearningCurve {
 
     fn append(&mut self, report: &UpdateReport) {
         let Some(log) = &mut self.log else { return };
-        let point = CurvePoint {
-            env_steps: report.counters.env_steps,
-            updates: report.counters.updates,
-            train_return: report.mean_return,
-            policy_loss: Some(report.stats.policy_loss),
-            value_loss: Some(report.stats.value_loss),
-            entropy: Some(report.stats.entropy),
-            ..Default::default()
-        };
-        if let Err(e) = log.append(&point) {
+        if let Err(e) = log.append(&report.curve_point()) {
             tracing::warn!("learning curve stopped: {e}");
             self.log = None;
         }

@@ -82,6 +82,14 @@ pub fn write_csv(points: &[CurvePoint], path: &Path) -> Result<(), CurveError> {
     write_atomically(path, &text)
 }
 
+/// Creates the folder `path` goes in, if it has one.
+fn create_parent(path: &Path) -> Result<(), CurveError> {
+    match path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        Some(dir) => std::fs::create_dir_all(dir).map_err(|e| error(dir, e)),
+        None => Ok(()),
+    }
+}
+
 fn write_atomically(path: &Path, text: &str) -> Result<(), CurveError> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
@@ -90,18 +98,30 @@ fn write_atomically(path: &Path, text: &str) -> Result<(), CurveError> {
     std::fs::rename(&tmp, path).map_err(|e| error(path, e))
 }
 
-/// The rows of a CSV file after its header, which must be `header`; `what` names the file kind.
-fn rows<'a>(
+/// The rows of the CSV file at `path` after its header, which must be `header`, each of `width`
+/// cells, with its line number; `what` names the file kind.
+fn read_rows(
     path: &Path,
-    text: &'a str,
     header: &str,
     what: &str,
-) -> Result<impl Iterator<Item = (usize, Vec<&'a str>)>, CurveError> {
+    width: usize,
+) -> Result<Vec<(usize, Vec<String>)>, CurveError> {
+    let text = std::fs::read_to_string(path).map_err(|e| error(path, e))?;
     let mut lines = text.lines();
     if lines.next().unwrap_or_default() != header {
         return Err(error(path, format!("not a pickfleet {what} (its header differs)")));
     }
-    Ok(lines.enumerate().map(|(i, line)| (i + 2, line.split(',').collect())))
+    lines
+        .enumerate()
+        .map(|(i, line)| {
+            let cells: Vec<String> = line.split(',').map(str::to_string).collect();
+            if cells.len() != width {
+                let why = format!("line {} has {} cells, not {width}", i + 2, cells.len());
+                return Err(error(path, why));
+            }
+            Ok((i + 2, cells))
+        })
+        .collect()
 }
 
 fn integer(path: &Path, row: usize, c: &str) -> Result<u64, CurveError> {
@@ -117,16 +137,12 @@ fn number(path: &Path, row: usize, c: &str) -> Result<Option<f64>, CurveError> {
 
 /// Reads a `curve.csv` that [`write_csv`] or a [`CurveLog`] wrote (empty cells: not measured).
 pub fn read_csv(path: &Path) -> Result<Vec<CurvePoint>, CurveError> {
-    let text = std::fs::read_to_string(path).map_err(|e| error(path, e))?;
     let mut points = Vec::new();
-    for (row, cells) in rows(path, &text, CURVE_HEADER, CURVE_FILE)? {
-        if cells.len() != 9 {
-            return Err(error(path, format!("line {row} has {} cells, not 9", cells.len())));
-        }
-        let num = |i: usize| number(path, row, cells[i]);
+    for (row, cells) in read_rows(path, CURVE_HEADER, CURVE_FILE, 9)? {
+        let num = |i: usize| number(path, row, &cells[i]);
         points.push(CurvePoint {
-            env_steps: integer(path, row, cells[0])?,
-            updates: integer(path, row, cells[1])?,
+            env_steps: integer(path, row, &cells[0])?,
+            updates: integer(path, row, &cells[1])?,
             eval_success_rate: num(2)?,
             eval_completion: num(3)?,
             eval_avg_picked: num(4)?,
@@ -172,9 +188,7 @@ impl CurveLog {
     /// Opens `path` for a run at `env_steps` and update `updates` (0 and 0 for a fresh run,
     /// whose file starts again).
     pub fn open(path: &Path, env_steps: u64, updates: u64) -> Result<Self, CurveError> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| error(dir, e))?;
-        }
+        create_parent(path)?;
         let mut kept = resumed_curve(path, updates);
         if kept.last().is_none_or(|p| p.updates < updates) {
             kept.push(CurvePoint { env_steps, updates, ..Default::default() });
@@ -234,21 +248,17 @@ pub fn write_eval_csv(rows: &[EvalRow], path: &Path) -> Result<(), CurveError> {
 
 /// Reads an `eval.csv` that [`write_eval_csv`] wrote.
 pub fn read_eval_csv(path: &Path) -> Result<Vec<EvalRow>, CurveError> {
-    let text = std::fs::read_to_string(path).map_err(|e| error(path, e))?;
     let mut out = Vec::new();
-    for (row, cells) in rows(path, &text, EVAL_HEADER, EVAL_FILE)? {
-        if cells.len() != 7 {
-            return Err(error(path, format!("line {row} has {} cells, not 7", cells.len())));
-        }
+    for (row, cells) in read_rows(path, EVAL_HEADER, EVAL_FILE, 7)? {
         let num = |i: usize| {
-            number(path, row, cells[i])?
+            number(path, row, &cells[i])?
                 .ok_or_else(|| error(path, format!("line {row}: cell {} is empty", i + 1)))
         };
         out.push(EvalRow {
-            version: integer(path, row, cells[0])?,
-            split: cells[1].to_string(),
-            objects: integer(path, row, cells[2])? as usize,
-            episodes: integer(path, row, cells[3])? as usize,
+            version: integer(path, row, &cells[0])?,
+            split: cells[1].clone(),
+            objects: integer(path, row, &cells[2])? as usize,
+            episodes: integer(path, row, &cells[3])? as usize,
             completion: num(4)?,
             avg_picked: num(5)?,
             success_rate_all: num(6)?,
@@ -286,9 +296,7 @@ impl EvalLog {
             self.rows.retain(|r| r.version < version);
         }
         self.rows.extend(evaluated);
-        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| error(dir, e))?;
-        }
+        create_parent(&self.path)?;
         write_eval_csv(&self.rows, &self.path)
     }
 

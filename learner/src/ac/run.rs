@@ -7,6 +7,7 @@ use super::batch::{Batcher, Offer};
 use super::update::{Trainer, UpdateStats};
 use crate::admission::{Admission, Admitted, learner_spec};
 use pickfleet_config::Config;
+use pickfleet_metrics::curve::CurvePoint;
 use pickfleet_nets::PolicyError;
 use pickfleet_nets::checkpoint::{Checkpoint, CheckpointError, CheckpointState, CheckpointStore};
 use pickfleet_transport::wire::{Control, TrajectoryChunk};
@@ -58,6 +59,22 @@ pub struct UpdateReport {
     /// Policy lag (learner version − chunk version) of every chunk received since the
     /// previous report, kept or dropped.
     pub chunk_lags: Vec<u64>,
+}
+
+impl UpdateReport {
+    /// This update's point of the learning curve (env steps, updates, training return, losses;
+    /// no evaluation): what `curve.csv` records, in a fleet and in `pickfleet train` alike.
+    pub fn curve_point(&self) -> CurvePoint {
+        CurvePoint {
+            env_steps: self.counters.env_steps,
+            updates: self.counters.updates,
+            train_return: self.mean_return,
+            policy_loss: Some(self.stats.policy_loss),
+            value_loss: Some(self.stats.value_loss),
+            entropy: Some(self.stats.entropy),
+            ..Default::default()
+        }
+    }
 }
 
 /// The learner: a trainer, a batcher, counters and where checkpoints go.

@@ -15,7 +15,7 @@ use pickfleet_actor::network::NetworkPolicy;
 use pickfleet_config::TransportBackend;
 use pickfleet_learner::ac::{LearnerLoop, UpdateReport};
 use pickfleet_learner::process::LearnerOptions;
-use pickfleet_metrics::curve::{self, CurvePoint};
+use pickfleet_metrics::curve;
 use pickfleet_nets::{PolicyNet, PolicySpec};
 use pickfleet_sim::{EvalSpec, Split, evaluate};
 use pickfleet_transport::{TransportFactory, TransportMetrics};
@@ -111,15 +111,7 @@ impl TrainCmd {
             last_update = Some(r.stats);
             unsafe_mass_sum += r.stats.unsafe_mass;
             updates_this_run += 1;
-            let mut point = CurvePoint {
-                env_steps: c.env_steps,
-                updates: c.updates,
-                train_return: r.mean_return,
-                policy_loss: Some(r.stats.policy_loss),
-                value_loss: Some(r.stats.value_loss),
-                entropy: Some(r.stats.entropy),
-                ..Default::default()
-            };
+            let mut point = r.curve_point();
             if eval_every > 0 && c.updates.is_multiple_of(eval_every) {
                 let mut live = NetworkPolicy::new(&l.trainer.policy, false, "live");
                 match evaluate(&mut live, &config.sim, &eval_spec(c.updates), |_, _| {}) {
