@@ -2,12 +2,12 @@
 //! `fleet.evaluators` > 0): it receives the learner's weights like an actor (the learner does not
 //! count it as one), and every `eval.every_updates` versions runs `eval.train_episodes` episodes
 //! of each cell of `eval.cells` through the simulator's one `evaluate` loop with the
-//! [`NetworkPolicy`], exporting the paper's metrics as `pickfleet_eval_*{split,objects}` with
-//! the weights version they belong to, and writing them to its file in `checkpoint.dir`
-//! (`eval.csv` for evaluator 0, beside the learner's `curve.csv`; see
-//! [`pickfleet_metrics::curve`]). Every evaluation uses the same seeds (`eval.seed`…), so
-//! versions are compared on the same bins. A stop (SIGINT/SIGTERM) ends it within one policy
-//! decision: the evaluation in progress is abandoned.
+//! [`NetworkPolicy`] (greedy unless `eval.greedy` is false), exporting the paper's metrics as
+//! `pickfleet_eval_*{split,objects}` with the weights version they belong to, and writing them
+//! to its file in `checkpoint.dir` (`eval.csv` for evaluator 0, beside the learner's
+//! `curve.csv`; see [`pickfleet_metrics::curve`]). Every evaluation uses the same seeds
+//! (`eval.seed`…), so versions are compared on the same bins. A stop (SIGINT/SIGTERM) ends it
+//! within one policy decision: the evaluation in progress is abandoned.
 
 use crate::network::{NetworkPolicy, WeightsSource};
 use pickfleet_config::{Config, EvalCell};
@@ -121,7 +121,7 @@ pub fn run(
     let cells = cell_specs(config)?;
     let spec = PolicySpec::from_config(config);
     let net = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, config.seed)?;
-    let mut policy = NetworkPolicy::new(net, false, format!("evaluator {id}"));
+    let mut policy = NetworkPolicy::new(net, config.eval.greedy, format!("evaluator {id}"));
 
     let mut registry = Registry::default();
     let metrics = EvalMetrics::register(&mut registry);
@@ -142,8 +142,9 @@ pub fn run(
         tracing::info!("evaluator {id}: eval.every_updates = 0, nothing to evaluate");
     }
     tracing::info!(
-        "evaluator {id}: every {every} weights versions, {} episodes on {}",
+        "evaluator {id}: every {every} weights versions, {} {} episodes on {}",
         config.eval.train_episodes,
+        if config.eval.greedy { "greedy" } else { "sampled" },
         config.eval.cells.join(", ")
     );
     while !stop.load(Ordering::Relaxed) {

@@ -332,6 +332,11 @@ pub struct EvalConfig {
     /// The cells (`split-objects`, e.g. `test-20`) the fleet's evaluator and the pipeline's
     /// evaluation table run. Default `["test-20"]`.
     pub cells: Vec<String>,
+    /// The project's own evaluations of a trained policy — `pickfleet train`'s periodic one, the
+    /// fleet's evaluator and the pipeline's table — take the most likely valid cell, as a trained
+    /// policy is run (`pickfleet eval --greedy`, `actor.greedy`); false samples the action like a
+    /// training actor. `pickfleet eval` itself samples unless given `--greedy`. Default true.
+    pub greedy: bool,
 }
 
 impl Default for EvalConfig {
@@ -342,6 +347,7 @@ impl Default for EvalConfig {
             every_updates: 25,
             train_episodes: 10,
             cells: vec!["test-20".into()],
+            greedy: true,
         }
     }
 }

@@ -402,16 +402,15 @@ impl PolicyNet {
 
     /// One line with the variant and the parameter counts.
     pub fn describe(&self) -> String {
+        let frozen = match (self.frozen_parameters(), self.cods_hash.get(..12)) {
+            (0, _) => "nothing frozen (no CODs stream)".to_string(),
+            (n, Some(hash)) => format!("{n} frozen (CODs stream, sha256 {hash})"),
+            (n, None) => format!("{n} frozen (CODs stream)"),
+        };
         format!(
-            "policy {}: {} trainable parameters, {} frozen (CODs stream{})",
+            "policy {}: {} trainable parameters, {frozen}",
             self.spec.variant.name(),
             self.trainable_parameters(),
-            self.frozen_parameters(),
-            if self.cods_hash.is_empty() {
-                String::new()
-            } else {
-                format!(", sha256 {}", &self.cods_hash[..12])
-            }
         )
     }
 

@@ -216,8 +216,9 @@ fn checkpoint_chosen(loaded: &LoadedPolicy) -> Chosen {
 }
 
 /// The evaluation table of the checkpoint in `dir` (`pickfleet pipeline`'s last stage): for each
-/// cell the row `pickfleet eval --policy DIR --split S --objects N --episodes E` prints
-/// (sampled actions, seeds from `eval.seed`). `on_episode` is called after every episode.
+/// cell the row `pickfleet eval --policy DIR --split S --objects N --episodes E [--greedy]`
+/// prints (greedy as `eval.greedy` says, seeds from `eval.seed`). `on_episode` is called after
+/// every episode.
 pub fn checkpoint_table(
     config: &Config,
     dir: &Path,
@@ -238,7 +239,7 @@ pub fn checkpoint_table(
                 episodes,
                 seed: config.eval.seed,
             };
-            row(&chosen, config, spec, false, &mut *on_episode)
+            row(&chosen, config, spec, config.eval.greedy, &mut *on_episode)
         })
         .collect()
 }

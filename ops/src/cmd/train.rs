@@ -113,7 +113,7 @@ impl TrainCmd {
             updates_this_run += 1;
             let mut point = r.curve_point();
             if eval_every > 0 && c.updates.is_multiple_of(eval_every) {
-                let mut live = NetworkPolicy::new(&l.trainer.policy, false, "live");
+                let mut live = NetworkPolicy::new(&l.trainer.policy, config.eval.greedy, "live");
                 match evaluate(&mut live, &config.sim, &eval_spec(c.updates), |_, _| {}) {
                     Ok(m) => {
                         point.eval_success_rate = Some(m.success_rate_all);

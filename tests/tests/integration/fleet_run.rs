@@ -70,6 +70,11 @@ fn a_fleet_writes_its_curve_and_evaluations_and_plot_draws_them() {
         assert!(Instant::now() < deadline, "the evaluator wrote no second evaluation in 180 s");
         std::thread::sleep(Duration::from_millis(100));
     }
+    let log = fleet.log().join("\n");
+    assert!(
+        log.contains("1 greedy episodes on test-3"),
+        "eval.greedy reaches the evaluator:\n{log}"
+    );
     fleet.interrupt();
     let (status, _) = fleet.wait(Duration::from_secs(90));
     assert!(status.success(), "launch failed: {status}");

@@ -49,6 +49,7 @@ fn the_pipeline_runs_every_stage_once_and_skips_them_when_run_again() {
     assert_eq!(rows.len(), 1, "one row per eval.cells entry");
     assert_eq!((rows[0]["split"].as_str(), rows[0]["objects"].as_u64()), (Some("test"), Some(3)));
     assert_eq!(rows[0]["episodes"], 2, "pipeline.eval_episodes");
+    assert_eq!(rows[0]["greedy"], true, "the table runs the policy as it is run: eval.greedy");
     assert!(rows[0]["env_steps"].as_u64().expect("env steps") >= 24, "{rows:?}");
 
     let (second, stderr) = pipeline(runs.path(), "smoke", &[]);
