@@ -171,6 +171,51 @@ fn the_folded_f32_forward_equals_the_plain_one_within_1e_5() {
 }
 
 #[test]
+fn the_channels_last_forward_equals_the_channels_first_one_within_1e_5() {
+    let dir = tempfile::tempdir().unwrap();
+    for variant in PolicyVariant::ALL {
+        let mut net = policy(dir.path(), variant);
+        assert!(net.channels_last(), "{variant:?}: channels-last is the CPU's default");
+        let input = input(&frames(3, 32, 16), 32);
+        let planes = input.for_mode(InputMode::Rgbd, true);
+        assert_eq!((planes.size(), planes.stride()), (vec![3, 4, 32, 32], vec![4096, 1, 128, 4]));
+        let one =
+            PolicyInput { rgbd: input.rgbd.narrow(0, 0, 1), valid: input.valid.narrow(0, 0, 1) };
+        let depth = one.for_mode(InputMode::Depth, true);
+        assert_eq!(depth.stride(), vec![1024, 1, 32, 1], "one depth image, channels-last");
+        let rows = super::policy_io::select_rows(&planes, &Tensor::from_slice(&[2i64, 0]));
+        assert_eq!(rows.stride(), vec![4096, 1, 128, 4], "selected rows stay channels-last");
+        assert!(
+            max_diff(&rows, &input.rgbd.index_select(0, &Tensor::from_slice(&[2i64, 0]))) == 0.0
+        );
+        let loss = |out: &super::policy::PolicyOutput| {
+            masked_log_probs(&out.logits, &input.valid).select(1, 5).sum(Kind::Float)
+                + out.value.sum(Kind::Float)
+        };
+        let mut runs = Vec::new();
+        for channels_last in [false, true] {
+            net.set_channels_last(channels_last);
+            zero_grads(&net);
+            let out = net.forward(&input);
+            loss(&out).backward();
+            runs.push((out, grads(&net)));
+        }
+        let ((first, first_grads), (last, last_grads)) = (&runs[0], &runs[1]);
+        let scale = first.logits.abs().max().double_value(&[]).max(1.0);
+        let d = max_diff(&first.logits, &last.logits);
+        assert!(d < 1e-5 * scale, "{variant:?}: logits differ by {d}");
+        let d = max_diff(&first.value, &last.value);
+        assert!(d < 1e-5 * first.value.abs().max().double_value(&[]).max(1.0));
+        let largest =
+            first_grads.iter().map(|(_, g)| g.abs().max().double_value(&[])).fold(1.0, f64::max);
+        for ((name, want), (_, got)) in first_grads.iter().zip(last_grads) {
+            let d = max_diff(want, got);
+            assert!(d < 1e-5 * largest, "{variant:?}: gradient of `{name}` differs by {d}");
+        }
+    }
+}
+
+#[test]
 fn reused_folds_follow_every_weight_change() {
     let dir = tempfile::tempdir().unwrap();
     let mut net = policy(dir.path(), PolicyVariant::CodsDepth);

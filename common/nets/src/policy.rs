@@ -188,7 +188,7 @@ pub struct CodsLevels(pub Vec<Tensor>);
 impl CodsLevels {
     /// The rows `index` (`[k]` int64) of every level.
     pub fn select(&self, index: &Tensor) -> Self {
-        Self(self.0.iter().map(|t| t.index_select(0, index)).collect())
+        Self(self.0.iter().map(|t| super::policy_io::select_rows(t, index)).collect())
     }
 
     /// `parts` stacked along the batch dimension.
@@ -220,6 +220,8 @@ pub struct PolicyNet {
     /// The VPG baseline's DenseNet instead.
     vpg: Option<VpgNet>,
     precision: Precision,
+    /// Inputs enter channels-last ([`Self::channels_last`]).
+    channels_last: bool,
 }
 
 /// The merge convs, the U-Net decoder, the logits conv and the value head.
@@ -291,6 +293,7 @@ impl PolicyNet {
         };
         let trainable = nn::VarStore::new(device);
         let root = trainable.root();
+        let channels_last = device == Device::Cpu;
         let norm = match spec.norm {
             PolicyNorm::Batch => Norm::Batch,
             PolicyNorm::Group => Norm::Group,
@@ -325,6 +328,7 @@ impl PolicyNet {
                 unet,
                 vpg,
                 precision,
+                channels_last,
             });
         }
         let level: [i64; 5] = LEVEL_BASE.map(|c| scaled_channels(c, spec.decoder_width));
@@ -354,6 +358,7 @@ impl PolicyNet {
             unet: Some(UNet { merges, up, logits, value }),
             vpg: None,
             precision,
+            channels_last,
         })
     }
 
@@ -420,6 +425,20 @@ impl PolicyNet {
         self.precision
     }
 
+    /// Whether inputs enter the network channels-last (channel fastest in memory; the same
+    /// shapes and values). On by default on the CPU, where it spares oneDNN's convolutions a
+    /// reorder of every input and output (the learner's update ~20 % faster in bf16); off on
+    /// CUDA, where it was not measured.
+    pub fn channels_last(&self) -> bool {
+        self.channels_last
+    }
+
+    /// Feeds inputs channels-last (`true`) or in `[N, C, H, W]` order from now on. Outputs
+    /// differ only by rounding.
+    pub fn set_channels_last(&mut self, channels_last: bool) {
+        self.channels_last = channels_last;
+    }
+
     /// Runs convs and activations in `precision` from now on (the caller checks that the
     /// device supports it: [`crate::device::supported_precision`]).
     pub fn set_precision(&mut self, precision: Precision) {
@@ -466,7 +485,7 @@ impl PolicyNet {
 
     fn cods_exec(&self, input: &PolicyInput, exec: Exec) -> Option<CodsLevels> {
         self.cods.as_ref().map(|net| {
-            let xs = input.for_mode(self.spec.cods.input);
+            let xs = input.for_mode(self.spec.cods.input, self.channels_last);
             tch::no_grad(|| {
                 if self.spec.variant.merges_cods_levels() {
                     CodsLevels(net.levels(&xs, exec).into())
@@ -491,8 +510,8 @@ impl PolicyNet {
     ) -> PolicyOutput {
         let stream = self.stream.as_ref().map(|(what, net)| {
             let xs = match what {
-                StreamInput::Depth => input.for_mode(InputMode::Depth),
-                StreamInput::Rgbd => input.for_mode(InputMode::Rgbd),
+                StreamInput::Depth => input.for_mode(InputMode::Depth, self.channels_last),
+                StreamInput::Rgbd => input.for_mode(InputMode::Rgbd, self.channels_last),
                 StreamInput::Descriptors => {
                     cods.expect("direct_cods has a CODs network").0[0].shallow_clone()
                 }
@@ -508,8 +527,11 @@ impl PolicyNet {
         let (mut logits, value) = match (&self.unet, &self.vpg) {
             (Some(unet), _) => unet.forward(&streams, exec),
             (None, Some(vpg)) => {
-                let (logits, value) =
-                    vpg.forward(&input.for_mode(InputMode::Rgbd), self.spec.action_size, exec);
+                let (logits, value) = vpg.forward(
+                    &input.for_mode(InputMode::Rgbd, self.channels_last),
+                    self.spec.action_size,
+                    exec,
+                );
                 return PolicyOutput { logits, value };
             }
             (None, None) => unreachable!("a policy has a U-Net or a VPG body"),

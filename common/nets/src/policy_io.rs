@@ -56,13 +56,39 @@ impl PolicyInput {
         Self { rgbd, valid }
     }
 
-    /// The channels a stream of input `mode` sees.
-    pub fn for_mode(&self, mode: InputMode) -> Tensor {
-        match mode {
+    /// The channels a stream of input `mode` sees, `[N, C, H, W]`; stored channels-last
+    /// (channel fastest, NHWC in memory) when `channels_last`, which every op after it keeps.
+    pub fn for_mode(&self, mode: InputMode, channels_last: bool) -> Tensor {
+        let planes = match mode {
             InputMode::Rgbd => self.rgbd.shallow_clone(),
             InputMode::Rgb => self.rgbd.narrow(1, 0, 3),
             InputMode::Depth => self.rgbd.narrow(1, 3, 1),
-        }
+        };
+        if channels_last { to_channels_last(&planes) } else { planes }
+    }
+}
+
+/// `xs` (`[N, C, H, W]`) with the same shape and values, stored channel fastest. On the CPU
+/// oneDNN's convolutions work in this layout, so a network fed it converts nothing between layers
+/// (fed `[N, C, H, W]` order, every conv reorders its input and output).
+/// Written out with its strides set (a permuted copy would keep the source's strides where a
+/// dimension has size 1, and one depth image of one channel would stay in `[N, C, H, W]` order).
+pub fn to_channels_last(xs: &Tensor) -> Tensor {
+    let size = xs.size();
+    let (c, w) = (size[1], size[3]);
+    let strides = [c * size[2] * w, 1, w * c, c];
+    let mut out = Tensor::empty_strided(&size, strides, (xs.kind(), xs.device()));
+    out.copy_(xs);
+    out
+}
+
+/// Rows `index` of `xs` (`[N, C, H, W]`), stored as `xs` is: channels-last stays channels-last
+/// (an index select alone writes `[N, C, H, W]` order).
+pub fn select_rows(xs: &Tensor, index: &Tensor) -> Tensor {
+    if xs.size()[1] > 1 && xs.stride()[1] == 1 {
+        xs.permute([0, 2, 3, 1]).index_select(0, index).permute([0, 3, 1, 2])
+    } else {
+        xs.index_select(0, index)
     }
 }
 
