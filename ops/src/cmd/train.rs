@@ -100,11 +100,13 @@ impl TrainCmd {
         let (mut unsafe_mass_sum, mut updates_this_run) = (0.0, 0u64);
         let mut eval_error = None;
         let eval_every = config.eval.every_updates;
-        let eval_spec = |updates: u64| EvalSpec {
+        // The same seeds every time, as the fleet's evaluator: versions are compared on the
+        // same bins.
+        let eval_spec = EvalSpec {
             split: Split::Test,
             objects: config.sim.num_objects,
             episodes: config.eval.train_episodes,
-            seed: config.eval.seed.wrapping_add(updates),
+            seed: config.eval.seed,
         };
         let mut on_update = |l: &LearnerLoop, r: &UpdateReport| {
             let c = r.counters;
@@ -114,7 +116,7 @@ impl TrainCmd {
             let mut point = r.curve_point();
             if eval_every > 0 && c.updates.is_multiple_of(eval_every) {
                 let mut live = NetworkPolicy::new(&l.trainer.policy, config.eval.greedy, "live");
-                match evaluate(&mut live, &config.sim, &eval_spec(c.updates), |_, _| {}) {
+                match evaluate(&mut live, &config.sim, &eval_spec, |_, _| {}) {
                     Ok(m) => {
                         point.eval_success_rate = Some(m.success_rate_all);
                         point.eval_completion = Some(m.completion);
