@@ -52,12 +52,27 @@ fn y_range(panel: &Panel<'_>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// How far past the data the x axis runs (a factor ≥ 1) so that the legend, drawn in the upper
+/// right corner, sits beside the curves rather than over their last points.
+fn legend_room(panel: &Panel<'_>, area_width: u32) -> f64 {
+    // Pixels: the y label area and margins; per character of a 14-px label, about; the
+    // legend's line sample, padding and border.
+    const CHROME: f64 = 64.0 + 24.0;
+    const CHAR: f64 = 7.5;
+    const SAMPLE: f64 = 56.0;
+    let longest = panel.series.iter().map(|(name, _, _)| name.chars().count()).max().unwrap_or(0);
+    let plot = (f64::from(area_width) - CHROME).max(1.0);
+    let legend = longest as f64 * CHAR + SAMPLE;
+    if legend >= plot * 0.6 { 1.0 } else { plot / (plot - legend) }
+}
+
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     panel: &Panel<'_>,
 ) -> Result<(), String> {
     let x_max =
         panel.series.iter().flat_map(|(_, _, v)| v.iter().map(|&(x, _)| x)).fold(1.0, f64::max);
+    let x_max = x_max * legend_room(panel, area.dim_in_pixel().0);
     let (y0, y1) = y_range(panel);
     let mut chart = ChartBuilder::on(area)
         .caption(panel.title, (super::fonts::FAMILY, 20))
@@ -299,6 +314,25 @@ mod tests {
         let points = [(0.0, 0.0), (1.0, 3.0), (2.0, 6.0)];
         assert_eq!(moving_average(&points, 2), vec![(0.0, 0.0), (1.0, 1.5), (2.0, 4.5)]);
         assert_eq!(moving_average(&points, 1), points.to_vec());
+    }
+
+    #[test]
+    fn the_x_axis_leaves_the_legend_room_beside_the_data() {
+        let blue = RGBColor(0, 0, 255);
+        let panel = |name| Panel {
+            title: "t",
+            y_label: "y",
+            y_range: None,
+            series: vec![(name, blue, vec![(0.0, 0.0), (100.0, 1.0)])],
+        };
+        let short = legend_room(&panel("Shao"), 1200);
+        let long = legend_room(&panel("CODs + depth (ours), seed 1"), 1200);
+        assert!(1.0 < short && short < long, "{short} {long}");
+        // The share of the plot right of the data holds the legend.
+        let plot = 1200.0 - 88.0;
+        assert!((1.0 - 1.0 / long) * plot >= 27.0 * 7.5 + 56.0 - 1e-9);
+        // A legend wider than most of a narrow panel is left where it is.
+        assert_eq!(legend_room(&panel("CODs + depth (ours), seed 1"), 300), 1.0);
     }
 
     #[test]
