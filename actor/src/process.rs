@@ -88,7 +88,8 @@ pub fn build(config: &Config, actor_id: u32) -> Result<ActorLoop, ProcessError> 
     if cods.as_os_str() == pickfleet_nets::model_card::UNTRAINED {
         return Err(ProcessError::NoCodsWeights);
     }
-    pickfleet_nets::model_card::log_cods_source(&format!("actor {actor_id}"), cods);
+    let who = format!("actor {actor_id}");
+    pickfleet_nets::model_card::log_cods_source(&who, config.policy.variant, cods);
     let envs = (0..config.actor.envs.max(1))
         .map(|_| Env::for_learner(&config.sim, Split::Train))
         .collect::<Result<Vec<_>, _>>()?;

@@ -119,7 +119,7 @@ pub fn build(
 ) -> Result<(LearnerLoop, Config), ProcessError> {
     refuse_occupied(config, options.resume)?;
     let cods = resolve_cods_weights(config)?;
-    model_card::log_cods_source("learner", &cods);
+    model_card::log_cods_source("learner", config.policy.variant, &cods);
     let device = pickfleet_nets::device::best_device();
     let spec = PolicySpec::from_config(config);
     // Seeded initialization: the same config starts from the same weights.

@@ -92,8 +92,12 @@ pub fn is_untrained(weights: &Path) -> bool {
 }
 
 /// Logs which CODs stream a process uses: its card and score, or a warning when it is untrained
-/// or has no card. `who` names the process (`learner`, `actor 3`).
-pub fn log_cods_source(who: &str, weights: &Path) {
+/// or has no card; nothing for a policy `variant` without a CODs stream. `who` names the process
+/// (`learner`, `actor 3`).
+pub fn log_cods_source(who: &str, variant: pickfleet_config::PolicyVariant, weights: &Path) {
+    if !variant.has_cods() {
+        return;
+    }
     if is_untrained(weights) {
         tracing::warn!(
             "{who}: the frozen CODs stream is UNTRAINED ({}; policy.cods_weights = \"untrained\"): \
