@@ -52,17 +52,22 @@ fn y_range(panel: &Panel<'_>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// A panel's margin on every side and the width of its y label area, pixels.
+const PANEL_MARGIN: u32 = 12;
+const Y_LABEL_AREA: u32 = 64;
+/// Size of the legend's labels, pixels, and about how wide one of their characters is.
+const LEGEND_FONT: u32 = 14;
+const LEGEND_CHAR_PX: f64 = 7.5;
+/// The legend's line sample, padding and border, pixels.
+const LEGEND_SAMPLE_PX: f64 = 56.0;
+
 /// How far past the data the x axis runs (a factor ≥ 1) so that the legend, drawn in the upper
 /// right corner, sits beside the curves rather than over their last points.
 fn legend_room(panel: &Panel<'_>, area_width: u32) -> f64 {
-    // Pixels: the y label area and margins; per character of a 14-px label, about; the
-    // legend's line sample, padding and border.
-    const CHROME: f64 = 64.0 + 24.0;
-    const CHAR: f64 = 7.5;
-    const SAMPLE: f64 = 56.0;
+    let chrome = f64::from(Y_LABEL_AREA + 2 * PANEL_MARGIN);
     let longest = panel.series.iter().map(|(name, _, _)| name.chars().count()).max().unwrap_or(0);
-    let plot = (f64::from(area_width) - CHROME).max(1.0);
-    let legend = longest as f64 * CHAR + SAMPLE;
+    let plot = (f64::from(area_width) - chrome).max(1.0);
+    let legend = longest as f64 * LEGEND_CHAR_PX + LEGEND_SAMPLE_PX;
     if legend >= plot * 0.6 { 1.0 } else { plot / (plot - legend) }
 }
 
@@ -76,9 +81,9 @@ fn draw_panel<DB: DrawingBackend>(
     let (y0, y1) = y_range(panel);
     let mut chart = ChartBuilder::on(area)
         .caption(panel.title, (super::fonts::FAMILY, 20))
-        .margin(12)
+        .margin(PANEL_MARGIN)
         .x_label_area_size(44)
-        .y_label_area_size(64)
+        .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(0.0..x_max, y0..y1)
         .map_err(|e| e.to_string())?;
     chart
@@ -113,7 +118,7 @@ fn draw_panel<DB: DrawingBackend>(
         .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .label_font((super::fonts::FAMILY, 14))
+        .label_font((super::fonts::FAMILY, LEGEND_FONT))
         .draw()
         .map_err(|e| e.to_string())
 }
@@ -329,8 +334,8 @@ mod tests {
         let long = legend_room(&panel("CODs + depth (ours), seed 1"), 1200);
         assert!(1.0 < short && short < long, "{short} {long}");
         // The share of the plot right of the data holds the legend.
-        let plot = 1200.0 - 88.0;
-        assert!((1.0 - 1.0 / long) * plot >= 27.0 * 7.5 + 56.0 - 1e-9);
+        let plot = 1200.0 - f64::from(Y_LABEL_AREA + 2 * PANEL_MARGIN);
+        assert!((1.0 - 1.0 / long) * plot >= 27.0 * LEGEND_CHAR_PX + LEGEND_SAMPLE_PX - 1e-9);
         // A legend wider than most of a narrow panel is left where it is.
         assert_eq!(legend_room(&panel("CODs + depth (ours), seed 1"), 300), 1.0);
     }
