@@ -6,7 +6,7 @@
 
 use crate::arm::{Approach, Arm};
 use crate::config::SimConfig;
-use crate::grasp::{self, Grasp};
+use crate::grasp::{self, Grasp, WorldPoints};
 use crate::metrics::{EndCause, EpisodeStats};
 use crate::objects::{ObjectModel, ObjectSet};
 use crate::plan_mask::PlanCache;
@@ -170,6 +170,8 @@ pub struct Env {
     lost_in_drop: usize,
     skipped: Vec<(std::path::PathBuf, String)>,
     plan_cache: PlanCache,
+    /// The observation's depth unprojected, for the planner's grasps (filled when it plans).
+    world_points: WorldPoints,
 }
 
 impl std::fmt::Debug for Env {
@@ -216,6 +218,7 @@ impl Env {
             split,
             lost_in_drop: 0,
             plan_cache: PlanCache::default(),
+            world_points: WorldPoints::default(),
         };
         env.render_empty();
         env.render_obs();
@@ -476,6 +479,7 @@ impl Env {
             + self.obs.valid.capacity()
             + self.obs.safe.capacity()
             + self.empty_depth.capacity() * 4
+            + self.world_points.heap_bytes()
             + self.scene.approx_heap_bytes()
             + self.statics.table.heap_bytes()
             + self.statics.basket.heap_bytes()
@@ -530,6 +534,7 @@ impl Env {
     fn plannable_cells(&mut self) -> Vec<bool> {
         let (width, _) = self.action_size();
         let stride = self.config.camera.action_stride;
+        self.world_points.fill(&self.obs.depth, &self.intrinsics, &self.camera);
         let mut cache = std::mem::take(&mut self.plan_cache);
         let safe = cache.planned(
             &self.obs.valid,
@@ -537,7 +542,11 @@ impl Env {
             self.intrinsics.width,
             stride,
             |cell| {
-                self.grasp_for(Pixel { x: cell % width, y: cell / width }).is_some_and(|g| {
+                let (x, y) = grasp::image_pixel(cell % width, cell / width, stride);
+                let depth = &self.obs.depth;
+                let grasp =
+                    self.world_points.grasp_at(depth, &self.intrinsics, x, y, &self.config.grasp);
+                grasp.is_some_and(|g| {
                     matches!(self.arm.approach(g.point, g.normal), Approach::Clear(_))
                 })
             },

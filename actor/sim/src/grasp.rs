@@ -59,29 +59,84 @@ pub fn grasp_at(
     y: usize,
     c: &GraspConfig,
 ) -> Option<Grasp> {
+    grasp_with(depth, k, x, y, c, |nx, ny, d| camera.to_world(k.unproject(nx, ny, d)))
+}
+
+/// Every pixel of a depth image unprojected to the world once, for the many grasps the planner
+/// asks of one image: [`WorldPoints::grasp_at`] equals [`grasp_at`] bit for bit (the same
+/// expression on the same pixels), without unprojecting each pixel again for every grasp whose
+/// neighbourhood holds it.
+#[derive(Debug, Clone, Default)]
+pub struct WorldPoints {
+    points: Vec<Vec3>,
+}
+
+impl WorldPoints {
+    /// Unprojects `depth` (pixels without a surface get no point: grasps never read them).
+    pub fn fill(&mut self, depth: &[f32], k: &Intrinsics, camera: &CameraPose) {
+        self.points.clear();
+        self.points.extend(depth.iter().enumerate().map(|(i, &d)| {
+            if d > 0.0 {
+                camera.to_world(k.unproject(i % k.width, i / k.width, d))
+            } else {
+                Vec3::ZERO
+            }
+        }));
+    }
+
+    /// Bytes held.
+    pub fn heap_bytes(&self) -> usize {
+        self.points.capacity() * std::mem::size_of::<Vec3>()
+    }
+
+    /// [`grasp_at`] on the `depth` these points were filled from.
+    pub fn grasp_at(
+        &self,
+        depth: &[f32],
+        k: &Intrinsics,
+        x: usize,
+        y: usize,
+        c: &GraspConfig,
+    ) -> Option<Grasp> {
+        debug_assert_eq!(self.points.len(), depth.len(), "filled from another image");
+        grasp_with(depth, k, x, y, c, |nx, ny, _| self.points[ny * k.width + nx])
+    }
+}
+
+/// The grasp at (x, y) with `world(x, y, depth)` the world point of a pixel with a surface.
+fn grasp_with(
+    depth: &[f32],
+    k: &Intrinsics,
+    x: usize,
+    y: usize,
+    c: &GraspConfig,
+    world: impl Fn(usize, usize, f32) -> Vec3,
+) -> Option<Grasp> {
     let z = depth[y * k.width + x];
     if z <= 0.0 {
         return None;
     }
-    let point = camera.to_world(k.unproject(x, y, z));
-    let raw_normal = neighbourhood_normal(depth, k, camera, x, y, point, c).unwrap_or(Vec3::Z);
+    let point = world(x, y, z);
+    let raw_normal = neighbourhood_normal(depth, k, x, y, point, c, world).unwrap_or(Vec3::Z);
     Some(Grasp { point, raw_normal, normal: clip_normal(raw_normal, c.max_normal_angle_deg) })
 }
 
-/// PCA normal of up to `normal_neighbours` points within `normal_radius_m` of `point`.
+/// PCA normal of up to `normal_neighbours` points within `normal_radius_m` of `point` (the
+/// nearest ones; of equally near ones, the first in raster order).
 fn neighbourhood_normal(
     depth: &[f32],
     k: &Intrinsics,
-    camera: &CameraPose,
     x: usize,
     y: usize,
     point: Vec3,
     c: &GraspConfig,
+    world: impl Fn(usize, usize, f32) -> Vec3,
 ) -> Option<Vec3> {
     let z = depth[y * k.width + x];
     // A window just wide enough for the radius at this depth, at most 8 pixels each way.
     let reach = ((c.normal_radius_m * k.fx / z).ceil() as usize).clamp(1, MAX_NORMAL_REACH_PX);
-    let mut near: Vec<(f32, Vec3)> = Vec::with_capacity((2 * reach + 1).pow(2));
+    // (squared distance, raster index in the window, point)
+    let mut near: Vec<(f32, u32, Vec3)> = Vec::with_capacity((2 * reach + 1).pow(2));
     let radius2 = c.normal_radius_m * c.normal_radius_m;
     for ny in y.saturating_sub(reach)..(y + reach + 1).min(k.height) {
         for nx in x.saturating_sub(reach)..(x + reach + 1).min(k.width) {
@@ -89,16 +144,25 @@ fn neighbourhood_normal(
             if d <= 0.0 {
                 continue;
             }
-            let p = camera.to_world(k.unproject(nx, ny, d));
+            let p = world(nx, ny, d);
             let d2 = (p - point).length_squared();
             if d2 <= radius2 {
-                near.push((d2, p));
+                near.push((d2, near.len() as u32, p));
             }
         }
     }
-    near.sort_by(|a, b| a.0.total_cmp(&b.0));
-    near.truncate(c.normal_neighbours);
-    let points: Vec<Vec3> = near.into_iter().map(|(_, p)| p).collect();
+    // The nearest `normal_neighbours`, nearest first, ties in raster order: what a stable sort
+    // by distance and a truncation give, without sorting the far ones.
+    let nearer =
+        |a: &(f32, u32, Vec3), b: &(f32, u32, Vec3)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    if c.normal_neighbours == 0 {
+        near.clear();
+    } else if near.len() > c.normal_neighbours {
+        near.select_nth_unstable_by(c.normal_neighbours - 1, nearer);
+        near.truncate(c.normal_neighbours);
+    }
+    near.sort_unstable_by(nearer);
+    let points: Vec<Vec3> = near.into_iter().map(|(_, _, p)| p).collect();
     pca_normal(&points)
 }
 

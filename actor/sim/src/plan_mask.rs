@@ -1,8 +1,9 @@
 //! The planned valid mask (`sim.grasp.plan_mask`): a height-valid cell stays valid only when the
 //! arm's approach to its grasp plans clear — the same [`Arm::approach`](crate::arm::Arm::approach)
 //! that `Env::step` then executes, so a valid cell never ends an episode with a collision or an IK
-//! failure. Planning a cell costs about 0.05 ms, so the answers are kept for the episode and a cell
-//! is planned again only when a depth pixel its grasp reads (its normal's window of at most
+//! failure. Planning a cell (eleven IK solutions and their collision checks) is the costliest
+//! per-cell work of an observation, so the answers are kept for the episode and a cell is planned
+//! again only when a depth pixel its grasp reads (its normal's window of at most
 //! [`MAX_NORMAL_REACH_PX`] pixels each way) changed: exact, because a grasp is a function of those
 //! pixels, the episode's camera and the config alone.
 

@@ -352,3 +352,23 @@ fn thirty_dropped_objects_stay_in_the_basket() {
     assert!(lost <= 1, "{lost} of 180 objects left the basket during the drops");
     assert!(redropped < 30, "{redropped} re-drops");
 }
+
+#[test]
+fn the_planners_unprojected_points_give_the_same_grasps_bit_for_bit() {
+    let config = SimConfig::default();
+    let mut env = Env::new(&config, Split::Test).unwrap();
+    env.reset_with(3, 30);
+    let (camera, k) = env.camera();
+    let depth = &env.observation().depth;
+    let mut points = grasp::WorldPoints::default();
+    points.fill(depth, k, camera);
+    let mut grasps = 0;
+    for y in 0..k.height {
+        for x in 0..k.width {
+            let plain = grasp::grasp_at(depth, k, camera, x, y, &config.grasp);
+            assert_eq!(points.grasp_at(depth, k, x, y, &config.grasp), plain, "pixel ({x}, {y})");
+            grasps += usize::from(plain.is_some());
+        }
+    }
+    assert!(grasps > k.width * k.height / 2, "{grasps} pixels with a surface");
+}

@@ -49,8 +49,10 @@ pub fn mul(a: &Transform, b: &Transform) -> Transform {
 static ALPHA_SIN_COS: std::sync::LazyLock<[(f64, f64); 6]> =
     std::sync::LazyLock::new(|| ALPHA.map(f64::sin_cos));
 
-fn dh(theta: f64, i: usize) -> Transform {
-    let (st, ct) = theta.sin_cos();
+/// Each joint's (sine, cosine).
+pub type SinCos = [(f64, f64); 6];
+
+fn dh((st, ct): (f64, f64), i: usize) -> Transform {
     let (sa, ca) = ALPHA_SIN_COS[i];
     [
         [ct, -st * ca, st * sa, A[i] * ct],
@@ -62,9 +64,15 @@ fn dh(theta: f64, i: usize) -> Transform {
 
 /// Frames 0..=6 (base, after each joint; frame 6 is the flange) in the base frame.
 pub fn frames(q: &Joints) -> [Transform; 7] {
+    frames_of(&q.map(f64::sin_cos))
+}
+
+/// [`frames`] of the joints whose sines and cosines are `sin_cos` (a joint moved by whole turns
+/// has the same ones).
+pub fn frames_of(sin_cos: &SinCos) -> [Transform; 7] {
     let mut out = [IDENTITY; 7];
     for i in 0..6 {
-        out[i + 1] = mul(&out[i], &dh(q[i], i));
+        out[i + 1] = mul(&out[i], &dh(sin_cos[i], i));
     }
     out
 }
@@ -99,36 +107,46 @@ pub fn candidates(t: &Transform, q6_hint: f64) -> Candidates {
     if r < D4 * D4 {
         return solutions;
     }
+    // Each angle comes with its sine and cosine from the same algebra (an arccos's cosine is
+    // its argument, an arctangent's sine and cosine its arguments over their length), so the
+    // only transcendental calls are the angles' own.
     let q1s = if a.abs() < ZERO {
         let div =
             if (D4.abs() - b.abs()).abs() < ZERO { -D4.signum() * b.signum() } else { -D4 / b };
-        let arcsin = div.clamp(-1.0, 1.0).asin();
-        [arcsin, std::f64::consts::PI - arcsin]
+        let div = div.clamp(-1.0, 1.0);
+        let (arcsin, cos) = (div.asin(), (1.0 - div * div).sqrt());
+        [(arcsin, (div, cos)), (std::f64::consts::PI - arcsin, (div, -cos))]
     } else if b.abs() < ZERO {
         let div = if (D4.abs() - a.abs()).abs() < ZERO { D4.signum() * a.signum() } else { D4 / a };
-        let arccos = div.clamp(-1.0, 1.0).acos();
-        [arccos, std::f64::consts::TAU - arccos]
+        let div = div.clamp(-1.0, 1.0);
+        let (arccos, sin) = (div.acos(), (1.0 - div * div).sqrt());
+        [(arccos, (sin, div)), (std::f64::consts::TAU - arccos, (-sin, div))]
     } else {
-        let arccos = (D4 / r.sqrt()).clamp(-1.0, 1.0).acos();
-        let arctan = (-b).atan2(a);
-        [arccos + arctan, -arccos + arctan]
+        let root = r.sqrt();
+        let u = (D4 / root).clamp(-1.0, 1.0);
+        let (arccos, w) = (u.acos(), (1.0 - u * u).sqrt());
+        let (arctan, (sb, cb)) = ((-b).atan2(a), (-b / root, a / root));
+        // (±arccos) + arctan
+        [
+            (arccos + arctan, (w * cb + u * sb, u * cb - w * sb)),
+            (-arccos + arctan, (-w * cb + u * sb, u * cb + w * sb)),
+        ]
     };
-    for q1 in q1s {
-        let (s1, c1) = q1.sin_cos();
+    for (q1, (s1, c1)) in q1s {
         let numer = t[0][3] * s1 - t[1][3] * c1 - D4;
         if numer.abs() > D6.abs() + 1e-9 {
             continue;
         }
-        let arccos = (numer / D6).clamp(-1.0, 1.0).acos();
-        for q5 in [arccos, std::f64::consts::TAU - arccos] {
-            let (s5, c5) = q5.sin_cos();
-            let q6 = if s5.abs() < ZERO {
-                q6_hint
+        let c5 = (numer / D6).clamp(-1.0, 1.0);
+        let (arccos, sin5) = (c5.acos(), (1.0 - c5 * c5).sqrt());
+        for (q5, s5) in [(arccos, sin5), (std::f64::consts::TAU - arccos, -sin5)] {
+            let (q6, (s6, c6)) = if s5.abs() < ZERO {
+                (q6_hint, q6_hint.sin_cos())
             } else {
-                (s5.signum() * -(t[0][1] * s1 - t[1][1] * c1))
-                    .atan2(s5.signum() * (t[0][0] * s1 - t[1][0] * c1))
+                let y = s5.signum() * -(t[0][1] * s1 - t[1][1] * c1);
+                let x = s5.signum() * (t[0][0] * s1 - t[1][0] * c1);
+                (y.atan2(x), unit(y, x))
             };
-            let (s6, c6) = q6.sin_cos();
             let x04x = -s5 * (t[0][2] * c1 + t[1][2] * s1)
                 - c5 * (s6 * (t[0][1] * c1 + t[1][1] * s1) - c6 * (t[0][0] * c1 + t[1][0] * s1));
             let x04y = c5 * (t[2][0] * c6 - t[2][1] * s6) - t[2][2] * s5;
@@ -142,41 +160,59 @@ pub fn candidates(t: &Transform, q6_hint: f64) -> Candidates {
             if c3.abs() > 1.0 + 1e-9 {
                 continue;
             }
-            let arccos = c3.clamp(-1.0, 1.0).acos();
+            let cos3 = c3.clamp(-1.0, 1.0);
+            let (arccos, s3) = (cos3.acos(), (1.0 - cos3 * cos3).sqrt());
             let denom = A2 * A2 + A3 * A3 + 2.0 * A2 * A3 * c3;
-            let s3 = arccos.sin();
             let (aa, bb) = (A2 + A3 * c3, A3 * s3);
-            let q3s = [arccos, std::f64::consts::TAU - arccos];
+            let q3s = [(arccos, s3), (std::f64::consts::TAU - arccos, -s3)];
             let q2s = [
-                ((aa * p13y - bb * p13x) / denom).atan2((aa * p13x + bb * p13y) / denom),
-                ((aa * p13y + bb * p13x) / denom).atan2((aa * p13x - bb * p13y) / denom),
+                ((aa * p13y - bb * p13x) / denom, (aa * p13x + bb * p13y) / denom),
+                ((aa * p13y + bb * p13x) / denom, (aa * p13x - bb * p13y) / denom),
             ];
             for k in 0..2 {
-                let (s23, c23) = (q2s[k] + q3s[k]).sin_cos();
-                let q4 = (c23 * x04y - s23 * x04x).atan2(x04x * c23 + x04y * s23);
-                solutions.push([q1, q2s[k], q3s[k], q4, q5, q6].map(wrap));
+                let ((y2, x2), (q3, s3)) = (q2s[k], q3s[k]);
+                let (q2, (s2, c2)) = (y2.atan2(x2), unit(y2, x2));
+                let (s23, c23) = (s2 * cos3 + c2 * s3, c2 * cos3 - s2 * s3);
+                let (y4, x4) = (c23 * x04y - s23 * x04x, x04x * c23 + x04y * s23);
+                let (q4, sc4) = (y4.atan2(x4), unit(y4, x4));
+                let sin_cos = [(s1, c1), (s2, c2), (s3, cos3), sc4, (s5, c5), (s6, c6)];
+                solutions.push([q1, q2, q3, q4, q5, q6].map(wrap), sin_cos);
             }
         }
     }
     solutions
 }
 
-/// Up to 8 IK candidates, kept on the stack.
+/// (sin, cos) of the angle atan2(y, x): y and x over their length (angle 0 for (0, 0), as
+/// atan2's).
+fn unit(y: f64, x: f64) -> (f64, f64) {
+    let length = (y * y + x * x).sqrt();
+    if length > 0.0 { (y / length, x / length) } else { (0.0, 1.0) }
+}
+
+/// Up to 8 IK candidates, kept on the stack, each with its joints' sines and cosines.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Candidates {
     joints: [Joints; 8],
+    sin_cos: [SinCos; 8],
     len: usize,
 }
 
 impl Candidates {
-    fn push(&mut self, q: Joints) {
+    fn push(&mut self, q: Joints, sin_cos: SinCos) {
         self.joints[self.len] = q;
+        self.sin_cos[self.len] = sin_cos;
         self.len += 1;
     }
 
     /// The candidates, in the closed form's order.
     pub fn as_slice(&self) -> &[Joints] {
         &self.joints[..self.len]
+    }
+
+    /// Candidate `i`'s joints' sines and cosines.
+    pub fn sin_cos(&self, i: usize) -> &SinCos {
+        &self.sin_cos[i]
     }
 }
 
@@ -206,6 +242,14 @@ pub fn within_limits(
     for j in 0..6 {
         let tau = std::f64::consts::TAU;
         let base = q[j] + ((reference[j] - q[j]) / tau).round() * tau;
+        // Nearer the reference than half a turn: the turns either side are farther than it.
+        if (base - reference[j]).abs() < std::f64::consts::PI - 1e-9
+            && base >= min[j] - 1e-9
+            && base <= max[j] + 1e-9
+        {
+            out[j] = base;
+            continue;
+        }
         let best = [base - tau, base, base + tau]
             .into_iter()
             .filter(|a| *a >= min[j] - 1e-9 && *a <= max[j] + 1e-9)
@@ -232,6 +276,27 @@ mod tests {
             }
             // One of the solutions is the configuration the pose came from (or its wrist twin).
             prop_assert!(solutions.len() <= 8);
+        }
+
+        #[test]
+        fn the_candidates_sines_and_cosines_are_their_joints(
+            q in proptest::array::uniform6(-3.1f64..3.1)
+        ) {
+            let candidates = candidates(&forward(&q), q[5]);
+            for (i, joints) in candidates.as_slice().iter().enumerate() {
+                for (j, (s, c)) in candidates.sin_cos(i).iter().enumerate() {
+                    let (sin, cos) = joints[j].sin_cos();
+                    prop_assert!((s - sin).abs() < 1e-9 && (c - cos).abs() < 1e-9, "joint {j}");
+                }
+                let (plain, of) = (frames(joints), frames_of(candidates.sin_cos(i)));
+                for (a, b) in plain.iter().zip(&of) {
+                    for (ra, rb) in a.iter().zip(b) {
+                        for (x, y) in ra.iter().zip(rb) {
+                            prop_assert!((x - y).abs() < 1e-9);
+                        }
+                    }
+                }
+            }
         }
     }
 

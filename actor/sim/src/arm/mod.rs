@@ -33,6 +33,8 @@ pub struct Arm {
     config: ArmConfig,
     cup_radius: f32,
     obstacles: Vec<StaticBox>,
+    /// Each obstacle's world-frame bounds: a capsule outside them is not checked further.
+    obstacle_bounds: Vec<(Vec3, Vec3)>,
     /// Joints of the home pose (above the basket centre, cup down).
     pub home: Joints,
 }
@@ -46,7 +48,9 @@ impl Arm {
         obstacles: Vec<StaticBox>,
         home_point: Vec3,
     ) -> Self {
-        let mut arm = Self { config: config.clone(), cup_radius, obstacles, home: [0.0; 6] };
+        let obstacle_bounds = obstacles.iter().map(StaticBox::world_bounds).collect();
+        let mut arm =
+            Self { config: config.clone(), cup_radius, obstacles, obstacle_bounds, home: [0.0; 6] };
         let reference = [0.0, -1.2, 1.6, -1.97, -1.57, 0.0];
         arm.home = arm.solve(home_point, Vec3::Z, &reference).unwrap_or(reference);
         arm
@@ -72,30 +76,48 @@ impl Arm {
 
     /// IK for the cup face at `point` with the cup axis along `-normal`, nearest `reference`.
     pub fn solve(&self, point: Vec3, normal: Vec3, reference: &Joints) -> Option<Joints> {
+        self.solve_with_frames(point, normal, reference).map(|(q, _)| q)
+    }
+
+    /// [`Self::solve`], and the solution's joint frames (those its check computed; what
+    /// [`kinematics::frames`] gives for it, from the same sines and cosines).
+    fn solve_with_frames(
+        &self,
+        point: Vec3,
+        normal: Vec3,
+        reference: &Joints,
+    ) -> Option<(Joints, [Transform; 7])> {
         let pose = self.flange_pose(point, normal);
         let min = self.config.joint_min.map(f64::from);
         let max = self.config.joint_max.map(f64::from);
         // The nearest within the limits among the candidates that reproduce the pose: only the
         // ones nearer than every verified one are checked (forward kinematics is most of the cost).
         let candidates = kinematics::candidates(&pose, reference[5]);
-        let mut placed: Vec<(f64, usize, Joints)> = Vec::with_capacity(8);
+        let mut placed = [(0.0f64, 0usize, [0.0f64; 6]); 8];
+        let mut len = 0;
         for (i, q) in candidates.as_slice().iter().enumerate() {
             if let Some(limited) = kinematics::within_limits(q, reference, &min, &max) {
-                placed.push((distance(&limited, reference), i, limited));
+                placed[len] = (distance(&limited, reference), i, limited);
+                len += 1;
             }
         }
+        let placed = &mut placed[..len];
         // Stable, so ties keep the candidates' order (as `min_by` over them would).
         placed.sort_by(|a, b| a.0.total_cmp(&b.0));
-        placed.into_iter().find_map(|(_, i, limited)| {
-            kinematics::matches(&kinematics::forward(&candidates.as_slice()[i]), &pose)
-                .then_some(limited)
+        placed.iter().find_map(|&(_, i, limited)| {
+            let frames = kinematics::frames_of(candidates.sin_cos(i));
+            kinematics::matches(&frames[6], &pose).then_some((limited, frames))
         })
     }
 
     /// World-frame capsules of the links and the cup for joints `q`.
     pub fn capsules(&self, q: &Joints) -> Vec<Capsule> {
+        self.capsules_of(&kinematics::frames(q))
+    }
+
+    /// The capsules for the joint frames `frames` ([`kinematics::frames`]).
+    fn capsules_of(&self, frames: &[Transform; 7]) -> Vec<Capsule> {
         let base = Vec3::from(self.config.base_m);
-        let frames = kinematics::frames(q);
         let origin =
             |t: &Transform| Vec3::new(t[0][3] as f32, t[1][3] as f32, t[2][3] as f32) + base;
         let mut out = Vec::with_capacity(6);
@@ -123,11 +145,15 @@ impl Arm {
     /// from the upper arm to wrist 3, 5 the cup; obstacle 0 is the table, 1 the basket floor,
     /// 2–5 its walls.
     pub fn first_contact(&self, q: &Joints) -> Option<(usize, usize)> {
-        let capsules = self.capsules(q);
-        capsules
-            .iter()
-            .enumerate()
-            .find_map(|(i, c)| self.obstacles.iter().position(|o| o.touches(c)).map(|o| (i, o)))
+        self.first_contact_of(&kinematics::frames(q))
+    }
+
+    fn first_contact_of(&self, frames: &[Transform; 7]) -> Option<(usize, usize)> {
+        self.capsules_of(frames).iter().enumerate().find_map(|(i, c)| {
+            (self.obstacles.iter().zip(&self.obstacle_bounds))
+                .position(|(o, bounds)| c.may_meet(bounds) && o.touches(c))
+                .map(|o| (i, o))
+        })
     }
 
     /// Plans the approach to a grasp `point` with (clipped) `normal`: pre-grasp above, then
@@ -156,12 +182,15 @@ impl Arm {
             let steps = if w == 0 { 1 } else { c.interpolation_steps + 1 };
             for s in 1..=steps {
                 let p = previous + (*target - previous) * (s as f32 / steps as f32);
-                match self.solve(p, normal, &joints) {
-                    Some(q) => joints = q,
+                let frames = match self.solve_with_frames(p, normal, &joints) {
+                    Some((q, frames)) => {
+                        joints = q;
+                        frames
+                    }
                     None => return (Approach::IkFailure, None),
-                }
+                };
                 if c.check_collisions
-                    && let Some(contact) = self.first_contact(&joints)
+                    && let Some(contact) = self.first_contact_of(&frames)
                 {
                     return (Approach::Collision, Some(contact));
                 }
