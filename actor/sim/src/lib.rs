@@ -11,7 +11,8 @@
 //! losses, end causes). [`heuristics`] are the baseline policies, [`policy`] the seam every picker
 //! implements and the one [`evaluate`] loop, [`oracle`] the privileged upper bound, [`pickability`]
 //! the drop-alone check of object sets; [`capture`] renders settled scenes from many poses and
-//! [`dataset`] stores them for CODs. The `[sim]` config section lives in `pickfleet-config` and is
+//! [`dataset`] stores them for CODs; [`parallel`] steps many environments on a few threads. The
+//! `[sim]` config section lives in `pickfleet-config` and is
 //! re-exported as [`config`].
 //!
 //! The API others build on:
@@ -40,6 +41,7 @@ pub mod mesh;
 pub mod metrics;
 pub mod objects;
 pub mod oracle;
+pub mod parallel;
 pub mod pickability;
 pub mod plan_mask;
 pub mod policy;

@@ -72,6 +72,7 @@ impl ActorLoop {
         let actor_stream = LOCKSTEP_STREAM + u64::from(self.actor_id);
         let mut seeds = SimRng::derive(SimRng::derive(self.seed, actor_stream).next_u64(), version);
         self.samplers[0] = SimRng::derive(seeds.next_u64(), 0);
+        let reset_started = Instant::now();
         let slot = &mut self.slots[0];
         loop {
             slot.env.reset(seeds.next_u64());
@@ -82,6 +83,7 @@ impl ActorLoop {
         slot.episode_return = 0.0;
         slot.episode_id = version;
         slot.pending = Pending { version, ..Default::default() };
+        self.times.resets += reset_started.elapsed();
         // At least one step: actor.chunk_steps >= 2 in lockstep (config validation).
         for _ in 0..self.config.chunk_steps.max(1) {
             let step_started = Instant::now();
@@ -90,6 +92,7 @@ impl ActorLoop {
                 .policy
                 .act(slot.env.observation(), &slot.env, &mut self.samplers[0])
                 .map_err(RolloutError::Policy)?;
+            self.times.inference += step_started.elapsed();
             let step = self.step(0, decision)?;
             if let Some(m) = &self.metrics {
                 m.step_seconds.observe(step_started.elapsed().as_secs_f64());

@@ -1,10 +1,12 @@
 //! The actor loop (DESIGN §1): `actor.envs` simulator environments, the local copy of the
 //! policy, one batched inference under no-grad for all of them per step → trajectory chunks over
-//! an [`ActorTransport`]. The environments are stepped in turn; each has its own episodes, its
-//! own action sampler and its own chunks. Newer weights are swapped in between steps (never
-//! during one); a chunk records the weights version it started with (the oldest of its steps, so
-//! the learner's lag check is conservative) and every step's behaviour log-probability, so the
-//! learner's ratio is exact even across a swap.
+//! an [`ActorTransport`]. The environments are stepped in turn, or on `actor.env_threads`
+//! threads (each free thread taking the next; counting, chunks and episode ids stay on the
+//! actor's thread, in environment order, so the chunks are the same on any number); each has its
+//! own episodes, its own action sampler and its own chunks. Newer weights are swapped in between
+//! steps (never during one); a chunk records the weights version it started with (the oldest of
+//! its steps, so the learner's lag check is conservative) and every step's behaviour
+//! log-probability, so the learner's ratio is exact even across a swap.
 //!
 //! Episode seeds come from each environment's own stream (`seed`, actor id, environment, reset
 //! number; [`stream::actor_episode`]), and action sampling from a seeded RNG per environment
@@ -24,11 +26,13 @@ use crate::network::{NetworkPolicy, WeightsSource};
 use pickfleet_config::ActorConfig;
 use pickfleet_metrics::ActorMetrics;
 use pickfleet_nets::PolicyError;
+use pickfleet_sim::metrics::EpisodeStats;
+use pickfleet_sim::parallel::for_each_on_threads;
 use pickfleet_sim::policy::{Decision, Policy, PolicyFailure, stream};
 use pickfleet_sim::{Env, SimError, SimRng};
 use pickfleet_transport::wire::{TrajectoryChunk, WireError};
 use pickfleet_transport::{ActorTransport, TransportError};
-use slot::EnvSlot;
+use slot::{EnvSlot, Stepped};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -73,6 +77,21 @@ pub struct RolloutCounters {
     pub version: u64,
 }
 
+/// Where one actor's run spent its time, summed over the run's steps (environment steps and
+/// episode starts per environment, so on several `actor.env_threads` more than the wall clock):
+/// what `pickfleet bench actor` reports per environment step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LoopTimes {
+    /// The batched policy inference (observations to decisions).
+    pub inference: Duration,
+    /// Environment steps (physics, rendering, the planner's labels), recording included.
+    pub env_steps: Duration,
+    /// Episode starts (the drop, the first observation and its labels).
+    pub resets: Duration,
+    /// Sending chunks, taking weights, answering the learner.
+    pub transport: Duration,
+}
+
 /// One actor: environments, policy, RNGs, counters.
 #[derive(Debug)]
 pub struct ActorLoop {
@@ -89,6 +108,7 @@ pub struct ActorLoop {
     next_episode_id: u64,
     lockstep: bool,
     metrics: Option<ActorMetrics>,
+    times: LoopTimes,
 }
 
 impl ActorLoop {
@@ -118,6 +138,7 @@ impl ActorLoop {
             next_episode_id: 0,
             lockstep: false,
             metrics: None,
+            times: LoopTimes::default(),
         }
     }
 
@@ -137,20 +158,23 @@ impl ActorLoop {
         self.counters
     }
 
+    /// Where the runs so far spent their time.
+    pub fn times(&self) -> LoopTimes {
+        self.times
+    }
+
     /// Starts the next episode of environment `k` (seeded from its stream), skipping any that
     /// end at once (every object fell out of the basket).
     fn reset(&mut self, k: usize) {
-        let slot = &mut self.slots[k];
-        loop {
-            let stream = stream::actor_episode(self.actor_id, slot.index, slot.resets);
-            slot.resets += 1;
-            slot.env.reset(SimRng::derive(self.seed, stream).next_u64());
-            if !slot.env.is_done() {
-                break;
-            }
-        }
-        slot.episode_id = self.next_episode_id;
-        slot.episode_return = 0.0;
+        let started = Instant::now();
+        self.slots[k].restart(self.seed, self.actor_id);
+        self.times.resets += started.elapsed();
+        self.number_episode(k);
+    }
+
+    /// Gives environment `k`'s new episode the actor's next episode id.
+    fn number_episode(&mut self, k: usize) {
+        self.slots[k].episode_id = self.next_episode_id;
         self.next_episode_id += 1;
     }
 
@@ -216,25 +240,55 @@ impl ActorLoop {
     fn timed_transport<T>(&mut self, f: impl FnOnce(&mut Self) -> T) -> T {
         let started = Instant::now();
         let out = f(self);
+        let elapsed = started.elapsed();
+        self.times.transport += elapsed;
         if let Some(m) = &self.metrics {
-            m.transport_seconds.inc_by(started.elapsed().as_secs_f64());
+            m.transport_seconds.inc_by(elapsed.as_secs_f64());
         }
         out
     }
 
     /// Steps environment `k` with `decision`, records the step into its chunk and counts it.
     fn step(&mut self, k: usize, decision: Decision) -> Result<pickfleet_sim::Step, RolloutError> {
+        let started = Instant::now();
         let step = self.slots[k].step(decision)?;
+        self.times.env_steps += started.elapsed();
+        let finished = step
+            .done
+            .then(|| (self.slots[k].episode_return, self.slots[k].env.episode_stats().clone()));
+        self.count(&step, finished.as_ref());
+        Ok(step)
+    }
+
+    /// Steps every environment with its decision (on `actor.env_threads` threads), starting the
+    /// next episode of each that ended; nothing else is touched until all are done.
+    fn step_all(&mut self, decisions: Vec<Decision>) -> Result<Vec<Stepped>, RolloutError> {
+        let (seed, actor_id) = (self.seed, self.actor_id);
+        let mut work: Vec<_> =
+            self.slots.iter_mut().zip(decisions).map(|(s, d)| (s, d, None)).collect();
+        for_each_on_threads(&mut work, self.config.env_threads, |_, (slot, decision, out)| {
+            *out = Some(slot.step_and_restart(*decision, seed, actor_id)?);
+            Ok::<(), RolloutError>(())
+        })?;
+        let stepped: Vec<Stepped> = work.into_iter().filter_map(|(_, _, out)| out).collect();
+        for s in &stepped {
+            self.times.env_steps += s.step_time;
+            self.times.resets += s.restart_time;
+        }
+        Ok(stepped)
+    }
+
+    /// Counts one environment step (and the episode it ended, with its return and statistics).
+    fn count(&mut self, step: &pickfleet_sim::Step, finished: Option<&(f64, EpisodeStats)>) {
         self.counters.env_steps += 1;
         self.counters.picks += u64::from(step.info.picked);
         if let Some(m) = &self.metrics {
             m.env_steps.inc();
             m.picks.inc();
             m.pick_successes.inc_by(u64::from(step.info.picked));
-            if step.done {
+            if let Some((episode_return, stats)) = finished {
                 m.episodes.inc();
-                m.episode_return.observe(self.slots[k].episode_return);
-                let stats = self.slots[k].env.episode_stats();
+                m.episode_return.observe(*episode_return);
                 m.objects_lost_in_drop.inc_by(stats.lost_in_drop as u64);
                 m.objects_lost_in_picking.inc_by(stats.lost_in_picking as u64);
             }
@@ -242,7 +296,6 @@ impl ActorLoop {
         if step.done {
             self.counters.episodes += 1;
         }
-        Ok(step)
     }
 
     /// Waits for the first weights (until `stop`); false when stopped first.
@@ -280,9 +333,13 @@ impl ActorLoop {
         if self.lockstep {
             return self.run_lockstep(transport, stop, max_steps);
         }
+        // A later call goes on with the episodes the last one left (the bench times the loop
+        // this way, after its warm-up): only an environment with no episode under way starts one.
         for k in 0..self.slots.len() {
             self.slots[k].pending.version = self.counters.version;
-            self.reset(k);
+            if self.slots[k].resets == 0 || self.slots[k].env.is_done() {
+                self.reset(k);
+            }
         }
         'run: while !stop.load(Ordering::Relaxed)
             && max_steps.is_none_or(|m| self.counters.env_steps < m)
@@ -296,18 +353,24 @@ impl ActorLoop {
                 }
             }
             // One inference for every environment.
+            let inference_started = Instant::now();
             let envs: Vec<&Env> = self.slots.iter().map(|s| &s.env).collect();
             let decisions =
                 self.policy.act_batch(&envs, &mut self.samplers).map_err(RolloutError::Policy)?;
-            for (k, decision) in decisions.into_iter().enumerate() {
-                let step = self.step(k, decision)?;
+            self.times.inference += inference_started.elapsed();
+            let stepped = self.step_all(decisions)?;
+            for (k, s) in stepped.iter().enumerate() {
+                self.count(&s.step, s.finished.as_ref());
+                if s.step.done {
+                    self.number_episode(k);
+                }
+            }
+            // Chunks go out in environment order, after every environment has stepped.
+            for (k, s) in stepped.iter().enumerate() {
                 let full =
-                    step.done || self.slots[k].pending.steps.len() >= self.config.chunk_steps;
+                    s.step.done || self.slots[k].pending.steps.len() >= self.config.chunk_steps;
                 if full && !self.send_unless_stopping(k, transport, stop)? {
                     break 'run;
-                }
-                if step.done {
-                    self.reset(k);
                 }
             }
             if let Some(m) = &self.metrics {

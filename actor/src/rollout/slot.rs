@@ -2,9 +2,11 @@
 //! steps of its next trajectory chunk.
 
 use super::RolloutError;
-use pickfleet_sim::policy::Decision;
-use pickfleet_sim::{Env, Step};
+use pickfleet_sim::metrics::EpisodeStats;
+use pickfleet_sim::policy::{Decision, stream};
+use pickfleet_sim::{Env, SimRng, Step};
 use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk};
+use std::time::{Duration, Instant};
 
 /// Steps collected for the next chunk.
 #[derive(Debug, Default)]
@@ -32,7 +34,55 @@ pub(super) struct EnvSlot {
     pub pending: Pending,
 }
 
+/// One environment's part of a batched step ([`EnvSlot::step_and_restart`]): what the actor
+/// counts and sends afterwards, in environment order.
+#[derive(Debug)]
+pub(super) struct Stepped {
+    pub step: Step,
+    /// The episode that step ended: its return and statistics (read before the next began).
+    pub finished: Option<(f64, EpisodeStats)>,
+    /// Time in the step and in starting the next episode.
+    pub step_time: Duration,
+    pub restart_time: Duration,
+}
+
 impl EnvSlot {
+    /// Starts this environment's next episode, seeded from its own stream (`seed`, actor,
+    /// environment, reset number), skipping any that end at once (every object fell out of the
+    /// basket). The episode's id is the actor's to give.
+    pub fn restart(&mut self, seed: u64, actor_id: u32) {
+        loop {
+            let stream = stream::actor_episode(actor_id, self.index, self.resets);
+            self.resets += 1;
+            self.env.reset(SimRng::derive(seed, stream).next_u64());
+            if !self.env.is_done() {
+                break;
+            }
+        }
+        self.episode_return = 0.0;
+    }
+
+    /// [`Self::step`], and at the episode's end [`Self::restart`]: everything of a batched step
+    /// that touches this environment alone, so environments can take it on separate threads.
+    pub fn step_and_restart(
+        &mut self,
+        decision: Decision,
+        seed: u64,
+        actor_id: u32,
+    ) -> Result<Stepped, RolloutError> {
+        let started = Instant::now();
+        let step = self.step(decision)?;
+        let step_time = started.elapsed();
+        let (mut finished, mut restart_time) = (None, Duration::ZERO);
+        if step.done {
+            finished = Some((self.episode_return, self.env.episode_stats().clone()));
+            let started = Instant::now();
+            self.restart(seed, actor_id);
+            restart_time = started.elapsed();
+        }
+        Ok(Stepped { step, finished, step_time, restart_time })
+    }
+
     pub fn new(index: u32, env: Env) -> Self {
         Self {
             index,

@@ -298,6 +298,11 @@ pub struct ActorConfig {
     /// [`ActorConfig::MAX_ENVS`]; 1 in lockstep. Default 4 (2.1x the env steps/s of one env;
     /// 8 was slower than 4, docs/throughput.md).
     pub envs: usize,
+    /// Threads that step an actor's environments between two inferences, each free thread taking
+    /// the next environment (1: in turn on the actor's thread). Every environment's episodes are
+    /// the same on any number (each has its own RNG streams). More than 1 pays on a machine with
+    /// cores to spare; on 2 cores the learner needs the other one. Default 1.
+    pub env_threads: usize,
     /// Arithmetic of the actor's policy inference (`f32` or `bf16`; falls back to f32, with a log
     /// line, on a CPU without AMX or AVX-512 BF16). Default bf16.
     pub precision: Precision,
@@ -310,7 +315,14 @@ impl ActorConfig {
 
 impl Default for ActorConfig {
     fn default() -> Self {
-        Self { chunk_steps: 32, threads: 1, greedy: false, envs: 4, precision: Precision::Bf16 }
+        Self {
+            chunk_steps: 32,
+            threads: 1,
+            greedy: false,
+            envs: 4,
+            env_threads: 1,
+            precision: Precision::Bf16,
+        }
     }
 }
 
@@ -472,6 +484,7 @@ impl ActorConfig {
         at_least_one("chunk_steps", self.chunk_steps)?;
         at_least_one("threads", self.threads)?;
         at_least_one("envs", self.envs)?;
+        at_least_one("env_threads", self.env_threads)?;
         if self.envs > Self::MAX_ENVS {
             return Err(InvalidValue::new(
                 "envs",

@@ -4,7 +4,10 @@
 //! learner is a thread on the `mem` transport that publishes the weights once, answers the
 //! actor's Hello with the learner's own gate ([`Admission`]) and then only takes the chunks (no
 //! updates), so the actor never waits for it. Rounds alternate over the K
-//! values; the report has every round, the median per K and its ratio to the first K.
+//! values; the report has every round, the median per K and its ratio to the first K, and where
+//! an env step's time went (medians over the rounds, ms per env step): the batched inference,
+//! the environments' steps, episode starts and the transport. Each round's timed steps go on
+//! with the episodes its warm-up started.
 
 use crate::common_args::CommonArgs;
 use anyhow::{Result, anyhow};
@@ -66,6 +69,8 @@ impl ActorBenchArgs {
             (pickfleet_learner::broadcast::weights_message(&net, 1)?, peer_spec)
         };
         let mut per_k: Vec<Vec<f64>> = vec![Vec::new(); self.envs.len()];
+        // Per K, per round: [inference, env steps, resets, transport] ms per env step.
+        let mut parts_k: Vec<Vec<[f64; 4]>> = vec![Vec::new(); self.envs.len()];
         for round in 0..self.rounds.max(1) {
             for (i, &k) in self.envs.iter().enumerate() {
                 let mut config = config.clone();
@@ -83,10 +88,21 @@ impl ActorBenchArgs {
                 let never = AtomicBool::new(false);
                 actor.run(transport.as_mut(), &never, Some(self.warm_up_steps))?;
                 let before = actor.counters().env_steps;
+                let times_before = actor.times();
                 let started = Instant::now();
                 actor.run(transport.as_mut(), &never, Some(before + self.steps))?;
                 let secs = started.elapsed().as_secs_f64();
                 let steps = actor.counters().env_steps - before;
+                let (now, was) = (actor.times(), times_before);
+                let per_step = |now: Duration, was: Duration| {
+                    (now - was).as_secs_f64() * 1e3 / steps.max(1) as f64
+                };
+                parts_k[i].push([
+                    per_step(now.inference, was.inference),
+                    per_step(now.env_steps, was.env_steps),
+                    per_step(now.resets, was.resets),
+                    per_step(now.transport, was.transport),
+                ]);
                 stop.store(true, Ordering::Relaxed);
                 drop(transport);
                 drain.join().map_err(|_| anyhow!("the draining thread panicked"))??;
@@ -96,17 +112,27 @@ impl ActorBenchArgs {
             }
         }
         let medians: Vec<f64> = per_k.iter_mut().map(|v| median(&mut v.clone())).collect();
+        let part_median = |rounds: &[[f64; 4]], p: usize| {
+            median(&mut rounds.iter().map(|r| r[p]).collect::<Vec<_>>())
+        };
         let rows: Vec<serde_json::Value> = self
             .envs
             .iter()
             .zip(&per_k)
             .zip(&medians)
-            .map(|((k, all), m)| {
+            .zip(&parts_k)
+            .map(|(((k, all), m), parts)| {
                 json!({
                     "envs": k,
                     "env_steps_per_s_median": m,
                     "env_steps_per_s": all,
                     "ratio_to_first": m / medians[0],
+                    "ms_per_env_step_median": {
+                        "inference": part_median(parts, 0),
+                        "env_steps": part_median(parts, 1),
+                        "resets": part_median(parts, 2),
+                        "transport": part_median(parts, 3),
+                    },
                 })
             })
             .collect();

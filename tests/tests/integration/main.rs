@@ -1,5 +1,6 @@
 //! pickfleet's integration tests: one binary, one file per topic (ripgrep style).
 
+mod actor_envs;
 mod cli_basics;
 mod cods_cli;
 mod crate_graph;

@@ -10,6 +10,7 @@
 
 use crate::convert::{ObsBuffers, config_from, fill_f32, fill_mask, sim_error};
 use crate::{check_objects, parse_split, pixel_of};
+use pickfleet_sim::parallel::for_each_on_threads;
 use pickfleet_sim::{Env, Pixel, SimError};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -105,46 +106,6 @@ impl Slot {
     }
 }
 
-/// Runs `f` on every slot, on up to `threads` threads; the first error wins. Each thread takes
-/// the next unstepped slot when it is free (not a fixed share): a step that picks and
-/// re-settles costs several times one that does not, so fixed shares would leave a thread idle
-/// while another finishes its expensive bins.
-fn for_each_slot<F>(slots: &mut [Slot], threads: usize, f: F) -> Result<(), SimError>
-where
-    F: Fn(usize, &mut Slot) -> Result<(), SimError> + Sync,
-{
-    if threads <= 1 || slots.len() <= 1 {
-        return slots.iter_mut().enumerate().try_for_each(|(i, s)| f(i, s));
-    }
-    let workers = threads.min(slots.len());
-    let queue = std::sync::Mutex::new(slots.iter_mut().enumerate());
-    let work = || -> Result<(), SimError> {
-        loop {
-            // A poisoned lock means another worker panicked; its panic is re-raised below.
-            let next = match queue.lock() {
-                Ok(mut q) => q.next(),
-                Err(_) => return Ok(()),
-            };
-            match next {
-                Some((i, s)) => f(i, s)?,
-                None => return Ok(()),
-            }
-        }
-    };
-    std::thread::scope(|scope| {
-        let work = &work;
-        let handles: Vec<_> = (1..workers).map(|_| scope.spawn(work)).collect();
-        let mut result = work();
-        for handle in handles {
-            match handle.join() {
-                Ok(r) => result = result.and(r),
-                Err(panic) => std::panic::resume_unwind(panic),
-            }
-        }
-        result
-    })
-}
-
 /// What `VecSim.step` returns: rgb, depth, valid, rewards, dones, info table, episode returns.
 type BatchStep<'py> = (
     Bound<'py, PyByteArray>,
@@ -224,7 +185,7 @@ impl VecSim {
         }
         let slots = &mut self.slots;
         py.detach(|| {
-            for_each_slot(slots, threads, |_, s| {
+            for_each_on_threads(slots, threads, |_, s| {
                 s.reset(objects, stride);
                 Ok(())
             })
@@ -247,8 +208,10 @@ impl VecSim {
         let pixels = actions.iter().map(|&a| pixel_of(a, aw, ah)).collect::<PyResult<Vec<_>>>()?;
         let (objects, stride, threads) = (self.objects, self.slots.len() as u64, self.threads);
         let slots = &mut self.slots;
-        py.detach(|| for_each_slot(slots, threads, |i, s| s.step(pixels[i], objects, stride)))
-            .map_err(sim_error)?;
+        py.detach(|| {
+            for_each_on_threads(slots, threads, |i, s| s.step(pixels[i], objects, stride))
+        })
+        .map_err(sim_error)?;
         let (rgb, depth, valid) = self.observations(py)?;
         let k = self.slots.len();
         let rewards: Vec<f32> = self.slots.iter().map(|s| s.reward).collect();

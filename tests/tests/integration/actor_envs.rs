@@ -1,0 +1,85 @@
+//! A multi-env actor in one process on the `mem` transport: its environments' episodes do not
+//! depend on how many threads step them (`actor.env_threads`).
+
+use pickfleet_config::{Config, TransportBackend};
+use pickfleet_learner::admission::{Admission, Admitted, learner_spec};
+use pickfleet_tests::repo_root;
+use pickfleet_transport::wire::TrajectoryChunk;
+use pickfleet_transport::{TransportFactory, TransportMetrics};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// The chunks one actor with `envs` environments on `env_threads` threads sends in its first
+/// `steps` env steps, in the order they arrive.
+fn chunks_of_one_actor(envs: usize, env_threads: usize, steps: u64) -> Vec<TrajectoryChunk> {
+    let dir = tempfile::tempdir().unwrap();
+    let sets = [
+        format!("actor.envs={envs}"),
+        format!("actor.env_threads={env_threads}"),
+        "actor.chunk_steps=3".to_string(),
+        format!("checkpoint.dir={:?}", dir.path().join("checkpoints").display().to_string()),
+    ];
+    let mut config: Config =
+        pickfleet_config::load(Some(&repo_root().join("config/smoke.toml")), &sets).unwrap();
+    config.transport.backend = TransportBackend::Mem;
+    config.transport.max_actors = 1;
+    config.policy.cods_weights = pickfleet_learner::process::resolve_cods_weights(&config).unwrap();
+    let spec = pickfleet_nets::PolicySpec::from_config(&config);
+    let net =
+        pickfleet_nets::PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, 7)
+            .unwrap();
+    let peer_spec = learner_spec(&net, config.sim.camera.resolution);
+    let weights = pickfleet_learner::broadcast::weights_message(&net, 1).unwrap();
+    let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
+    let mut learner = factory.learner().unwrap();
+    let mut transport = factory.actor(0).unwrap();
+    learner.publish_weights(&weights).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let taker = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || {
+            let mut admission = Admission::new(peer_spec, TransportMetrics::unregistered());
+            let mut chunks = Vec::new();
+            while !stop.load(Ordering::Relaxed) {
+                let mut answers = Vec::new();
+                let got =
+                    learner.recv_with(Duration::from_millis(20), &mut |incoming| match admission
+                        .admit(incoming)
+                    {
+                        Admitted::Answer(answer) => answers.push(answer),
+                        Admitted::Chunk(view) => chunks.push(view.to_owned()),
+                        Admitted::Dropped => panic!("a chunk of this actor was dropped"),
+                    });
+                got.unwrap();
+                for answer in &answers {
+                    learner.send_control(answer).unwrap();
+                }
+            }
+            chunks
+        })
+    };
+    let mut actor = pickfleet_actor::process::build(&config, 0).unwrap();
+    let never = AtomicBool::new(false);
+    actor.run(transport.as_mut(), &never, Some(steps)).unwrap();
+    drop(actor);
+    drop(transport);
+    // The last chunks are in the mem queue once `run` returns; give the taker time to read them.
+    std::thread::sleep(Duration::from_millis(300));
+    stop.store(true, Ordering::Relaxed);
+    taker.join().unwrap()
+}
+
+#[test]
+fn a_multi_env_actors_chunks_are_the_same_on_one_thread_and_on_three() {
+    let (envs, steps) = (4, 24);
+    let one = chunks_of_one_actor(envs, 1, steps);
+    let three = chunks_of_one_actor(envs, 3, steps);
+    let recorded: usize = one.iter().map(TrajectoryChunk::len).sum();
+    assert!(recorded >= steps as usize, "{recorded} steps in {} chunks", one.len());
+    assert!(one.len() >= 2 * envs, "{} chunks", one.len());
+    assert_eq!(one.len(), three.len());
+    for (i, (a, b)) in one.iter().zip(&three).enumerate() {
+        assert!(a == b, "chunk {i} differs");
+    }
+}
