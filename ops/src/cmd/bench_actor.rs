@@ -139,6 +139,7 @@ impl ActorBenchArgs {
         Ok(json!({
             "resolution": config.sim.camera.resolution,
             "threads": config.actor.threads,
+            "env_threads": config.actor.env_threads,
             "precision": config.actor.precision.name(),
             "rounds": self.rounds.max(1),
             "steps_per_round": self.steps,

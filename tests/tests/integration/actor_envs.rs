@@ -83,3 +83,41 @@ fn a_multi_env_actors_chunks_are_the_same_on_one_thread_and_on_three() {
         assert!(a == b, "chunk {i} differs");
     }
 }
+
+#[test]
+fn bench_actor_reports_every_k_with_where_its_steps_went() {
+    let out = pickfleet_tests::pickfleet(&[
+        "bench",
+        "actor",
+        "--config",
+        "config/smoke.toml",
+        "--envs",
+        "1,2",
+        "--steps",
+        "6",
+        "--warm-up-steps",
+        "2",
+        "--rounds",
+        "1",
+        "--set",
+        "actor.env_threads=2",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = pickfleet_tests::last_json(&out);
+    assert_eq!(report["env_threads"], 2);
+    let results = report["results"].as_array().unwrap();
+    assert_eq!(results.len(), 2);
+    for (row, k) in results.iter().zip([1, 2]) {
+        assert_eq!(row["envs"], k);
+        assert!(row["env_steps_per_s_median"].as_f64().unwrap() > 0.0, "{row}");
+        let parts = &row["ms_per_env_step_median"];
+        for part in ["inference", "env_steps", "resets", "transport"] {
+            assert!(parts[part].as_f64().unwrap() >= 0.0, "{part}: {row}");
+        }
+        assert!(
+            parts["inference"].as_f64().unwrap() > 0.0
+                && parts["env_steps"].as_f64().unwrap() > 0.0
+        );
+    }
+}
