@@ -41,7 +41,10 @@ fn chunks_of_one_actor(envs: usize, env_threads: usize, steps: u64) -> Vec<Traje
         std::thread::spawn(move || {
             let mut admission = Admission::new(peer_spec, TransportMetrics::unregistered());
             let mut chunks = Vec::new();
-            while !stop.load(Ordering::Relaxed) {
+            // After `stop`, until a wait finds the queue empty: the actor's last chunks are
+            // queued by the time `run` returns.
+            loop {
+                let stopping = stop.load(Ordering::Relaxed);
                 let mut answers = Vec::new();
                 let got =
                     learner.recv_with(Duration::from_millis(20), &mut |incoming| match admission
@@ -51,9 +54,12 @@ fn chunks_of_one_actor(envs: usize, env_threads: usize, steps: u64) -> Vec<Traje
                         Admitted::Chunk(view) => chunks.push(view.to_owned()),
                         Admitted::Dropped => panic!("a chunk of this actor was dropped"),
                     });
-                got.unwrap();
+                let got = got.unwrap();
                 for answer in &answers {
                     learner.send_control(answer).unwrap();
+                }
+                if stopping && !got {
+                    break;
                 }
             }
             chunks
@@ -64,8 +70,6 @@ fn chunks_of_one_actor(envs: usize, env_threads: usize, steps: u64) -> Vec<Traje
     actor.run(transport.as_mut(), &never, Some(steps)).unwrap();
     drop(actor);
     drop(transport);
-    // The last chunks are in the mem queue once `run` returns; give the taker time to read them.
-    std::thread::sleep(Duration::from_millis(300));
     stop.store(true, Ordering::Relaxed);
     taker.join().unwrap()
 }

@@ -24,13 +24,6 @@ pub struct Capsule {
 }
 
 impl StaticBox {
-    /// Distance from a world point to the box (0 inside).
-    pub fn distance_to_point(&self, p: Vec3) -> f32 {
-        let local = self.pose.inverse_transform_point(p);
-        let outside = (local.abs() - self.half).max(Vec3::ZERO);
-        outside.length()
-    }
-
     /// The box's world-frame axis-aligned bounds (min, max corners).
     pub fn world_bounds(&self) -> (Vec3, Vec3) {
         let r = Mat3::from_quat(self.pose.rotation);
@@ -71,10 +64,9 @@ pub fn segment_box_distance_squared(a: Vec3, b: Vec3, half: Vec3) -> f32 {
             })
             .sum()
     };
+    // 0, the face crossings inside (0, 1), 1.
     let mut cuts = [0.0f32; 8];
-    let mut n = 0;
-    cuts[n] = 0.0;
-    n += 1;
+    let mut n = 1;
     for i in 0..3 {
         if d[i] != 0.0 {
             for face in [-half[i], half[i]] {
@@ -90,7 +82,8 @@ pub fn segment_box_distance_squared(a: Vec3, b: Vec3, half: Vec3) -> f32 {
     n += 1;
     let cuts = &mut cuts[..n];
     cuts.sort_unstable_by(f32::total_cmp);
-    let mut best = at(0.0).min(at(1.0));
+    // Each piece adds its vertex and its end; the first piece's start is 0.
+    let mut best = at(0.0);
     for piece in cuts.windows(2) {
         let (t0, t1) = (piece[0], piece[1]);
         let middle = 0.5 * (t0 + t1);
