@@ -133,6 +133,7 @@ impl Scene {
         let mut world = PhysicsWorld::new();
         world.gravity = Vec3::new(0.0, 0.0, -9.81);
         world.integration_parameters.dt = config.physics.timestep_s;
+        world.integration_parameters.num_solver_iterations = config.physics.solver_iterations;
         let statics = static_boxes(config);
         let fixed = world.insert_body(RigidBodyBuilder::fixed());
         for b in &statics {

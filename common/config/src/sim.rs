@@ -154,6 +154,10 @@ pub const PAPER_TRAIN_INSTANCES: usize = 28;
 pub struct PhysicsConfig {
     /// Physics time step in seconds. Default 0.01.
     pub timestep_s: f32,
+    /// Solver iterations (rapier's substeps) per physics step. Default 4 (rapier's own). Fewer
+    /// are not faster here: a disturbed pile jitters longer, so the re-settle after a pick takes
+    /// more steps (docs/python.md measures 2 and 1).
+    pub solver_iterations: usize,
     /// Settled when every object is slower than this, in m/s. Default 0.01 (*code*).
     pub settle_linear_mps: f32,
     /// Settled when every object turns slower than this, in rad/s. Default 1.0 (*code*).
@@ -175,6 +179,7 @@ impl Default for PhysicsConfig {
     fn default() -> Self {
         Self {
             timestep_s: 0.01,
+            solver_iterations: 4,
             settle_linear_mps: 0.01,
             settle_angular_radps: 1.0,
             max_drop_steps: 800,
@@ -433,6 +438,9 @@ impl SimConfig {
         if p.timestep_s > 0.05 {
             return Err(InvalidValue::new("physics.timestep_s", "must be at most 0.05 s"));
         }
+        if !(1..=64).contains(&p.solver_iterations) {
+            return Err(InvalidValue::new("physics.solver_iterations", "must be 1 to 64"));
+        }
         positive("physics.settle_linear_mps", p.settle_linear_mps)?;
         positive("physics.settle_angular_radps", p.settle_angular_radps)?;
         if p.max_drop_steps == 0 {
@@ -505,6 +513,9 @@ mod tests {
         let mut c = SimConfig::default();
         c.physics.timestep_s = f32::NAN;
         assert_eq!(c.validate().unwrap_err().key, "physics.timestep_s");
+        let mut c = SimConfig::default();
+        c.physics.solver_iterations = 0;
+        assert_eq!(c.validate().unwrap_err().key, "physics.solver_iterations");
         let mut c = SimConfig::default();
         c.suction.ray_offset_m = 0.05;
         assert_eq!(c.validate().unwrap_err().key, "suction.ray_offset_m");
