@@ -20,7 +20,7 @@ use super::{
     check_size,
 };
 use crate::wire::{Control, Hello, Kind, Message, TrajectoryChunk, WeightsBuffer, WeightsView};
-use iceoryx2::node::NodeView;
+use iceoryx2::node::{NodeCleanupFailure, NodeView};
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::ReceiveError;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -339,8 +339,17 @@ impl ShmLearner {
         })
         .map_err(|e| err("listing nodes", e))?;
         for view in dead {
-            if let Err(e) = view.try_remove_stale_resources() {
-                tracing::warn!("iceoryx2: could not remove a dead actor's resources: {e:?}");
+            match view.try_remove_stale_resources() {
+                Ok(_) => {}
+                // An actor that stops in an orderly way reads as dead for a moment while it
+                // removes its own resources; another process may be removing them too.
+                Err(
+                    e @ (NodeCleanupFailure::ResourcesAlreadyCleanedUp
+                    | NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode),
+                ) => tracing::debug!("iceoryx2: a dead actor's resources: {e:?}"),
+                Err(e) => {
+                    tracing::warn!("iceoryx2: could not remove a dead actor's resources: {e:?}")
+                }
             }
         }
         Ok(alive)
