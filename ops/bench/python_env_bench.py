@@ -8,7 +8,10 @@ resets are not (as in `pickfleet sim bench`). Each round the single environment 
 form play the *same* transitions: the vector form resets with seed s (bin i gets s + i) and makes
 T calls; the single environment plays bin i = 0 … K−1 in turn, T steps each, with the same
 actions and the same seeds after an episode end, so both do identical simulator work (the
-tests show the trajectories are equal) and their ratio is what vectorizing buys. A call in which
+tests show the trajectories are equal) and their ratio is what vectorizing buys. The
+asynchronous pool (`ClutteredBinEnvPool`, `--pool-batch` bins per `recv`) plays the same
+transitions too; its resets overlap other bins' steps, so it is compared under `with_autoresets`,
+where every call of all three is timed, autoresets included. A call in which
 the vector form reset a bin is left out of both. PyBullet plays its own bins (at most T steps
 each, as the others), random valid actions.
 
@@ -30,7 +33,7 @@ import time
 
 import numpy as np
 
-from pickfleet_sim import ClutteredBinEnv, ClutteredBinVectorEnv
+from pickfleet_sim import ClutteredBinEnv, ClutteredBinEnvPool, ClutteredBinVectorEnv
 
 
 def rule(valid: np.ndarray, key: int) -> int:
@@ -59,6 +62,7 @@ def vector_round(envs, seed, calls):
 def single_round(env, seed, calls, k):
     """The vector form's transitions, one bin after the other: times[t][i] (None at a reset)."""
     times = [[None] * k for _ in range(calls)]
+    resets = [[0.0] * k for _ in range(calls)]
     picks = [[False] * k for _ in range(calls)]
     for i in range(k):
         episode = 0
@@ -67,7 +71,9 @@ def single_round(env, seed, calls, k):
         for t in range(calls):
             if ended:  # the vector form resets this bin on this call
                 episode += 1
+                start = time.perf_counter()
                 obs, _ = env.reset(seed=seed + i + episode * k)
+                resets[t][i] = time.perf_counter() - start
                 ended = False
                 continue
             action = rule(obs["valid"], seed + t * k + i)
@@ -75,7 +81,31 @@ def single_round(env, seed, calls, k):
             obs, _, ended, _, info = env.step(action)
             times[t][i] = time.perf_counter() - start
             picks[t][i] = info["picked"]
-    return times, picks
+    return times, resets, picks
+
+
+def pool_round(pool, seed, calls):
+    """The vector form's transitions through the asynchronous pool: every bin plays `calls`
+    steps with the same actions (a bin's t-th action is the vector form's t-th call's); the wall
+    time of all of them, the autoresets included (they overlap the other bins' steps)."""
+    k = pool.num_envs
+    obs, infos = pool.reset(seed=seed)
+    done = [0] * k
+    start = time.perf_counter()
+    pool.send([rule(obs["valid"][i], seed + i) for i in range(k)], list(range(k)))
+    flying = k
+    while flying:
+        obs, _, _, _, infos = pool.recv(min(pool.batch_size, flying))
+        ids, actions = [], []
+        for row, i in enumerate(infos["env_id"]):
+            done[i] += 1
+            if done[i] < calls:
+                ids.append(int(i))
+                actions.append(rule(obs["valid"][row], seed + done[i] * k + int(i)))
+        flying -= len(infos["env_id"]) - len(ids)
+        if ids:
+            pool.send(actions, ids)
+    return time.perf_counter() - start
 
 
 def pybullet_round(bench, steps, calls, rng):
@@ -124,6 +154,9 @@ def main():
     ap.add_argument("--pybullet-steps", type=int, default=360, help="PyBullet steps per round")
     ap.add_argument("--arm", action="store_true", help="keep pickfleet's arm collision checks")
     ap.add_argument("--no-pybullet", action="store_true")
+    ap.add_argument("--pool-batch", type=int, default=None,
+                    help="bins the asynchronous pool hands back per recv (default K / 2)")
+    ap.add_argument("--no-pool", action="store_true", help="leave out the asynchronous pool")
     args = ap.parse_args()
 
     overrides = [] if args.arm else ["sim.arm.check_collisions=false", "sim.grasp.plan_mask=false"]
@@ -131,6 +164,10 @@ def main():
     k = args.envs
     single = ClutteredBinEnv(**kw)
     vector = ClutteredBinVectorEnv(num_envs=k, threads=args.threads, **kw)
+    pool = None
+    if not args.no_pool:
+        batch = args.pool_batch or max(1, k // 2)
+        pool = ClutteredBinEnvPool(num_envs=k, batch_size=batch, threads=args.threads, **kw)
     pybullet = None
     if not args.no_pybullet:
         from pybullet_bin import PyBulletBin
@@ -142,21 +179,33 @@ def main():
     rates = {"pickfleet_single": [], "pickfleet_vector": [], "pybullet_single": []}
     ms = {name: [] for name in rates}
     picks = {name: [] for name in rates}
+    with_resets = {"pickfleet_single": [], "pickfleet_vector": [], "pickfleet_pool": []}
     skipped = 0
     for r in range(args.rounds):
         seed = 1000 * (r + 1)
         runs = {}
-        order = ["vector", "single", "pybullet"]
-        order = order[r % 3:] + order[: r % 3]  # rotate who goes first
+        order = ["vector", "single", "pybullet", "pool"]
+        order = order[r % 4:] + order[: r % 4]  # rotate who goes first
         for who in order:
-            if who == "vector":
+            if who == "pool":
+                if pool is not None:
+                    runs["pool"] = pool_round(pool, seed, args.calls)
+            elif who == "vector":
                 runs["vector"] = vector_round(vector, seed, args.calls)
             elif who == "single":
                 runs["single"] = single_round(single, seed, args.calls, k)
             elif pybullet is not None:
                 runs["pybullet"] = pybullet_round(pybullet, args.pybullet_steps, args.calls, pb_rng)
         v_times, v_resets, v_picks = runs["vector"]
-        s_times, s_picks = runs["single"]
+        s_times, s_resets, s_picks = runs["single"]
+        # Every call, the autoresets included: the only way to time the pool, whose resets
+        # overlap the other bins' steps.
+        all_steps = args.calls * k
+        s_all = sum(x for row in s_times for x in row if x is not None) + sum(map(sum, s_resets))
+        with_resets["pickfleet_single"].append(all_steps / s_all)
+        with_resets["pickfleet_vector"].append(all_steps / sum(v_times))
+        if "pool" in runs:
+            with_resets["pickfleet_pool"].append(all_steps / runs["pool"])
         kept = [t for t in range(args.calls) if not v_resets[t]]
         skipped += args.calls - len(kept)
         if not kept:
@@ -195,6 +244,18 @@ def main():
         "steps_per_s_rounds": {n: [round(x, 2) for x in v] for n, v in rates.items()},
         "detail": detail,
         "vector_per_single": round(med["pickfleet_vector"] / med["pickfleet_single"], 3),
+    }
+    # The same transitions with every call timed, autoresets included (the pool's measure).
+    with_resets = {name: v for name, v in with_resets.items() if v}
+    med_all = {name: statistics.median(v) for name, v in with_resets.items()}
+    report["with_autoresets"] = {
+        "pool_batch": pool.batch_size if pool is not None else None,
+        "steps_per_s_median": {n: round(v, 2) for n, v in med_all.items()},
+        "steps_per_s_rounds": {n: [round(x, 2) for x in v] for n, v in with_resets.items()},
+        "per_single_rounds": {
+            n: [round(x / y, 3) for x, y in zip(v, with_resets["pickfleet_single"])]
+            for n, v in with_resets.items() if n != "pickfleet_single"
+        },
     }
     if "pybullet_single" in med:
         report["single_per_pybullet_steps_per_s"] = round(

@@ -38,12 +38,12 @@ pub const INFO_FIELDS: [&str; 15] = [
 const FIELDS: usize = INFO_FIELDS.len();
 
 /// One bin of the batch and what its last step produced.
-struct Slot {
+pub(crate) struct Slot {
     env: Env,
     /// First seed of this bin's sequence (`seed + i` of the last `reset`).
-    seed: u64,
+    pub(crate) seed: u64,
     /// Episodes started since the last `reset`, the current one included.
-    episodes: u64,
+    pub(crate) episodes: u64,
     needs_reset: bool,
     reward: f32,
     done: bool,
@@ -56,11 +56,25 @@ fn count(n: usize) -> i32 {
 }
 
 impl Slot {
+    /// A bin that is reset before its first step.
+    pub(crate) fn new(env: Env, seed: u64) -> Self {
+        Self {
+            env,
+            seed,
+            episodes: 0,
+            needs_reset: true,
+            reward: 0.0,
+            done: false,
+            episode_return: 0.0,
+            info: [0; FIELDS],
+        }
+    }
+
     fn seed_of(&self, stride: u64) -> u64 {
         self.seed.wrapping_add(self.episodes.wrapping_mul(stride))
     }
 
-    fn reset(&mut self, objects: usize, stride: u64) {
+    pub(crate) fn reset(&mut self, objects: usize, stride: u64) {
         self.env.reset_with(self.seed_of(stride), objects);
         self.episodes += 1;
         self.needs_reset = self.env.is_done();
@@ -72,7 +86,12 @@ impl Slot {
         self.info[5] = count(self.env.episode_stats().lost);
     }
 
-    fn step(&mut self, action: Pixel, objects: usize, stride: u64) -> Result<(), SimError> {
+    pub(crate) fn step(
+        &mut self,
+        action: Pixel,
+        objects: usize,
+        stride: u64,
+    ) -> Result<(), SimError> {
         if self.needs_reset {
             self.reset(objects, stride);
             self.info[8] = 1;
@@ -107,7 +126,7 @@ impl Slot {
 }
 
 /// What `VecSim.step` returns: rgb, depth, valid, rewards, dones, info table, episode returns.
-type BatchStep<'py> = (
+pub(crate) type BatchStep<'py> = (
     Bound<'py, PyByteArray>,
     Bound<'py, PyByteArray>,
     Bound<'py, PyByteArray>,
@@ -116,6 +135,45 @@ type BatchStep<'py> = (
     Bound<'py, PyByteArray>,
     Bound<'py, PyByteArray>,
 );
+
+/// K fresh bins and what every batch form needs to know about them.
+pub(crate) struct Bins {
+    pub(crate) slots: Vec<Slot>,
+    /// Objects per episode.
+    pub(crate) objects: usize,
+    /// `(height, width)` of the camera image.
+    pub(crate) image: (usize, usize),
+    /// `(height, width)` of the action map.
+    pub(crate) action: (usize, usize),
+    /// The effective configuration, as `pickfleet config` prints it.
+    pub(crate) config_toml: String,
+}
+
+impl Bins {
+    /// `num_envs` bins over `split`'s objects; the other arguments as `Sim`'s.
+    pub(crate) fn new(
+        num_envs: usize,
+        split: &str,
+        objects: Option<usize>,
+        overrides: &[String],
+        config_toml: &str,
+        origin: &str,
+    ) -> PyResult<Self> {
+        if num_envs == 0 {
+            return Err(PyValueError::new_err("num_envs must be at least 1"));
+        }
+        let split = parse_split(split)?;
+        let config = config_from(config_toml, origin, overrides)?;
+        let objects = check_objects(objects.unwrap_or(config.sim.num_objects))?;
+        let slots = (0..num_envs)
+            .map(|i| Ok(Slot::new(Env::new(&config.sim, split).map_err(sim_error)?, i as u64)))
+            .collect::<PyResult<Vec<_>>>()?;
+        let obs = slots[0].env.observation();
+        let image = (obs.height, obs.width);
+        let (aw, ah) = slots[0].env.action_size();
+        Ok(Self { slots, objects, image, action: (ah, aw), config_toml: config.to_toml() })
+    }
+}
 
 /// K bins stepped together (`pickfleet_sim.VecSim`).
 #[pyclass(module = "pickfleet_sim._native")]
@@ -143,37 +201,9 @@ impl VecSim {
         origin: &str,
         threads: usize,
     ) -> PyResult<Self> {
-        if num_envs == 0 {
-            return Err(PyValueError::new_err("num_envs must be at least 1"));
-        }
-        let split = parse_split(split)?;
-        let config = config_from(config_toml, origin, &overrides)?;
-        let objects = check_objects(objects.unwrap_or(config.sim.num_objects))?;
-        let slots = (0..num_envs)
-            .map(|i| {
-                Ok(Slot {
-                    env: Env::new(&config.sim, split).map_err(sim_error)?,
-                    seed: i as u64,
-                    episodes: 0,
-                    needs_reset: true,
-                    reward: 0.0,
-                    done: false,
-                    episode_return: 0.0,
-                    info: [0; FIELDS],
-                })
-            })
-            .collect::<PyResult<Vec<_>>>()?;
-        let obs = slots[0].env.observation();
-        let image = (obs.height, obs.width);
-        let (aw, ah) = slots[0].env.action_size();
-        Ok(Self {
-            slots,
-            objects,
-            threads: threads.max(1),
-            image,
-            action: (ah, aw),
-            config_toml: config.to_toml(),
-        })
+        let Bins { slots, objects, image, action, config_toml } =
+            Bins::new(num_envs, split, objects, &overrides, config_toml, origin)?;
+        Ok(Self { slots, objects, threads: threads.max(1), image, action, config_toml })
     }
 
     /// Resets every bin, bin `i` with seed `seed + i`; returns the batch `(rgb, depth, valid)`.
@@ -212,34 +242,8 @@ impl VecSim {
             for_each_on_threads(slots, threads, |i, s| s.step(pixels[i], objects, stride))
         })
         .map_err(sim_error)?;
-        let (rgb, depth, valid) = self.observations(py)?;
-        let k = self.slots.len();
-        let rewards: Vec<f32> = self.slots.iter().map(|s| s.reward).collect();
-        let returns: Vec<f32> = self.slots.iter().map(|s| s.episode_return).collect();
-        let rewards = PyByteArray::new_with(py, 4 * k, |b| {
-            fill_f32(b, &rewards);
-            Ok(())
-        })?;
-        let dones = PyByteArray::new_with(py, k, |b| {
-            for (byte, s) in b.iter_mut().zip(&self.slots) {
-                *byte = u8::from(s.done);
-            }
-            Ok(())
-        })?;
-        let info = PyByteArray::new_with(py, 4 * k * FIELDS, |b| {
-            let table = b.chunks_exact_mut(4 * FIELDS);
-            for (row, s) in table.zip(&self.slots) {
-                for (chunk, v) in row.chunks_exact_mut(4).zip(s.info) {
-                    chunk.copy_from_slice(&v.to_ne_bytes());
-                }
-            }
-            Ok(())
-        })?;
-        let returns = PyByteArray::new_with(py, 4 * k, |b| {
-            fill_f32(b, &returns);
-            Ok(())
-        })?;
-        Ok((rgb, depth, valid, rewards, dones, info, returns))
+        let slots: Vec<&Slot> = self.slots.iter().collect();
+        pack_step(py, &slots, self.image, self.action)
     }
 
     /// The seed bin `i`'s current episode was reset with.
@@ -284,28 +288,75 @@ impl VecSim {
 impl VecSim {
     /// Every bin's current observation, stacked.
     fn observations<'py>(&self, py: Python<'py>) -> PyResult<ObsBuffers<'py>> {
-        let (h, w) = self.image;
-        let (ah, aw) = self.action;
-        let (pixels, cells) = (h * w, ah * aw);
-        let k = self.slots.len();
-        let rgb = PyByteArray::new_with(py, k * pixels * 3, |b| {
-            for (part, s) in b.chunks_exact_mut(pixels * 3).zip(&self.slots) {
-                part.copy_from_slice(&s.env.observation().rgb);
-            }
-            Ok(())
-        })?;
-        let depth = PyByteArray::new_with(py, k * pixels * 4, |b| {
-            for (part, s) in b.chunks_exact_mut(pixels * 4).zip(&self.slots) {
-                fill_f32(part, &s.env.observation().depth);
-            }
-            Ok(())
-        })?;
-        let valid = PyByteArray::new_with(py, k * cells, |b| {
-            for (part, s) in b.chunks_exact_mut(cells).zip(&self.slots) {
-                fill_mask(part, &s.env.observation().valid);
-            }
-            Ok(())
-        })?;
-        Ok((rgb, depth, valid))
+        let slots: Vec<&Slot> = self.slots.iter().collect();
+        pack_observations(py, &slots, self.image, self.action)
     }
+}
+
+/// The current observations of `slots`, stacked in that order.
+pub(crate) fn pack_observations<'py>(
+    py: Python<'py>,
+    slots: &[&Slot],
+    (h, w): (usize, usize),
+    (ah, aw): (usize, usize),
+) -> PyResult<ObsBuffers<'py>> {
+    let (pixels, cells) = (h * w, ah * aw);
+    let k = slots.len();
+    let rgb = PyByteArray::new_with(py, k * pixels * 3, |b| {
+        for (part, s) in b.chunks_exact_mut(pixels * 3).zip(slots) {
+            part.copy_from_slice(&s.env.observation().rgb);
+        }
+        Ok(())
+    })?;
+    let depth = PyByteArray::new_with(py, k * pixels * 4, |b| {
+        for (part, s) in b.chunks_exact_mut(pixels * 4).zip(slots) {
+            fill_f32(part, &s.env.observation().depth);
+        }
+        Ok(())
+    })?;
+    let valid = PyByteArray::new_with(py, k * cells, |b| {
+        for (part, s) in b.chunks_exact_mut(cells).zip(slots) {
+            fill_mask(part, &s.env.observation().valid);
+        }
+        Ok(())
+    })?;
+    Ok((rgb, depth, valid))
+}
+
+/// What the last step of each of `slots` produced, stacked in that order: `(rgb, depth, valid,
+/// rewards, dones, info, returns)`.
+pub(crate) fn pack_step<'py>(
+    py: Python<'py>,
+    slots: &[&Slot],
+    image: (usize, usize),
+    action: (usize, usize),
+) -> PyResult<BatchStep<'py>> {
+    let (rgb, depth, valid) = pack_observations(py, slots, image, action)?;
+    let k = slots.len();
+    let rewards: Vec<f32> = slots.iter().map(|s| s.reward).collect();
+    let returns: Vec<f32> = slots.iter().map(|s| s.episode_return).collect();
+    let rewards = PyByteArray::new_with(py, 4 * k, |b| {
+        fill_f32(b, &rewards);
+        Ok(())
+    })?;
+    let dones = PyByteArray::new_with(py, k, |b| {
+        for (byte, s) in b.iter_mut().zip(slots) {
+            *byte = u8::from(s.done);
+        }
+        Ok(())
+    })?;
+    let info = PyByteArray::new_with(py, 4 * k * FIELDS, |b| {
+        let table = b.chunks_exact_mut(4 * FIELDS);
+        for (row, s) in table.zip(slots) {
+            for (chunk, v) in row.chunks_exact_mut(4).zip(s.info) {
+                chunk.copy_from_slice(&v.to_ne_bytes());
+            }
+        }
+        Ok(())
+    })?;
+    let returns = PyByteArray::new_with(py, 4 * k, |b| {
+        fill_f32(b, &returns);
+        Ok(())
+    })?;
+    Ok((rgb, depth, valid, rewards, dones, info, returns))
 }

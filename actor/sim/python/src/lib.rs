@@ -1,6 +1,6 @@
 //! pickfleet-sim for Python: the native half of the `pickfleet_sim` package (`pickfleet_sim._native`).
-//! It owns the Rust side of the Gymnasium environments — [`Sim`], one bin, and [`VecSim`], K bins
-//! stepped in one call — and hands observations to Python as `bytearray`s that the Python side
+//! It owns the Rust side of the Gymnasium environments — [`Sim`], one bin, [`VecSim`], K bins
+//! stepped in one call, and [`AsyncVecSim`](pool::AsyncVecSim), K bins stepped in the background — and hands observations to Python as `bytearray`s that the Python side
 //! wraps with `numpy.frombuffer` (one copy, no per-pixel Python work). The Gymnasium API itself
 //! (spaces, seeding, `render`, info dictionaries) lives in `python/pickfleet_sim/`.
 //!
@@ -11,6 +11,7 @@
 
 mod batch;
 mod convert;
+mod pool;
 
 use convert::{ObsBuffers, config_from, episode_dict, info_dict, obs_buffers, sim_error};
 use pickfleet_sim::{Env, Pixel, Split};
@@ -169,6 +170,7 @@ pub(crate) fn pixel_of(action: i64, width: usize, height: usize) -> PyResult<Pix
 fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Sim>()?;
     m.add_class::<batch::VecSim>()?;
+    m.add_class::<pool::AsyncVecSim>()?;
     m.add("INFO_FIELDS", batch::INFO_FIELDS.to_vec())?;
     Ok(())
 }

@@ -13,16 +13,21 @@ Keyword arguments of both: ``split`` (train, test, novel), ``objects`` (dropped 
 default ``sim.num_objects``), ``resolution`` (camera pixels per side, ``sim.camera.resolution``),
 ``overrides`` (``["sim.camera.action_stride=4", ...]``, pickfleet's ``--set`` syntax), ``config``
 (a pickfleet TOML file; default: the built-in defaults). The vector form also takes ``threads``.
+``ClutteredBinEnvPool`` (not registered: its ``send`` / ``recv`` are EnvPool's, not Gymnasium's)
+steps K bins asynchronously.
 """
 
 import gymnasium
 
-from ._native import INFO_FIELDS, Sim, VecSim
+from ._native import INFO_FIELDS, AsyncVecSim, Sim, VecSim
 from .env import ClutteredBinEnv, aggregate, episode_metrics
+from .pool import ClutteredBinEnvPool
 from .vector import ClutteredBinVectorEnv
 
 __all__ = [
+    "AsyncVecSim",
     "ClutteredBinEnv",
+    "ClutteredBinEnvPool",
     "ClutteredBinVectorEnv",
     "INFO_FIELDS",
     "Sim",

@@ -105,29 +105,7 @@ class ClutteredBinVectorEnv(gym.vector.VectorEnv):
         obs = self._observation(rgb, depth, valid)
         rewards = np.frombuffer(rewards, np.float32).astype(np.float64)
         terminated = np.frombuffer(dones, np.uint8).astype(np.bool_)
-        table = np.frombuffer(info, np.int32).reshape(self.num_envs, len(INFO_FIELDS))
-        infos: dict[str, Any] = {}
-        for k, name in enumerate(INFO_FIELDS):
-            if not name.startswith("episode_"):
-                column = table[:, k].copy()
-                infos[name] = column.astype(np.bool_) if name in _FLAGS else column
-        infos["action_mask"] = obs["valid"].copy()
-        if terminated.any():
-            col = {name: table[:, k] for k, name in enumerate(INFO_FIELDS)}
-            attempts = col["episode_attempts"]
-            successes = col["episode_successes"]
-            infos["metrics"] = {
-                "completion": col["completed"].astype(np.float64),
-                "picked": successes.copy(),
-                "attempts": attempts.copy(),
-                "success_rate": np.where(attempts > 0, successes / np.maximum(attempts, 1), 0.0),
-                "ik_failures": col["episode_ik_failures"].copy(),
-                "collisions": col["episode_collisions"].copy(),
-                "objects_lost": col["episode_lost"].copy(),
-                "objects_start": col["episode_objects_start"].copy(),
-                "episode_return": np.frombuffer(returns, np.float32).astype(np.float64),
-            }
-            infos["_metrics"] = terminated.copy()
+        infos = batch_infos(info, returns, obs["valid"], terminated)
         truncated = np.zeros(self.num_envs, dtype=np.bool_)
         return obs, rewards, terminated, truncated, infos
 
@@ -136,3 +114,33 @@ class ClutteredBinVectorEnv(gym.vector.VectorEnv):
         if self.render_mode is None or self._obs is None:
             return None
         return self._obs["rgb"].copy()
+
+
+def batch_infos(info: bytearray, returns: bytearray, valid: np.ndarray, terminated: np.ndarray) -> dict:
+    """The ``infos`` of a batch step from the native info table and episode returns (one row
+    per bin, in the batch's order)."""
+    n = len(terminated)
+    table = np.frombuffer(info, np.int32).reshape(n, len(INFO_FIELDS))
+    infos: dict[str, Any] = {}
+    for k, name in enumerate(INFO_FIELDS):
+        if not name.startswith("episode_"):
+            column = table[:, k].copy()
+            infos[name] = column.astype(np.bool_) if name in _FLAGS else column
+    infos["action_mask"] = valid.copy()
+    if terminated.any():
+        col = {name: table[:, k] for k, name in enumerate(INFO_FIELDS)}
+        attempts = col["episode_attempts"]
+        successes = col["episode_successes"]
+        infos["metrics"] = {
+            "completion": col["completed"].astype(np.float64),
+            "picked": successes.copy(),
+            "attempts": attempts.copy(),
+            "success_rate": np.where(attempts > 0, successes / np.maximum(attempts, 1), 0.0),
+            "ik_failures": col["episode_ik_failures"].copy(),
+            "collisions": col["episode_collisions"].copy(),
+            "objects_lost": col["episode_lost"].copy(),
+            "objects_start": col["episode_objects_start"].copy(),
+            "episode_return": np.frombuffer(returns, np.float32).astype(np.float64),
+        }
+        infos["_metrics"] = terminated.copy()
+    return infos
