@@ -94,3 +94,14 @@ def test_bad_calls_are_refused_and_lose_nothing():
     assert infos["env_id"].tolist() == [0, 1, 2] and obs["depth"].shape == (3, 32, 32)
     with pytest.raises(ValueError, match="batch_size must be 1 to num_envs"):
         ClutteredBinEnvPool(num_envs=2, batch_size=3, **KW)
+
+
+def test_a_pool_dropped_with_bins_in_flight_stops_its_workers():
+    pool = ClutteredBinEnvPool(num_envs=4, batch_size=1, threads=2, **KW)
+    obs, infos = pool.reset(seed=5)
+    pool.send([rule(obs["valid"][i], 0) for i in range(4)], infos["env_id"])
+    obs, *_ = pool.recv()
+    del pool  # three bins still in flight: the workers finish their step and end
+    again = ClutteredBinEnvPool(num_envs=2, threads=2, **KW)
+    obs, infos = again.reset(seed=5)
+    assert obs["depth"].shape == (2, 32, 32)
