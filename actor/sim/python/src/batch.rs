@@ -15,6 +15,7 @@ use pickfleet_sim::{Env, Pixel, SimError};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyByteArray;
+use std::convert::Infallible;
 
 /// Columns of the i32 info table, in order. The `episode_*` columns are the finished episode's
 /// counters on the step that ended it (0 otherwise).
@@ -41,9 +42,9 @@ const FIELDS: usize = INFO_FIELDS.len();
 pub(crate) struct Slot {
     env: Env,
     /// First seed of this bin's sequence (`seed + i` of the last `reset`).
-    pub(crate) seed: u64,
+    seed: u64,
     /// Episodes started since the last `reset`, the current one included.
-    pub(crate) episodes: u64,
+    episodes: u64,
     needs_reset: bool,
     reward: f32,
     done: bool,
@@ -70,11 +71,19 @@ impl Slot {
         }
     }
 
+    /// Starts the bin's seed sequence again at `seed` (its episode `j` gets `seed + j·stride`)
+    /// with its first episode.
+    pub(crate) fn start_sequence(&mut self, seed: u64, objects: usize, stride: u64) {
+        self.seed = seed;
+        self.episodes = 0;
+        self.reset(objects, stride);
+    }
+
     fn seed_of(&self, stride: u64) -> u64 {
         self.seed.wrapping_add(self.episodes.wrapping_mul(stride))
     }
 
-    pub(crate) fn reset(&mut self, objects: usize, stride: u64) {
+    fn reset(&mut self, objects: usize, stride: u64) {
         self.env.reset_with(self.seed_of(stride), objects);
         self.episodes += 1;
         self.needs_reset = self.env.is_done();
@@ -209,18 +218,13 @@ impl VecSim {
     /// Resets every bin, bin `i` with seed `seed + i`; returns the batch `(rgb, depth, valid)`.
     fn reset<'py>(&mut self, py: Python<'py>, seed: u64) -> PyResult<ObsBuffers<'py>> {
         let (objects, stride, threads) = (self.objects, self.slots.len() as u64, self.threads);
-        for (i, slot) in self.slots.iter_mut().enumerate() {
-            slot.seed = seed.wrapping_add(i as u64);
-            slot.episodes = 0;
-        }
         let slots = &mut self.slots;
-        py.detach(|| {
-            for_each_on_threads(slots, threads, |_, s| {
-                s.reset(objects, stride);
+        let Ok(()) = py.detach(|| {
+            for_each_on_threads(slots, threads, |i, s| -> Result<(), Infallible> {
+                s.start_sequence(seed.wrapping_add(i as u64), objects, stride);
                 Ok(())
             })
-        })
-        .map_err(sim_error)?;
+        });
         self.observations(py)
     }
 

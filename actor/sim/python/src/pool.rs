@@ -44,6 +44,12 @@ struct Queues {
     stop: bool,
 }
 
+impl Queues {
+    fn flying(&self) -> usize {
+        self.in_flight.iter().filter(|f| **f).count()
+    }
+}
+
 /// A lock whose holder panicked is still the data it guards (a step never panics on purpose).
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
@@ -139,14 +145,10 @@ impl AsyncVecSim {
         let mut slots: Vec<&Mutex<Slot>> = shared.slots.iter().collect();
         let threads = self.workers.len();
         let reset = |i: usize, slot: &mut &Mutex<Slot>| -> Result<(), Infallible> {
-            let mut slot = lock(slot);
-            slot.seed = seed.wrapping_add(i as u64);
-            slot.episodes = 0;
-            slot.reset(objects, stride);
+            lock(slot).start_sequence(seed.wrapping_add(i as u64), objects, stride);
             Ok(())
         };
         let Ok(()) = py.detach(|| for_each_on_threads(&mut slots, threads, reset));
-        lock(&shared.queues).done.clear();
         let guards: Vec<MutexGuard<'_, Slot>> = shared.slots.iter().map(lock).collect();
         let slots: Vec<&Slot> = guards.iter().map(|g| &**g).collect();
         pack_observations(py, &slots, self.image, self.action)
@@ -193,7 +195,7 @@ impl AsyncVecSim {
     /// than `n` bins are in flight; a failed step is raised once its bin is received.
     fn recv<'py>(&mut self, py: Python<'py>, n: usize) -> PyResult<(Vec<usize>, BatchStep<'py>)> {
         let shared = &self.shared;
-        let flying = lock(&shared.queues).in_flight.iter().filter(|f| **f).count();
+        let flying = lock(&shared.queues).flying();
         if n == 0 || n > flying {
             return Err(PyValueError::new_err(format!(
                 "recv({n}) with {flying} environments in flight"
@@ -253,7 +255,7 @@ impl AsyncVecSim {
 
 impl AsyncVecSim {
     fn refuse_in_flight(&self, what: &str) -> PyResult<()> {
-        let flying = lock(&self.shared.queues).in_flight.iter().filter(|f| **f).count();
+        let flying = lock(&self.shared.queues).flying();
         if flying > 0 {
             return Err(PyValueError::new_err(format!(
                 "{what} with {flying} environments in flight (recv them first)"

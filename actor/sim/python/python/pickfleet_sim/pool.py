@@ -28,7 +28,7 @@ import numpy as np
 
 from ._native import AsyncVecSim
 from .env import observation_space, sim_arguments
-from .vector import batch_infos
+from .vector import batch_observation, batch_step
 
 
 class ClutteredBinEnvPool:
@@ -62,18 +62,10 @@ class ClutteredBinEnvPool:
         """The native pool (config, shapes, threads)."""
         return self._sim
 
-    def _observation(self, rgb: bytearray, depth: bytearray, valid: bytearray, n: int) -> dict:
-        h, w = self._image
-        return {
-            "rgb": np.frombuffer(rgb, np.uint8).reshape(n, h, w, 3),
-            "depth": np.frombuffer(depth, np.float32).reshape(n, h, w),
-            "valid": np.frombuffer(valid, np.bool_).reshape(n, self._cells),
-        }
-
     def reset(self, *, seed: int = 0) -> tuple[dict, dict]:
         """Resets every bin (bin ``i`` with seed ``seed + i``); all bins' observations in bin
         order. Refused while bins are in flight."""
-        obs = self._observation(*self._sim.reset(int(seed)), self.num_envs)
+        obs = batch_observation(*self._sim.reset(int(seed)), self.num_envs, self._image, self._cells)
         ids = np.arange(self.num_envs)
         infos = {
             "env_id": ids,
@@ -94,11 +86,7 @@ class ClutteredBinEnvPool:
         """The first ``n`` (default ``batch_size``) bins done: ``(obs, rewards, terminated,
         truncated, infos)``, one row per bin, ``infos["env_id"]`` naming them."""
         n = self.batch_size if n is None else int(n)
-        ids, (rgb, depth, valid, rewards, dones, info, returns) = self._sim.recv(n)
-        n = len(ids)
-        obs = self._observation(rgb, depth, valid, n)
-        rewards = np.frombuffer(rewards, np.float32).astype(np.float64)
-        terminated = np.frombuffer(dones, np.uint8).astype(np.bool_)
-        infos = batch_infos(info, returns, obs["valid"], terminated)
+        ids, raw = self._sim.recv(n)
+        obs, rewards, terminated, truncated, infos = batch_step(raw, len(ids), self._image, self._cells)
         infos["env_id"] = np.asarray(ids, dtype=np.int64)
-        return obs, rewards, terminated, np.zeros(n, dtype=np.bool_), infos
+        return obs, rewards, terminated, truncated, infos

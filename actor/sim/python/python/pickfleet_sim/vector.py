@@ -72,14 +72,8 @@ class ClutteredBinVectorEnv(gym.vector.VectorEnv):
         return self._sim
 
     def _observation(self, rgb: bytearray, depth: bytearray, valid: bytearray) -> dict:
-        k, (h, w) = self.num_envs, self._image
-        obs = {
-            "rgb": np.frombuffer(rgb, np.uint8).reshape(k, h, w, 3),
-            "depth": np.frombuffer(depth, np.float32).reshape(k, h, w),
-            "valid": np.frombuffer(valid, np.bool_).reshape(k, self._cells),
-        }
-        self._obs = obs
-        return obs
+        self._obs = batch_observation(rgb, depth, valid, self.num_envs, self._image, self._cells)
+        return self._obs
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -101,19 +95,37 @@ class ClutteredBinVectorEnv(gym.vector.VectorEnv):
 
     def step(self, actions: Any) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, dict]:
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
-        rgb, depth, valid, rewards, dones, info, returns = self._sim.step(actions.tolist())
-        obs = self._observation(rgb, depth, valid)
-        rewards = np.frombuffer(rewards, np.float32).astype(np.float64)
-        terminated = np.frombuffer(dones, np.uint8).astype(np.bool_)
-        infos = batch_infos(info, returns, obs["valid"], terminated)
-        truncated = np.zeros(self.num_envs, dtype=np.bool_)
-        return obs, rewards, terminated, truncated, infos
+        result = batch_step(self._sim.step(actions.tolist()), self.num_envs, self._image, self._cells)
+        self._obs = result[0]
+        return result
 
     def render(self) -> np.ndarray | None:
         """The current RGB frames ``[K, H, W, 3]`` in ``rgb_array`` mode."""
         if self.render_mode is None or self._obs is None:
             return None
         return self._obs["rgb"].copy()
+
+
+def batch_observation(rgb: bytearray, depth: bytearray, valid: bytearray, n: int,
+                      image: tuple[int, int], cells: int) -> dict:
+    """The observations of ``n`` bins from the native buffers, one row per bin."""
+    h, w = image
+    return {
+        "rgb": np.frombuffer(rgb, np.uint8).reshape(n, h, w, 3),
+        "depth": np.frombuffer(depth, np.float32).reshape(n, h, w),
+        "valid": np.frombuffer(valid, np.bool_).reshape(n, cells),
+    }
+
+
+def batch_step(raw: tuple, n: int, image: tuple[int, int], cells: int) -> tuple:
+    """``(obs, rewards, terminated, truncated, infos)`` of ``n`` bins from what the native
+    batch step returns (``rgb, depth, valid, rewards, dones, info, returns``)."""
+    rgb, depth, valid, rewards, dones, info, returns = raw
+    obs = batch_observation(rgb, depth, valid, n, image, cells)
+    rewards = np.frombuffer(rewards, np.float32).astype(np.float64)
+    terminated = np.frombuffer(dones, np.uint8).astype(np.bool_)
+    infos = batch_infos(info, returns, obs["valid"], terminated)
+    return obs, rewards, terminated, np.zeros(n, dtype=np.bool_), infos
 
 
 def batch_infos(info: bytearray, returns: bytearray, valid: np.ndarray, terminated: np.ndarray) -> dict:
