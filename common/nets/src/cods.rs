@@ -4,7 +4,7 @@
 //! returns the conv1 and layer1–4 features; the picking policy reuses only those
 //! ([`CodsNet::levels`], without the descriptor head).
 
-use super::fold::{Exec, Norm, to_kind};
+use super::fold::{ConvBn, Exec, Norm, to_kind};
 use super::resnet::{Layer, LayerShape, Stem, scaled_channels};
 use super::seed::seeded;
 pub use pickfleet_config::{CodsNetSpec, InputMode};
@@ -133,7 +133,41 @@ impl CodsNet {
     }
 }
 
+/// A 1×1 projection of a network (a ResNet shortcut) and the input it sees.
+#[derive(Debug)]
+pub struct Projection<'a> {
+    /// Its parameters' path below the network's (`layer2.0.downsample`).
+    pub name: String,
+    pub conv: &'a ConvBn,
+    /// `[C, H, W]` of its input for a network input of the given size.
+    pub input: [i64; 3],
+}
+
 impl CodsNet {
+    /// Every 1×1 projection of the network and its input's shape for an `height` × `width`
+    /// network input (what `pickfleet check kernels` runs in both memory layouts).
+    pub fn projections(&self, height: i64, width: i64) -> Vec<Projection<'_>> {
+        // A 3×3 conv padded by its dilation, the 7×7 stem (padding 3) and the 3×3 max pool
+        // (padding 1) all map a side `s` to `(s - 1) / stride + 1`.
+        let down = |side: i64, stride: i64| (side - 1) / stride + 1;
+        let (mut h, mut w) = (down(down(height, 2), 2), down(down(width, 2), 2));
+        let mut out = Vec::new();
+        for (i, layer) in self.layers.iter().enumerate() {
+            for (j, block) in layer.blocks().iter().enumerate() {
+                if let Some(conv) = block.downsample() {
+                    let shape = conv.shape();
+                    out.push(Projection {
+                        name: format!("layer{}.{j}.downsample", i + 1),
+                        conv,
+                        input: [shape.c_in, h, w],
+                    });
+                    (h, w) = (down(h, shape.stride), down(w, shape.stride));
+                }
+            }
+        }
+        out
+    }
+
     /// The descriptors of `[N, C, H, W]` input (`[N, D, H, W]`, bilinear to the input size),
     /// in `exec.kind()`.
     pub fn descriptors(&self, xs: &Tensor, exec: Exec) -> Tensor {
@@ -165,6 +199,28 @@ mod tests {
 
     fn spec(input: InputMode, width: f64) -> CodsNetSpec {
         CodsNetSpec { input, width, descriptor_dim: 8 }
+    }
+
+    #[test]
+    fn projections_name_the_shortcuts_and_the_shape_of_their_input() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = CodsNet::new(&vs.root(), spec(InputMode::Rgbd, 0.25));
+        let xs = Tensor::zeros([1, 4, 30, 33], (Kind::Float, Device::Cpu));
+        let features = net.forward_features(&xs, false);
+        let projections = net.projections(30, 33);
+        let names: Vec<&str> = projections.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, ["layer2.0.downsample", "layer3.0.downsample", "layer4.0.downsample"]);
+        // Each projection reads the previous layer's output.
+        let inputs = [&features.layer1, &features.layer2, &features.layer3];
+        for (p, x) in projections.iter().zip(inputs) {
+            let size = x.size();
+            assert_eq!(p.input, [size[1], size[2], size[3]], "{}", p.name);
+            assert_eq!(
+                vs.variables()[&format!("{}.0.weight", p.name)].size(),
+                p.conv.weight().size()
+            );
+        }
+        assert_eq!(projections[0].conv.shape().stride, 2);
     }
 
     #[test]

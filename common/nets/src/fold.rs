@@ -139,10 +139,17 @@ struct Fold {
 
 /// A bias-free convolution and the normalization (batch norm unless built with
 /// [`ConvBn::with_norm`]) after it.
+///
+/// A strided 1×1 convolution (a ResNet shortcut) runs as a subsample of its input followed by
+/// a stride-1 convolution: the same products and sums, and oneDNN never runs its own strided
+/// 1×1 path. That path's weight-gradient kernel writes past its workspace on AVX2 CPUs when the
+/// input is channels-last with fewer channels than the ISA's block (8), corrupting the heap and
+/// the gradients (oneDNN issue #6035; `pickfleet check kernels` and docs/architecture.md).
 #[derive(Debug)]
 pub struct ConvBn {
     conv: nn::Conv2D,
     norm: NormLayer,
+    kernel: i64,
     stride: i64,
     padding: i64,
     dilation: i64,
@@ -174,7 +181,36 @@ impl ConvBn {
             nn::ConvConfig { stride, padding, dilation, bias: false, ..Default::default() };
         let conv = nn::conv2d(conv_path, c_in, c_out, kernel, config);
         let norm = NormLayer::new(bn_path, c_out, norm);
-        Self { conv, norm, stride, padding, dilation, last: RefCell::new(None) }
+        Self { conv, norm, kernel, stride, padding, dilation, last: RefCell::new(None) }
+    }
+
+    /// The conv's shape.
+    pub fn shape(&self) -> ConvShape {
+        let size = self.conv.ws.size();
+        ConvShape {
+            c_in: size[1],
+            c_out: size[0],
+            kernel: self.kernel,
+            stride: self.stride,
+            padding: self.padding,
+            dilation: self.dilation,
+        }
+    }
+
+    /// The conv's weight (`[c_out, c_in, k, k]`, the parameter the optimizer updates).
+    pub fn weight(&self) -> &Tensor {
+        &self.conv.ws
+    }
+
+    /// The conv of `xs` with `weight` (and `bias`): this pair's stride, padding and dilation,
+    /// a strided 1×1 conv as a subsample then a stride-1 conv ([`ConvBn`]).
+    fn conv(&self, xs: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Tensor {
+        let (s, p, d) = (self.stride, self.padding, self.dilation);
+        if self.kernel == 1 && p == 0 && s > 1 {
+            let sampled = xs.slice(2, 0, None, s).slice(3, 0, None, s);
+            return sampled.conv2d(weight, bias, [1, 1], [0, 0], [1, 1], 1);
+        }
+        xs.conv2d(weight, bias, [s, s], [p, p], [d, d], 1)
     }
 
     /// Conv and batch norm of `xs` (no activation).
@@ -184,11 +220,10 @@ impl ConvBn {
             NormLayer::Group(gn) => return self.group_normed(gn, xs, exec.kind()),
         };
         match exec {
-            Exec::Plain { train } => xs.apply(&self.conv).apply_t(bn, train),
+            Exec::Plain { train } => self.conv(xs, &self.conv.ws, None).apply_t(bn, train),
             Exec::Folded { kind, reuse } => {
                 let (weight, bias) = if reuse { self.reused_fold(kind) } else { self.fold(kind) };
-                let (s, p, d) = (self.stride, self.padding, self.dilation);
-                xs.conv2d(&weight, Some(&bias), [s, s], [p, p], [d, d], 1)
+                self.conv(xs, &weight, Some(&bias))
             }
         }
     }
@@ -203,7 +238,6 @@ impl ConvBn {
             _ if parts.len() == 1 => self.forward(&parts[0], exec),
             (Exec::Folded { kind, reuse }, NormLayer::Batch(_)) => {
                 let (weight, bias) = if reuse { self.reused_fold(kind) } else { self.fold(kind) };
-                let (s, p, d) = (self.stride, self.padding, self.dilation);
                 let mut start = 0;
                 let mut sum: Option<Tensor> = None;
                 for part in parts {
@@ -211,10 +245,8 @@ impl ConvBn {
                     let slice = weight.narrow(1, start, channels);
                     start += channels;
                     sum = Some(match sum {
-                        None => part.conv2d(&slice, Some(&bias), [s, s], [p, p], [d, d], 1),
-                        Some(acc) => {
-                            acc + part.conv2d(&slice, None::<&Tensor>, [s, s], [p, p], [d, d], 1)
-                        }
+                        None => self.conv(part, &slice, Some(&bias)),
+                        Some(acc) => acc + self.conv(part, &slice, None),
                     });
                 }
                 sum.expect("at least two parts")
@@ -243,9 +275,8 @@ impl ConvBn {
 
     /// Conv then group norm, both in `kind` (the learnt scale and shift cast to it).
     fn group_normed(&self, gn: &nn::GroupNorm, xs: &Tensor, kind: Kind) -> Tensor {
-        let (s, p, d) = (self.stride, self.padding, self.dilation);
         let weight = to_kind(&self.conv.ws, kind);
-        let ys = xs.conv2d(&weight, None::<&Tensor>, [s, s], [p, p], [d, d], 1);
+        let ys = self.conv(xs, &weight, None);
         group_norm(gn, &ys, kind)
     }
 

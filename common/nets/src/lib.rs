@@ -25,7 +25,7 @@ pub mod seed;
 pub mod weights;
 
 pub use adam::Adam;
-pub use cods::{CodsFeatures, CodsNet, CodsNetSpec, InputMode};
+pub use cods::{CodsFeatures, CodsNet, CodsNetSpec, InputMode, Projection};
 pub use exchange::{NamedF32, TensorSource};
 pub use policy::{PolicyError, PolicyNet, PolicyOutput, PolicySpec};
 pub use policy_io::{Decision, PickObs, PolicyInput};

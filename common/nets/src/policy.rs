@@ -544,6 +544,18 @@ impl PolicyNet {
         PolicyOutput { logits: to_kind(&logits.flatten(1, -1), Kind::Float), value }
     }
 
+    /// The 1×1 projections of the trainable stream (names under the trainable var store, e.g.
+    /// `depth.layer2.0.downsample`) and their inputs' shapes for `height` × `width` observations;
+    /// none for the variants without a trainable ResNet stream.
+    pub fn projections(&self, height: i64, width: i64) -> Vec<crate::cods::Projection<'_>> {
+        let Some((input, net)) = &self.stream else { return Vec::new() };
+        let mut projections = net.projections(height, width);
+        for p in &mut projections {
+            p.name = format!("{}.{}", input.prefix(), p.name);
+        }
+        projections
+    }
+
     /// Saves the trainable part to a safetensors file.
     pub fn save_trainable(&self, path: &Path) -> Result<(), PolicyError> {
         weights::save_var_store(&self.trainable, path).map_err(PolicyError::Weights)

@@ -91,6 +91,13 @@ impl BasicBlock {
     }
 }
 
+impl BasicBlock {
+    /// The 1×1 projection of the shortcut, when the block has one.
+    pub fn downsample(&self) -> Option<&ConvBn> {
+        self.downsample.as_ref()
+    }
+}
+
 impl ModuleT for BasicBlock {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
         self.forward(xs, Exec::Plain { train })
@@ -155,6 +162,13 @@ impl Layer {
     /// The layer's output for `xs`.
     pub fn forward(&self, xs: &Tensor, exec: Exec) -> Tensor {
         self.blocks.iter().fold(xs.shallow_clone(), |x, block| block.forward(&x, exec))
+    }
+}
+
+impl Layer {
+    /// The layer's blocks, in order.
+    pub fn blocks(&self) -> &[BasicBlock] {
+        &self.blocks
     }
 }
 
