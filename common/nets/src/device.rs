@@ -85,6 +85,14 @@ pub fn supported_precision(requested: Precision, device: tch::Device, who: &str)
     }
     let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let flags = bf16_flags(&cpuinfo);
+    let cap = onednn_isa_cap();
+    if let Some(cap) = cap.as_deref().filter(|c| !cap_allows_bf16(c)) {
+        tracing::warn!(
+            "{who}: precision bf16 requested, but ONEDNN_MAX_CPU_ISA={cap} caps oneDNN below its \
+             bf16 kernels (as on a CPU without them): computing in f32"
+        );
+        return Precision::F32;
+    }
     if flags.is_empty() {
         tracing::warn!(
             "{who}: precision bf16 requested, but this CPU has neither amx_bf16 nor avx512_bf16 \
@@ -97,9 +105,41 @@ pub fn supported_precision(requested: Precision, device: tch::Device, who: &str)
     }
 }
 
+/// oneDNN's ISA cap, `ONEDNN_MAX_CPU_ISA` (or its older name `DNNL_MAX_CPU_ISA`), when set:
+/// oneDNN then runs the kernels of that ISA at most, as on a CPU that has no more (the tests use
+/// it to run an AVX2 CPU's kernels on an AVX-512 one).
+pub fn onednn_isa_cap() -> Option<String> {
+    ["ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"]
+        .into_iter()
+        .find_map(|name| std::env::var(name).ok())
+        .map(|v| v.trim().to_ascii_uppercase())
+        .filter(|v| !v.is_empty())
+}
+
+/// Whether oneDNN capped at `cap` (a value of `ONEDNN_MAX_CPU_ISA`) still has its native bf16
+/// kernels: AVX-512 BF16 or above (FP16, AVX10, AMX), or no cap (`ALL`).
+pub fn cap_allows_bf16(cap: &str) -> bool {
+    let cap = cap.to_ascii_uppercase();
+    cap == "ALL"
+        || cap.contains("BF16")
+        || cap.contains("AMX")
+        || cap.starts_with("AVX10")
+        || cap == "AVX512_CORE_FP16"
+}
+
 #[cfg(test)]
 mod tests {
     use super::flush_denormals;
+
+    #[test]
+    fn an_isa_cap_below_avx512_bf16_rules_bf16_out() {
+        for cap in ["AVX2", "avx", "SSE41", "AVX512_CORE", "AVX512_CORE_VNNI", "AVX2_VNNI"] {
+            assert!(!super::cap_allows_bf16(cap), "{cap}");
+        }
+        for cap in ["ALL", "AVX512_CORE_BF16", "avx512_core_amx", "AVX10_1_512_AMX_FP16"] {
+            assert!(super::cap_allows_bf16(cap), "{cap}");
+        }
+    }
 
     #[test]
     fn bf16_flags_are_read_from_the_flags_lines() {
