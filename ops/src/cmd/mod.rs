@@ -8,6 +8,7 @@ mod bench_fanin_actor;
 mod bench_fanin_tests;
 mod bench_fleet;
 mod certs;
+mod check;
 mod cods;
 mod config;
 mod dataset;
@@ -53,6 +54,9 @@ pub enum Command {
     Certs(certs::CertsCmd),
     /// Learning curves of several runs in one picture: `plot --run NAME=DIR --run … --out F.png`.
     Plot(plot::PlotCmd),
+    /// Self-checks of this machine: `check kernels` runs every policy variant's gradients (in
+    /// both memory layouts), a learner update and an inference, and fails on a wrong kernel.
+    Check(check::CheckCmd),
     /// Benchmarks: `bench transport --transport shm|zenoh` (trajectories, weights broadcast),
     /// `bench fleet --actors 1,2,4` (a real fleet: env steps/s, transport share, memory).
     Bench(bench::BenchCmd),
@@ -74,5 +78,6 @@ pub fn run(command: Command) -> Result<()> {
         Command::Certs(cmd) => cmd.run(),
         Command::Plot(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
+        Command::Check(cmd) => cmd.run(),
     }
 }

@@ -18,6 +18,7 @@ mod fleet_soak;
 mod fleet_stop;
 mod fleet_support;
 mod fleet_tls;
+mod kernel_isa;
 mod models;
 mod pipeline;
 mod proof_iceoryx2;
