@@ -26,6 +26,14 @@ impl CommonArgs {
         Ok(pickfleet_config::load(self.config.as_deref(), &self.overrides)?)
     }
 
+    /// [`Self::load_config`] for `process`, a fleet process of its own (`pickfleet learner`,
+    /// `actor`, `evaluator`): refused when its transport cannot reach another process.
+    pub fn load_process_config(&self, process: &str) -> Result<Config> {
+        let config = self.load_config()?;
+        config.transport.check_cross_process(process)?;
+        Ok(config)
+    }
+
     /// Prints `value` as one JSON line when `--json` was given.
     pub fn emit_json(&self, value: &serde_json::Value) {
         if self.json {

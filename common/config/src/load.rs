@@ -26,6 +26,9 @@ pub enum ConfigError {
     /// A well-typed value outside its allowed range.
     #[error("bad value for config key `{key}` in {origin}: {reason}")]
     OutOfRange { key: String, origin: String, reason: String },
+    /// A valid value that the process being started cannot run with.
+    #[error("config key `{key}` = {value} cannot be used by {process}: {reason}")]
+    Unusable { key: String, value: String, process: String, reason: String },
 }
 
 /// Loads `file` (or the defaults when `None`) and applies `overrides` (`key.path=value`, TOML

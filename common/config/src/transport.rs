@@ -37,6 +37,25 @@ pub struct TransportConfig {
     pub zenoh: ZenohConfig,
 }
 
+impl TransportConfig {
+    /// Refuses a backend that `process` (a process of its own, e.g. `pickfleet learner`) can
+    /// never reach its peers with: `mem` joins only endpoints inside one process, so a learner,
+    /// actor or evaluator started on it would wait forever.
+    pub fn check_cross_process(&self, process: &str) -> Result<(), crate::ConfigError> {
+        if self.backend != TransportBackend::Mem {
+            return Ok(());
+        }
+        Err(crate::ConfigError::Unusable {
+            key: "transport.backend".into(),
+            value: "\"mem\"".into(),
+            process: process.into(),
+            reason: "mem is in-process only (its peers would never reach it); use shm or zenoh, \
+                     or `pickfleet train` for one process"
+                .into(),
+        })
+    }
+}
+
 impl Default for TransportConfig {
     fn default() -> Self {
         Self {

@@ -33,7 +33,7 @@ pub struct LearnerCmd {
 
 impl LearnerCmd {
     pub fn run(self) -> Result<()> {
-        let config = self.common.load_config()?;
+        let config = self.common.load_process_config("`pickfleet learner`")?;
         let stop = stop_on_signals()?;
         let options = pickfleet_learner::process::LearnerOptions { resume: self.resume };
         let counters = pickfleet_learner::process::run(&config, options, &stop)?;
@@ -53,7 +53,7 @@ pub struct ActorCmd {
 
 impl ActorCmd {
     pub fn run(self) -> Result<()> {
-        let config = self.common.load_config()?;
+        let config = self.common.load_process_config("`pickfleet actor`")?;
         let stop = stop_on_signals()?;
         let counters = pickfleet_actor::process::run(&config, self.id, &stop)?;
         self.common.emit_json(&serde_json::json!({
@@ -78,7 +78,7 @@ pub struct EvaluatorCmd {
 
 impl EvaluatorCmd {
     pub fn run(self) -> Result<()> {
-        let config = self.common.load_config()?;
+        let config = self.common.load_process_config("`pickfleet evaluator`")?;
         lower_priority(config.fleet.evaluator_nice);
         let stop = stop_on_signals()?;
         let counters = pickfleet_actor::evaluator::run(&config, self.id, &stop)?;

@@ -104,3 +104,29 @@ fn a_missing_file_or_a_bad_checkpoint_prints_each_cause_once() {
         &[ckpt, "MANIFEST.json", "expected"],
     );
 }
+
+#[test]
+fn fleet_processes_refuse_the_in_process_transport_naming_the_key() {
+    use pickfleet_tests::{ChildGuard, pickfleet_command};
+    use std::process::Stdio;
+    // config/smoke.toml sets transport.backend = "mem": a process of its own on it could never
+    // reach a peer, so each refuses at once instead of waiting forever.
+    for args in [&["learner"][..], &["actor", "--id", "0"], &["evaluator", "--id", "0"]] {
+        let mut command = pickfleet_command(args);
+        command
+            .args(["--config", "config/smoke.toml"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        let mut child = ChildGuard::spawn(&mut command).expect("start pickfleet");
+        let status = child.wait_timeout(std::time::Duration::from_secs(60));
+        let mut stderr = String::new();
+        use std::io::Read;
+        child.0.stderr.take().expect("piped").read_to_string(&mut stderr).expect("read stderr");
+        assert_eq!(status.and_then(|s| s.code()), Some(2), "{args:?}: {status:?}, {stderr}");
+        assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: one line: {stderr}");
+        assert!(
+            stderr.contains("`transport.backend`") && stderr.contains("in-process only"),
+            "{args:?}: {stderr}"
+        );
+    }
+}
