@@ -25,11 +25,67 @@ fi
 # Every target of the workspace in one build (the `pickfleet` binary the end-to-end tests start
 # among them), so `cargo test` below finds everything built with the same features.
 pickfleet_build
+
+# Every part runs even when one before it failed (`--no-fail-fast`: one failing test binary does
+# not hide the others' results); the script fails if any part did, and its last line adds up the
+# passed and failed tests of all parts. A part that failed without a failed test (a build error,
+# a test binary killed by a signal) counts as one failure and is named.
+logs=$(mktemp -d)
+trap 'rm -rf "$logs"' EXIT
+parts=()
+failed_parts=()
+run_part() {
+  local name=$1 code
+  shift
+  parts+=("$name")
+  set +e
+  "$@" 2>&1 | tee "$logs/$name.log"
+  code=${PIPESTATUS[0]}
+  set -e
+  if [ "$code" -ne 0 ]; then failed_parts+=("$name"); fi
+  echo "$code" >"$logs/$name.code"
+}
+# passed and failed counts of one part's log: cargo's `test result:` lines and pytest's summaries.
+count_part() {
+  python3 - "$1" <<'PY'
+import re, sys
+passed = failed = 0
+for line in open(sys.argv[1], errors="replace"):
+    cargo = re.search(r"test result: \w+\. (\d+) passed; (\d+) failed", line)
+    if cargo:
+        passed += int(cargo.group(1))
+        failed += int(cargo.group(2))
+    elif re.search(r"^[= ]*\d+ (passed|failed|errors?|skipped)\b.* in [\d.]+s\b", line):
+        for n, what in re.findall(r"(\d+) (passed|failed|errors?)\b", line):
+            if what == "passed":
+                passed += int(n)
+            else:
+                failed += int(n)
+print(passed, failed)
+PY
+}
 if [ "$#" -gt 0 ]; then
-  cargo test --release --locked "$@"
-  exit 0
+  run_part cargo cargo test --release --locked --no-fail-fast "$@"
+else
+  run_part cargo cargo test --release --locked --workspace --no-fail-fast
+  # The Python side: the Gymnasium env pickfleet_sim and the PyTorch policy pickfleet_torch,
+  # against the binaries just built.
+  run_part python bash ops/scripts/test-python.sh
 fi
-cargo test --release --locked --workspace
-# The Python side: the Gymnasium env pickfleet_sim and the PyTorch policy pickfleet_torch, against
-# the binaries just built.
-bash ops/scripts/test-python.sh
+total_passed=0
+total_failed=0
+for name in "${parts[@]}"; do
+  read -r p f < <(count_part "$logs/$name.log")
+  if [ "$(cat "$logs/$name.code")" -ne 0 ] && [ "$f" -eq 0 ]; then
+    echo "test.sh: $name exited $(cat "$logs/$name.code") with no failed test counted (a build error or a crash): counted as one failure" >&2
+    f=1
+  fi
+  echo "test.sh: $name: $p passed, $f failed"
+  total_passed=$((total_passed + p))
+  total_failed=$((total_failed + f))
+done
+if [ "${#failed_parts[@]}" -gt 0 ]; then
+  echo "test.sh: failed: ${failed_parts[*]}"
+fi
+echo "test.sh: $total_passed passed, $total_failed failed"
+[ "${#failed_parts[@]}" -eq 0 ]
