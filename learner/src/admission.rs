@@ -1,4 +1,4 @@
-//! The learner's side of the handshake (DESIGN §7): who may send chunks. An actor's Hello is
+//! The learner's side of the handshake: who may send chunks. An actor's Hello is
 //! compared with the learner's own [`PeerSpec`] (image and action sizes, policy variant and
 //! shape hash, CODs SHA-256) and its wire format version, and answered with
 //! [`Command::Accepted`] or [`Command::Refused`]. A chunk is taken only from an accepted actor

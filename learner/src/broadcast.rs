@@ -1,4 +1,4 @@
-//! Weight broadcast: the learner's trainable tensors as one weights message (DESIGN §7: only the
+//! Weight broadcast: the learner's trainable tensors as one weights message (only the
 //! trainable tensors travel, f32, under the var store's names, with a version).
 
 use pickfleet_nets::{PolicyError, PolicyNet};

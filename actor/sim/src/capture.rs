@@ -1,4 +1,4 @@
-//! Multi-view capture for the CODs dataset (DESIGN §4, §6): a settled scene rendered from
+//! Multi-view capture for the CODs dataset: a settled scene rendered from
 //! arbitrary camera poses, each frame with RGB, depth, segmentation and the object-local surface
 //! point of every pixel (exact correspondences between views).
 

@@ -1,4 +1,4 @@
-//! The environment (DESIGN §4): `reset(seed)` drops the objects and renders the top camera;
+//! The environment: `reset(seed)` drops the objects and renders the top camera;
 //! `step(pixel)` turns an action-map pixel into a grasp, plans the UR5 approach, tries the
 //! suction cup, removes a held object, re-settles, and scores the step with the paper's reward
 //! table and terminal rules. [`Env::predict`] is what a step at a cell would report, computed

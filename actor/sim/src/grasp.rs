@@ -1,4 +1,4 @@
-//! Action → grasp (DESIGN §4): the valid-pixel mask (at least `valid_height_m` above the empty
+//! Action → grasp: the valid-pixel mask (at least `valid_height_m` above the empty
 //! basket), the 3D point from depth, the surface normal from a PCA of neighbouring points
 //! (radius 3 cm, up to 20 neighbours, flipped upwards), clipped to 60° from vertical.
 

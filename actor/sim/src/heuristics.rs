@@ -1,4 +1,4 @@
-//! Baseline policies (DESIGN §4): a random valid pixel; the highest point (smallest depth); the
+//! Baseline policies: a random valid pixel; the highest point (smallest depth); the
 //! flattest patch (lowest depth variance in a cup-sized window, after the ARC 2017 suction
 //! baseline). Ties and near-ties are broken at random. Each falls back to a random pixel when
 //! nothing is valid.

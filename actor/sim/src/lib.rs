@@ -1,4 +1,4 @@
-//! pickfleet-sim: the cluttered-bin simulator (DESIGN §4). It never depends on torch, so it builds
+//! pickfleet-sim: the cluttered-bin simulator. It never depends on torch, so it builds
 //! and tests on its own.
 //!
 //! The pipeline, one module per stage:
@@ -59,7 +59,7 @@ pub use rng::SimRng;
 
 use std::path::PathBuf;
 
-/// Which object set an environment draws from (DESIGN §4: train 28, test 47 unseen instances of
+/// Which object set an environment draws from (train 28, test 47 unseen instances of
 /// the train families, novel 13 of held-out families).
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,

@@ -1,4 +1,4 @@
-//! The paper's three metrics (DESIGN §4): completion (share of runs in which every object was
+//! The paper's three metrics: completion (share of runs in which every object was
 //! picked), average objects picked per run, and success rate (successful picks / picks, averaged
 //! over the completed runs); plus IK failures, collisions, objects lost (in the drop and while
 //! picking, apart) and why the episodes ended.

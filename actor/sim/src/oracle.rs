@@ -1,4 +1,4 @@
-//! The oracle (DESIGN §4): a privileged [`Policy`] that asks the simulator what each cell would
+//! The oracle: a privileged [`Policy`] that asks the simulator what each cell would
 //! do and takes one that picks without ending the episode: the upper bound every learned
 //! policy's numbers are read against. It never reads the observation alone: it queries
 //! [`Env::predict`] (grasp, UR5 approach with IK and collision checks, the 7-ray suction rule on

@@ -1,4 +1,4 @@
-//! Pickability (DESIGN §4): whether an object instance can be picked by the suction cup when it
+//! Pickability: whether an object instance can be picked by the suction cup when it
 //! lies alone in the basket. Each instance is dropped alone with a run of seeds; a drop is
 //! pickable when some cell that shows a surface would pick it (the oracle's test:
 //! [`Env::predict`] holds it with a clear approach). Every procedural instance must pass in at

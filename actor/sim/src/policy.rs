@@ -1,4 +1,4 @@
-//! The policy seam and the one evaluation loop (DESIGN §4).
+//! The policy seam and the one evaluation loop.
 //!
 //! [`Policy`] is what every picker implements: the random and heuristic baselines here, the
 //! network policy in `pickfleet-actor`, and privileged pickers (the oracle) that query the
@@ -106,7 +106,7 @@ impl Policy for RandomPolicy {
     }
 }
 
-/// The heuristic baselines of DESIGN §4.
+/// The heuristic baselines.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Heuristic {
     /// Lowest depth variance in a cup-sized window (ARC 2017 suction baseline).

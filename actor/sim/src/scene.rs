@@ -1,6 +1,7 @@
 //! The scene: table, basket and the objects in it, simulated by rapier. Objects are dropped from
-//! random poses above the basket and the world is stepped until all are at rest (DESIGN §4
-//! thresholds, with a step cap); objects that end outside the basket are removed and counted.
+//! random poses above the basket and the world is stepped until all are at rest (the
+//! `[sim.physics]` thresholds, with a step cap); objects that end outside the basket are removed
+//! and counted.
 //!
 //! The drop lets one object fall at a time from `drop_height_m` above the pile beneath it, so
 //! it lands with little energy: dropped five at a time in a column above the whole pile (up to

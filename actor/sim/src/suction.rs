@@ -1,4 +1,4 @@
-//! The suction cup (DESIGN §4): seven proximity rays — one at the centre, six evenly spaced near
+//! The suction cup: seven proximity rays — one at the centre, six evenly spaced near
 //! the rim — cast along the approach from the cup face; the cup holds an object when all seven
 //! see that object within `ray_range_m`. The optional seal-quality model (Dex-Net 3.0 style)
 //! also needs a flat contact ring and a vacuum force that carries the object's weight and the

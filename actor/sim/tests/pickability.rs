@@ -1,4 +1,4 @@
-//! Pickability of the procedural object sets (DESIGN §4): every instance of every split, dropped
+//! Pickability of the procedural object sets: every instance of every split, dropped
 //! alone into the basket, has a cell that the oracle's test picks in at least 99 % of the drops.
 //! The definition is seeds 0–99 (`cargo test --release -p pickfleet-sim --test pickability --
 //! --ignored`, ~20 s); the default run checks seeds 0–19. Also: the novel ring is no output of a

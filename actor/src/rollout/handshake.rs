@@ -1,4 +1,4 @@
-//! The actor's side of the handshake (DESIGN §7): before its first chunk the actor sends a
+//! The actor's side of the handshake: before its first chunk the actor sends a
 //! [`Hello`] — wire format version, id, image and action sizes, policy variant and shape hash,
 //! CODs SHA-256 — and waits for the learner's answer, sending it again every [`HELLO_AGAIN`]
 //! while none comes (a learner that is starting, or an answer lost on the way). Accepted, it

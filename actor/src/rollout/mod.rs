@@ -1,6 +1,6 @@
-//! The actor loop (DESIGN §1): `actor.envs` simulator environments, the local copy of the
-//! policy, one batched inference under no-grad for all of them per step → trajectory chunks over
-//! an [`ActorTransport`]. The environments are stepped in turn, or on `actor.env_threads`
+//! The actor loop (docs/architecture.md, "Data flow"): `actor.envs` simulator environments, the
+//! local copy of the policy, one batched inference under no-grad for all of them per step →
+//! trajectory chunks over an [`ActorTransport`]. The environments are stepped in turn, or on `actor.env_threads`
 //! threads (each free thread taking the next; counting, chunks and episode ids stay on the
 //! actor's thread, in environment order, so the chunks are the same on any number); each has its
 //! own episodes, its own action sampler and its own chunks. Newer weights are swapped in between

@@ -1,5 +1,5 @@
 //! The `[cods]` config section: the descriptor network's shape, the multi-view dataset writer,
-//! contrastive training and matching evaluation (DESIGN §6, paper values noted per field).
+//! contrastive training and matching evaluation (paper values noted per field).
 
 use crate::InvalidValue;
 use serde::{Deserialize, Serialize};
@@ -140,7 +140,7 @@ impl Default for CodsDatasetConfig {
     }
 }
 
-/// `[cods.train]`: pixelwise contrastive training (DESIGN §6).
+/// `[cods.train]`: pixelwise contrastive training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CodsTrainConfig {

@@ -1,5 +1,5 @@
 //! The `[policy]`, `[learner]`, `[actor]` and `[eval]` config sections: the picking policy
-//! network (DESIGN §5), the clipped actor-critic learner (DESIGN §6), the actor loop and the
+//! network, the clipped actor-critic learner, the actor loop and the
 //! evaluation harness. Paper (*paper*) and reference-code (*code*) values are noted per field.
 
 use crate::InvalidValue;
@@ -189,7 +189,7 @@ impl Default for PolicyConfig {
     }
 }
 
-/// `[learner]`: the clipped actor-critic update (DESIGN §6).
+/// `[learner]`: the clipped actor-critic update.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LearnerConfig {

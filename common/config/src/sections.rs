@@ -10,7 +10,7 @@ use std::path::PathBuf;
 pub struct MetricsConfig {
     /// Serve `/metrics` at all. Default true.
     pub enabled: bool,
-    /// Address to bind. Default `127.0.0.1` (DESIGN §7: loopback unless configured otherwise).
+    /// Address to bind. Default `127.0.0.1` (loopback unless configured otherwise).
     pub bind: String,
     /// Port of the first process (the learner); `launch` gives actor i port + 1 + i.
     /// 0 picks a free port. Default 9450.

@@ -1,4 +1,4 @@
-//! The `[sim]` config section: every number of DESIGN §4 as a field with its default. The
+//! The `[sim]` config section: every number of the simulator as a field with its default. The
 //! simulator (`pickfleet-sim`) re-exports this module as `pickfleet_sim::config`.
 
 use crate::InvalidValue;

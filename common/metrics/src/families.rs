@@ -1,4 +1,4 @@
-//! The metric families of the actor, learner and evaluator processes (DESIGN §7). Each process
+//! The metric families of the actor, learner and evaluator processes. Each process
 //! registers its family set once in its registry and updates the handles (cheap clones of
 //! atomics) from its loop. The transport's own counters are in `pickfleet_transport::TransportMetrics`.
 

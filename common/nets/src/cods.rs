@@ -1,4 +1,4 @@
-//! The CODs descriptor network (DESIGN §5): ResNet34-8s — a ResNet34 whose layer3 and layer4
+//! The CODs descriptor network: ResNet34-8s — a ResNet34 whose layer3 and layer4
 //! keep stride 1 with dilation 2 and 4 (output stride 8), a 1×1 conv (`descriptor`) to D
 //! descriptor channels and bilinear upsampling back to the input size. Its forward pass also
 //! returns the conv1 and layer1–4 features; the picking policy reuses only those

@@ -1,4 +1,4 @@
-//! pickfleet-nets: the networks (DESIGN §5), on libtorch through tch — the ResNet building
+//! pickfleet-nets: the networks, on libtorch through tch — the ResNet building
 //! blocks, the CODs ResNet34-8s descriptor network, the picking policy and its variants, the
 //! one [`input`] normalization, an Adam optimizer whose state we own (so checkpoints can restore
 //! it), checked safetensors loading that names the tensor that does not fit, the

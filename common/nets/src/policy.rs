@@ -1,4 +1,4 @@
-//! The picking policy network (DESIGN §5, after the reference `ResUNet4.py`): a frozen CODs
+//! The picking policy network (after the reference `ResUNet4.py`): a frozen CODs
 //! ResNet34-8s stream (RGB-D, loaded from its weights file, SHA-256 recorded) and a trainable
 //! depth ResNet34-8s stream. The paper's baselines reuse the parts: `shao` has one trainable
 //! stream on RGB-D (`rgbd.*`) and no CODs; `direct_cods` feeds the CODs network's descriptors

@@ -3,7 +3,7 @@
 //! and pose put the pixel in the world, B's pose and intrinsics project it; B must see that
 //! point (its depth agrees, so it is not occluded), and among the pixels around the projection
 //! the one on object o whose surface coordinate is nearest p — within the footprint of a pixel —
-//! is the match. Non-matches are drawn in three kinds (DESIGN §6): object–object,
+//! is the match. Non-matches are drawn in three kinds: object–object,
 //! object–background and background–background.
 
 use super::rng::SplitMix64;

@@ -1,4 +1,4 @@
-//! CODs (dense object descriptors, DESIGN §5–§6): exact correspondences between views of a
+//! CODs (dense object descriptors): exact correspondences between views of a
 //! static scene, the pixelwise contrastive loss, training of the ResNet34-8s with checkpoints
 //! and resume, and evaluation (matching error, accuracy, figures).
 

@@ -1,4 +1,4 @@
-//! The pixelwise contrastive loss of DESIGN §6: match loss = mean squared descriptor distance
+//! The pixelwise contrastive loss: match loss = mean squared descriptor distance
 //! over the matches; for each non-match kind, Σ max(0, M − d)² divided by the number of non-zero
 //! terms (the hard negatives; 0 when there are none). The total is the match loss plus the three
 //! non-match losses.

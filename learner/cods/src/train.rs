@@ -1,4 +1,4 @@
-//! Contrastive training of the descriptor network (DESIGN §6): batch 1 (one image pair),
+//! Contrastive training of the descriptor network: batch 1 (one image pair),
 //! Adam with L2 weight decay, learning rate ×`lr_decay` every `lr_decay_every` iterations.
 //! Checkpoints (`OUT/checkpoint/`: weights, Adam moments, iteration and random-stream state)
 //! are replaced atomically, so an interrupted run resumes exactly where the last one ended.

@@ -1,4 +1,4 @@
-//! The clipped actor-critic loss (DESIGN §6, PPO-style): the probability ratio against the
+//! The clipped actor-critic loss (PPO-style): the probability ratio against the
 //! behaviour (actor's) log-probability, clipped to [1 − ε, 1 + ε]; a smooth-L1 value loss against
 //! the GAE returns; an entropy bonus. Also the advantage normalization and the global
 //! gradient-norm clip the update applies; and the two safety terms over the planner's labels.

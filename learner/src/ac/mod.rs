@@ -1,4 +1,4 @@
-//! The clipped actor-critic learner (DESIGN §6): [`batch`] (chunks → lag check → GAE →
+//! The clipped actor-critic learner: [`batch`] (chunks → lag check → GAE →
 //! batches), [`loss`] (clipped surrogate, smooth-L1 value loss, entropy, gradient clip),
 //! [`update`] (epochs of minibatches, Adam on the trainable part of the policy, checkpoint form)
 //! and [`run`] (the learner loop over a `LearnerTransport`).

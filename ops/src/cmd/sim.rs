@@ -1,5 +1,5 @@
 //! `pickfleet sim render` (drop N objects, write RGB, depth, segmentation, normals and valid-mask
-//! PNGs) and `pickfleet sim bench` (time the environment's stages; DESIGN §3).
+//! PNGs) and `pickfleet sim bench` (time the environment's stages).
 
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};

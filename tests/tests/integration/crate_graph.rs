@@ -1,4 +1,5 @@
-//! The workspace's dependency rules (DESIGN §2), read from `cargo metadata`: every edge between
+//! The workspace's dependency rules (docs/architecture.md, "Crates and their rules"), read from
+//! `cargo metadata`: every edge between
 //! pickfleet crates must be one the table allows, torch (`tch`, `torch-sys`) may not reach
 //! config, transport, metrics or sim, and rapier (`rapier3d`, `parry3d`) may not reach config or
 //! transport — directly or through another pickfleet crate. Every kind of dependency counts
@@ -94,7 +95,7 @@ fn violations(graph: &BTreeMap<String, BTreeSet<String>>) -> Vec<String> {
     let mut found = Vec::new();
     for (krate, deps) in graph {
         let Some(rule) = allowed.get(krate.as_str()) else {
-            found.push(format!("{krate} is not in the table of DESIGN §2 (add its row here)"));
+            found.push(format!("{krate} is not in the table of allowed edges (add its row here)"));
             continue;
         };
         for dep in deps.iter().filter(|d| graph.contains_key(*d)) {

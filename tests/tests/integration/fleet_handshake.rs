@@ -1,4 +1,4 @@
-//! Bad peers against a real fleet (DESIGN §7, the handshake): an actor process with another
+//! Bad peers against a real fleet (the handshake): an actor process with another
 //! camera resolution, one with another CODs weights file, a process speaking an older wire
 //! format, chunks from a peer that never said Hello, wrong-sized chunks from one that did. Each
 //! is refused or dropped and counted in `pickfleet_transport_refused_total{reason}`, the refused

@@ -1,7 +1,7 @@
 //! A fleet whose supervisor is killed with SIGKILL leaves its iceoryx2 nodes behind (its
 //! children die with it, by their parent-death signal, before they can clean up): their files
 //! stay in /dev/shm and /tmp/iceoryx2. The next start of a pickfleet shm process removes the
-//! dead nodes' resources (DESIGN §7); this test checks that after that next run nothing of the
+//! dead nodes' resources; this test checks that after that next run nothing of the
 //! killed fleet is left: no node and no service of its prefix, dead or alive, and none of the
 //! shared-memory files its nodes' ports owned.
 

@@ -1,5 +1,6 @@
 //! `pickfleet sim render`, `pickfleet sim bench` and `pickfleet eval` as a user runs them (smoke
-//! config: 32² images, 3 objects): files written, the JSON keys DESIGN §3 names, bad input refused.
+//! config: 32² images, 3 objects): files written, the JSON keys `sim bench`
+//! documents, bad input refused.
 
 use pickfleet_tests::{last_json, pickfleet};
 

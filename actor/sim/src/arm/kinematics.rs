@@ -1,4 +1,4 @@
-//! UR5 kinematics (DESIGN §4 DH parameters): forward kinematics to every joint frame and the
+//! UR5 kinematics (the UR5's DH parameters): forward kinematics to every joint frame and the
 //! closed-form inverse (up to 8 solutions, after the well-known UR derivation), in f64.
 
 /// Joint angles in radians, base to wrist 3.

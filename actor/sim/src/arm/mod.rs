@@ -1,4 +1,4 @@
-//! The UR5 with the suction cup on its flange (DESIGN §4): the approach of a grasp — pre-grasp
+//! The UR5 with the suction cup on its flange: the approach of a grasp — pre-grasp
 //! above the point, along the normal, then just past the surface — solved by analytic IK at every
 //! waypoint (nearest solution within the joint limits), with the link capsules and the cup
 //! checked against the basket and the table.

@@ -1,7 +1,7 @@
-//! The procedural object families (DESIGN §4): each generator draws one instance, 3–15 cm, as a
+//! The procedural object families: each generator draws one instance, 3–15 cm, as a
 //! list of convex point sets (the physics hulls; their surfaces are also the render mesh).
 //!
-//! Every instance is suction-pickable by construction (DESIGN §4, pickability): the faces an
+//! Every instance is suction-pickable by construction (see [`crate::pickability`]): the faces an
 //! object can rest under are at least [`MIN_FACE_M`] wide, so the cup's seven-ray pattern fits
 //! on them. Arms, rims and the tops of frusta are drawn no narrower; curved surfaces (cylinders,
 //! capsules, ellipsoids, bottles) have radii at which the rim rays stay within range. The novel

@@ -1,4 +1,4 @@
-//! The object sets: procedural families split into train / test / novel (DESIGN §4: 28 / 47 /
+//! The object sets: procedural families split into train / test / novel (28 / 47 /
 //! 13 instances), or meshes imported from a folder of OBJ/URDF files. Each object is a compound
 //! of convex hulls for physics and a triangle mesh for rendering, in its own local frame.
 

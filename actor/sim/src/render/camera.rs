@@ -1,5 +1,5 @@
 //! Cameras: pinhole intrinsics and camera-to-world poses in the OpenCV convention (camera x
-//! right, y down, z forward), the top camera over the basket with its random jitter (DESIGN §4).
+//! right, y down, z forward), the top camera over the basket with its random jitter.
 
 use crate::config::CameraConfig;
 use crate::rng::SimRng;

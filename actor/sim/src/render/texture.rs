@@ -1,4 +1,4 @@
-//! Texture randomization (DESIGN §4): per object and for the table, random colours with a
+//! Texture randomization: per object and for the table, random colours with a
 //! pattern (solid, stripes, checkers, value noise) projected onto the surface (planar,
 //! cylindrical or spherical) from the object-local surface point, so a texture follows its object.
 

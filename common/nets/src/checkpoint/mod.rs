@@ -1,4 +1,4 @@
-//! The checkpoint store (DESIGN §7): one directory per checkpoint under `checkpoint.dir`, holding
+//! The checkpoint store: one directory per checkpoint under `checkpoint.dir`, holding
 //! the trainable weights and the optimizer state as safetensors (loadable in PyTorch), the
 //! counters, policy version and RNG state as JSON, and the config as TOML. A `MANIFEST.json`
 //! with the SHA-256 of every file is written last.

@@ -1,6 +1,6 @@
 //! The small messages — hello, heartbeat, control — postcard-encoded whole.
 //!
-//! The handshake (DESIGN §7): an actor sends a [`Hello`] on the trajectory stream before its
+//! The handshake: an actor sends a [`Hello`] on the trajectory stream before its
 //! first chunk; the learner answers with a [`Control`] addressed to it, [`Command::Accepted`] or
 //! [`Command::Refused`], and asks a peer whose chunks it does not know to announce itself
 //! ([`Command::Announce`], e.g. after the learner restarted). What must agree is [`PeerSpec`],
