@@ -1,7 +1,6 @@
 #!/usr/bin/env bash
-# pickfleet's learner and inference against the PyTorch mirror of the same policy
-# (../shared/bench/peer_torch_policy.py, or $PEER) at one thread, on config/bench.toml (the sizes
-# the mirror mirrors), alternating rounds: pickfleet, mirror fp32, mirror bf16 autocast, …,
+# pickfleet's learner and inference against the PyTorch mirror of the same policy and update
+# (ops/bench/torch_mirror.py, or $PEER) at one thread, both on config/bench.toml, alternating rounds: pickfleet, mirror fp32, mirror bf16 autocast, …,
 # ROUNDS times (default 3), with OMP_WAIT_POLICY=PASSIVE. Prints every round, then one JSON line
 # of medians and ratios: learner = pickfleet / mirror samples/s, inference = mirror ms /
 # pickfleet ms (> 1: pickfleet is faster), against each mirror precision and the faster one.
@@ -26,7 +25,7 @@ extra=("$@")
 # shellcheck source=../scripts/env.sh
 source "$repo/ops/scripts/env.sh"
 bin="${PICKFLEET:-${CARGO_TARGET_DIR:-$repo/target}/release/pickfleet}"
-peer="${PEER:-$repo/../shared/bench/peer_torch_policy.py}"
+peer="${PEER:-$repo/ops/bench/torch_mirror.py}"
 config="${CONFIG:-$repo/config/bench.toml}"
 iters="${BENCH_ITERS:-5}"
 clock="${CLOCK:-wall}"
@@ -45,13 +44,13 @@ esac
 
 mirror() {
   if [ "$clock" = cpu ]; then
-    "$python" -c 'import sys, time
+    "$python" -c 'import runpy, sys, time
 time.perf_counter = time.thread_time
-path = sys.argv[1]
 sys.argv = sys.argv[1:]
-exec(compile(open(path).read(), path, "exec"))' "$peer" --threads 1 --infer-iters "$iters" "$@"
+runpy.run_path(sys.argv[0], run_name="__main__")' "$peer" --threads 1 --infer-iters "$iters" \
+      --config "$config" "$@"
   else
-    "$python" "$peer" --threads 1 --infer-iters "$iters" "$@"
+    "$python" "$peer" --threads 1 --infer-iters "$iters" --config "$config" "$@"
   fi
 }
 

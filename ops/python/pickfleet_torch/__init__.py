@@ -9,6 +9,9 @@ weights file. ``load_policy(checkpoint_dir)`` rebuilds it from a checkpoint as
     from pickfleet_torch import load_policy
     policy = load_policy("runs/policy/checkpoints")   # newest whole checkpoint
     probs, value = policy.probabilities(obs)           # obs from pickfleet/ClutteredBin-v0
+
+``pickfleet_torch.update`` is the learner's clipped actor-critic update (``Trainer``) and
+``pickfleet_torch.config`` reads a config file over ``config/default.toml``.
 """
 
 from .checkpoint import CheckpointError, UnsupportedFormat, load_policy, read_safetensors

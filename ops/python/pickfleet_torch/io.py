@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch
 
 MASKED_LOGIT = -1e9
@@ -17,7 +16,11 @@ DEPTH_UNIT_M = 0.1
 
 
 def _tensor(x: Any) -> torch.Tensor:
-    return x if isinstance(x, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(x))
+    if isinstance(x, torch.Tensor):
+        return x
+    import numpy as np  # only for array inputs: tensors need no numpy
+
+    return torch.from_numpy(np.ascontiguousarray(x))
 
 
 def normalized_rgbd(rgb: Any, depth: Any) -> torch.Tensor:

@@ -261,10 +261,22 @@ class PolicyNet(nn.Module):
 
     def forward(self, rgbd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(logits [N, H_a·W_a], value [N])`` for normalized ``rgbd [N, 4, H, W]``."""
+        return self.forward_with(rgbd, self.cods_levels(rgbd))
+
+    def cods_levels(self, rgbd: torch.Tensor) -> list[torch.Tensor] | None:
+        """The frozen CODs stream's five feature levels, without a graph (``PolicyNet::
+        cods_levels``; ``None`` for ``depth_only``). The learner computes them once per update."""
+        if self.cods is None:
+            return None
+        with torch.no_grad():
+            return self.cods.features(self._cods_input(rgbd))
+
+    def forward_with(self, rgbd: torch.Tensor,
+                     cods: list[torch.Tensor] | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``forward`` with the CODs levels of ``rgbd`` computed before (``cods_levels``)."""
         levels = []
-        if self.cods is not None:
-            with torch.no_grad():
-                levels.append(self.cods.features(self._cods_input(rgbd)))
+        if cods is not None:
+            levels.append(cods)
         if self.depth is not None:
             levels.append(self.depth.features(rgbd[:, 3:4]))
         merged = [self.merge[i](torch.cat([lv[i] for lv in levels], 1)) for i in range(5)]
