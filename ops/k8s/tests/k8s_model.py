@@ -18,6 +18,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import yaml
+from rust_bins import rust_binary
 
 try:
     import tomllib
@@ -33,11 +34,7 @@ VARIANTS = ("base", "router")
 # --- the real binary -------------------------------------------------------------------------
 
 def binary() -> Path:
-    bin_dir = os.environ.get("PICKFLEET_BIN_DIR")
-    assert bin_dir, "PICKFLEET_BIN_DIR is unset (ops/scripts/test-python.sh sets it)"
-    path = Path(bin_dir) / "pickfleet"
-    assert path.is_file(), f"{path} missing: build it first (ops/scripts/test.sh)"
-    return path
+    return rust_binary("pickfleet")
 
 
 def pickfleet(*args: str, check: bool = True) -> subprocess.CompletedProcess:

@@ -1,10 +1,14 @@
-"""The pickfleet_torch tests' fixture: smoke checkpoints trained by the real `pickfleet train`."""
+"""The pickfleet_torch tests' fixture: smoke checkpoints trained by the real `pickfleet train`;
+the suites' shared helpers (tests/python: `rust_binary`) on the import path."""
 
+import sys
 from pathlib import Path
 
 import pytest
 
-from torch_support import rust_binary, run_json
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "tests" / "python"))
+
+from torch_support import rust_binary, run_json  # noqa: E402
 
 
 @pytest.fixture(scope="session")

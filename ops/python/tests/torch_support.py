@@ -1,29 +1,13 @@
-"""Helpers of the pickfleet_torch tests: the repository root, the Rust binaries built by
-`cargo build --release --workspace --all-targets` (ops/scripts/test.sh does it before pytest),
-and smoke checkpoints trained by the real `pickfleet train --config config/smoke.toml`."""
+"""Helpers of the pickfleet_torch tests: the repository root, the Rust binaries (the suites'
+shared `rust_binary`, tests/python/rust_bins.py) and running one for its JSON."""
 
 import json
 import os
 import subprocess
-from pathlib import Path
 
-import pytest
+from rust_bins import REPO, rust_binary
 
-REPO = Path(__file__).resolve().parents[3]
-
-
-def rust_binary(name: str) -> Path:
-    """`<target>/release/<name>`: $PICKFLEET_BIN_DIR, else $CARGO_TARGET_DIR/release, else
-    target/release of the repository. A missing binary fails the test (it is not skipped)."""
-    if os.environ.get("PICKFLEET_BIN_DIR"):
-        folder = Path(os.environ["PICKFLEET_BIN_DIR"])
-    else:
-        target = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
-        folder = (target if target.is_absolute() else REPO / target) / "release"
-    path = folder / name
-    if not path.is_file():
-        pytest.fail(f"{path} not found: build it first (ops/scripts/test.sh does)")
-    return path
+__all__ = ["REPO", "run_json", "rust_binary"]
 
 
 def run_json(args: list, timeout: int = 900) -> dict:

@@ -1,13 +1,14 @@
-"""Helpers of the pickfleet_sim tests: the repository root and the Rust binaries the
-cross-checks run (built by `cargo build --release --workspace --all-targets`, as
-ops/scripts/test.sh does before running pytest)."""
+"""The Rust binaries the Python test suites run (actor/sim/python/tests, ops/python/tests,
+ops/k8s/tests), built by `cargo build --release --workspace --all-targets` as
+ops/scripts/test.sh does before ops/scripts/test-python.sh. Each suite's conftest.py puts this
+folder on `sys.path`."""
 
 import os
 from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[4]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def rust_binary(name: str) -> Path:
@@ -20,8 +21,5 @@ def rust_binary(name: str) -> Path:
         folder = (target if target.is_absolute() else REPO / target) / "release"
     path = folder / name
     if not path.is_file():
-        pytest.fail(
-            f"{path} not found: build it first (cargo build --release -p pickfleet-tests, "
-            "as ops/scripts/test.sh does)"
-        )
+        pytest.fail(f"{path} not found: build it first (ops/scripts/test.sh does)")
     return path
