@@ -3,7 +3,7 @@
 //! (radius 3 cm, up to 20 neighbours, flipped upwards), clipped to 60° from vertical.
 
 use crate::config::GraspConfig;
-use crate::render::camera::{CameraPose, Intrinsics};
+use crate::render::camera::{CameraPose, Intrinsics, unproject};
 use rapier3d::glamx::SymmetricEigen3;
 use rapier3d::math::{Mat3, Vec3};
 
@@ -59,7 +59,7 @@ pub fn grasp_at(
     y: usize,
     c: &GraspConfig,
 ) -> Option<Grasp> {
-    grasp_with(depth, k, x, y, c, |nx, ny, d| camera.to_world(k.unproject(nx, ny, d)))
+    grasp_with(depth, k, x, y, c, |nx, ny, d| camera.to_world(unproject(k, nx, ny, d)))
 }
 
 /// Every pixel of a depth image unprojected to the world once, for the many grasps the planner
@@ -77,7 +77,7 @@ impl WorldPoints {
         self.points.clear();
         self.points.extend(depth.iter().enumerate().map(|(i, &d)| {
             if d > 0.0 {
-                camera.to_world(k.unproject(i % k.width, i / k.width, d))
+                camera.to_world(unproject(k, i % k.width, i / k.width, d))
             } else {
                 Vec3::ZERO
             }

@@ -11,7 +11,7 @@
 //! losses, end causes). [`heuristics`] are the baseline policies, [`policy`] the seam every picker
 //! implements and the one [`evaluate`] loop, [`oracle`] the privileged upper bound, [`pickability`]
 //! the drop-alone check of object sets; [`capture`] renders settled scenes from many poses and
-//! [`dataset`] stores them for CODs; [`parallel`] steps many environments on a few threads. The
+//! [`dataset`] stores them for CODs (in `pickfleet-dataset`'s format); [`parallel`] steps many environments on a few threads. The
 //! `[sim]` config section lives in `pickfleet-config` and is
 //! re-exported as [`config`].
 //!
@@ -48,7 +48,6 @@ pub mod policy;
 pub mod render;
 pub mod rng;
 pub mod scene;
-pub mod stats;
 pub mod suction;
 
 pub use config::SimConfig;

@@ -3,7 +3,7 @@
 //! over the completed runs); plus IK failures, collisions, objects lost (in the drop and while
 //! picking, apart) and why the episodes ended.
 
-use crate::stats::{bootstrap_mean_95, wilson_95};
+use pickfleet_stats::{bootstrap_mean_95, wilson_95};
 use serde::Serialize;
 
 /// Counters of one episode.

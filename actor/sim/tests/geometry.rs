@@ -4,7 +4,7 @@
 use pickfleet_sim::arm::Approach;
 use pickfleet_sim::grasp;
 use pickfleet_sim::objects::ObjectModel;
-use pickfleet_sim::render::camera::{Intrinsics, top_camera};
+use pickfleet_sim::render::camera::{Intrinsics, top_camera, unproject};
 use pickfleet_sim::render::raster::Buffers;
 use pickfleet_sim::render::texture::Texture;
 use pickfleet_sim::render::{self, StaticMeshes};
@@ -70,7 +70,7 @@ fn rasterized_depth_matches_physics_ray_casts() {
     for y in 0..k.height {
         for x in 0..k.width {
             let d = depth[y * k.width + x];
-            let ray_cam = k.unproject(x, y, 1.0);
+            let ray_cam = unproject(&k, x, y, 1.0);
             let dir = (camera.matrix() * ray_cam).normalize();
             let hit = env.scene().cast_ray(camera.centre(), dir, 5.0);
             if d <= 0.0 && hit.is_none() {
@@ -278,7 +278,7 @@ fn multi_view_surface_points_correspond() {
             let object = scene.object_pose(id as usize - 1).unwrap();
             let world = object.transform_point(Vec3::from(frame.surface[i]));
             let (x, y) = (i % k.width, i / k.width);
-            let from_depth = pose.to_world(k.unproject(x, y, frame.depth[i]));
+            let from_depth = pose.to_world(unproject(&k, x, y, frame.depth[i]));
             assert!((world - from_depth).length() < 1e-3, "view {view} pixel {i}");
             checked += 1;
         }

@@ -7,7 +7,7 @@
 //! object–background and background–background.
 
 use super::rng::SplitMix64;
-use pickfleet_sim::dataset::format::View;
+use pickfleet_dataset::View;
 
 /// Pixel index `y * width + x` in a view.
 pub type PixelIndex = usize;
@@ -202,7 +202,7 @@ pub fn sample_pair(a: &View, b: &View, counts: SampleCounts, rng: &mut SplitMix6
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use pickfleet_sim::dataset::format::{Intrinsics, Pose, ViewMeta};
+    use pickfleet_dataset::{Intrinsics, Pose, ViewMeta};
 
     /// A view of the plane z = 0 seen from height `height` above (`x_offset`, 0) looking straight
     /// down, with an "object" (id 1) on the square |x|, |y| < 0.1 whose surface coordinate is its

@@ -1,11 +1,11 @@
 //! Reading a dataset split written by `pickfleet dataset` (format in
-//! `pickfleet_sim::dataset::format`), choosing image pairs, and turning views into network
+//! `pickfleet_dataset`), choosing image pairs, and turning views into network
 //! input for an [`InputMode`].
 
 use super::CodsError;
 use super::rng::SplitMix64;
+use pickfleet_dataset::{self as format, View};
 use pickfleet_nets::InputMode;
-use pickfleet_sim::dataset::format::{self, View};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -131,7 +131,7 @@ pub fn pair_input(a: &View, b: &View, mode: InputMode) -> Tensor {
 pub(crate) mod tests {
     use super::*;
     use crate::correspond::tests::plane_view;
-    use pickfleet_sim::dataset::format::{FORMAT, SceneMeta};
+    use pickfleet_dataset::{FORMAT, SceneMeta};
 
     pub(crate) fn write_plane_dataset(
         root: &Path,

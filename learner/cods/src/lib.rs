@@ -12,8 +12,8 @@ pub mod train;
 pub use eval::{EvalReport, evaluate, load_network, write_figures};
 pub use train::{TrainPaths, TrainProgress, TrainSummary, bench, new_network, train};
 
+use pickfleet_dataset::FormatError;
 use pickfleet_nets::WeightsError;
-use pickfleet_sim::dataset::format::FormatError;
 use std::path::PathBuf;
 
 /// Why CODs training or evaluation stopped.

@@ -11,7 +11,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use pickfleet_config::{Config, TransportBackend};
 use pickfleet_nets::{CodsNet, PolicyNet, PolicySpec, weights as net_weights};
-use pickfleet_sim::stats::median;
+use pickfleet_stats::median;
 use pickfleet_transport::wire::{self, Message, WeightsBuffer, synthetic};
 use pickfleet_transport::{ActorTransport, TransportFactory, TransportMetrics};
 use serde_json::json;

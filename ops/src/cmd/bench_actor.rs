@@ -14,7 +14,7 @@ use anyhow::{Result, anyhow};
 use clap::Args;
 use pickfleet_config::TransportBackend;
 use pickfleet_learner::admission::{Admission, Admitted, learner_spec};
-use pickfleet_sim::stats::median;
+use pickfleet_stats::median;
 use pickfleet_transport::{LearnerTransport, TransportFactory, TransportMetrics};
 use serde_json::json;
 use std::sync::Arc;

@@ -18,7 +18,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use pickfleet_config::ZenohConfig;
 use pickfleet_metrics::scrape::{http_get, metric_value};
-use pickfleet_sim::stats::median;
+use pickfleet_stats::median;
 use serde_json::json;
 use std::io::BufRead;
 use std::path::PathBuf;

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use pickfleet_cods::TrainPaths;
 use pickfleet_cods::data::Split;
-use pickfleet_sim::stats::median;
+use pickfleet_stats::median;
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]

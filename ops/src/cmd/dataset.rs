@@ -1,5 +1,5 @@
 //! `pickfleet dataset --scenes S --views V --out DIR`: renders static scenes from random camera
-//! poses into the CODs dataset format (`pickfleet_sim::dataset::format`), one folder per object
+//! poses into the CODs dataset format (`pickfleet_dataset`), one folder per object
 //! split. Resumable: run it again with the same arguments to finish an interrupted run.
 
 use crate::cmd::progress::Progress;

@@ -4,8 +4,8 @@
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use pickfleet_sim::stats::median;
 use pickfleet_sim::{Env, Pixel, SimRng, Split, heuristics, image};
+use pickfleet_stats::median;
 use std::path::PathBuf;
 use std::time::Instant;
 

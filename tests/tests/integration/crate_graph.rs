@@ -1,8 +1,10 @@
 //! The workspace's dependency rules (docs/architecture.md, "Crates and their rules"), read from
 //! `cargo metadata`: every edge between
 //! pickfleet crates must be one the table allows, torch (`tch`, `torch-sys`) may not reach
-//! config, transport, metrics or sim, and rapier (`rapier3d`, `parry3d`) may not reach config or
-//! transport — directly or through another pickfleet crate. Every kind of dependency counts
+//! config, stats, dataset, transport, metrics or sim, rapier (`rapier3d`, `parry3d`) may not
+//! reach config, stats, dataset, transport or the learner's side (learner, cods), and the
+//! learner's side reaches neither the simulator nor the actor — directly or through another
+//! pickfleet crate. Every kind of dependency counts
 //! (normal, build, dev). Other external crates are free.
 
 use pickfleet_tests::repo_root;
@@ -12,10 +14,12 @@ use std::process::Command;
 /// Which pickfleet crates each pickfleet crate may depend on.
 const ALLOWED: &[(&str, &[&str])] = &[
     ("pickfleet-config", &[]),
+    ("pickfleet-stats", &[]),
+    ("pickfleet-dataset", &[]),
     ("pickfleet-metrics", &["pickfleet-config"]),
     ("pickfleet-transport", &["pickfleet-config", "pickfleet-metrics"]),
     ("pickfleet-nets", &["pickfleet-config"]),
-    ("pickfleet-sim", &["pickfleet-config"]),
+    ("pickfleet-sim", &["pickfleet-config", "pickfleet-dataset", "pickfleet-stats"]),
     ("pickfleet-sim-python", &["pickfleet-config", "pickfleet-sim"]),
     (
         "pickfleet-actor",
@@ -31,35 +35,43 @@ const ALLOWED: &[(&str, &[&str])] = &[
         "pickfleet-learner",
         &["pickfleet-transport", "pickfleet-nets", "pickfleet-metrics", "pickfleet-config"],
     ),
-    ("pickfleet-cods", &["pickfleet-config", "pickfleet-sim", "pickfleet-nets"]),
+    (
+        "pickfleet-cods",
+        &["pickfleet-config", "pickfleet-dataset", "pickfleet-stats", "pickfleet-nets"],
+    ),
     ("pickfleet", &["*"]),
     ("pickfleet-tests", &["*"]),
 ];
 
-/// External crates that may not reach a pickfleet crate, and the crates they are kept from.
+/// Torch may not reach these crates.
+const TORCH_FREE: &[&str] = &[
+    "pickfleet-config",
+    "pickfleet-stats",
+    "pickfleet-dataset",
+    "pickfleet-transport",
+    "pickfleet-metrics",
+    "pickfleet-sim",
+    "pickfleet-sim-python",
+];
+
+/// Rapier (and the simulator, the actor) may not reach these crates.
+const PHYSICS_FREE: &[&str] = &[
+    "pickfleet-config",
+    "pickfleet-stats",
+    "pickfleet-dataset",
+    "pickfleet-transport",
+    "pickfleet-learner",
+    "pickfleet-cods",
+];
+
+/// Crates that may not reach a pickfleet crate, and the crates they are kept from.
 const KEPT_OUT: &[(&str, &[&str])] = &[
-    (
-        "tch",
-        &[
-            "pickfleet-config",
-            "pickfleet-transport",
-            "pickfleet-metrics",
-            "pickfleet-sim",
-            "pickfleet-sim-python",
-        ],
-    ),
-    (
-        "torch-sys",
-        &[
-            "pickfleet-config",
-            "pickfleet-transport",
-            "pickfleet-metrics",
-            "pickfleet-sim",
-            "pickfleet-sim-python",
-        ],
-    ),
-    ("rapier3d", &["pickfleet-config", "pickfleet-transport"]),
-    ("parry3d", &["pickfleet-config", "pickfleet-transport"]),
+    ("tch", TORCH_FREE),
+    ("torch-sys", TORCH_FREE),
+    ("rapier3d", PHYSICS_FREE),
+    ("parry3d", PHYSICS_FREE),
+    ("pickfleet-sim", &["pickfleet-learner", "pickfleet-cods"]),
+    ("pickfleet-actor", &["pickfleet-learner", "pickfleet-cods"]),
 ];
 
 /// Each workspace crate's declared dependencies (names), from `cargo metadata --no-deps`.
@@ -140,7 +152,7 @@ fn path_to(
 }
 
 #[test]
-fn the_crate_graph_follows_the_design_table() {
+fn the_crate_graph_follows_the_table() {
     let graph = declared();
     assert!(graph.len() >= ALLOWED.len(), "workspace crates: {:?}", graph.keys());
     let found = violations(&graph);
@@ -152,6 +164,7 @@ fn a_forbidden_edge_is_caught() {
     let mut graph = declared();
     graph.get_mut("pickfleet-learner").expect("learner").insert("pickfleet-sim".into());
     graph.get_mut("pickfleet-transport").expect("transport").insert("pickfleet-nets".into());
+    graph.get_mut("pickfleet-nets").expect("nets").insert("pickfleet-sim".into());
     let found = violations(&graph);
     assert!(
         found.iter().any(|f| f == "pickfleet-learner → pickfleet-sim is not allowed"),
@@ -162,4 +175,8 @@ fn a_forbidden_edge_is_caught() {
             .starts_with("tch reaches pickfleet-transport: pickfleet-transport → pickfleet-nets")),
         "{found:?}"
     );
+    for kept_out in ["pickfleet-sim", "rapier3d"] {
+        let path = format!("{kept_out} reaches pickfleet-cods: pickfleet-cods → pickfleet-nets");
+        assert!(found.iter().any(|f| f.starts_with(&path)), "{kept_out}: {found:?}");
+    }
 }

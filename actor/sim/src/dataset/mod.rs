@@ -1,7 +1,8 @@
-//! The CODs multi-view dataset: its on-disk [`format`] and the writer that renders static
-//! scenes of the simulator from random camera poses into it.
+//! The CODs multi-view dataset: the writer that renders static scenes of the simulator from
+//! random camera poses into the on-disk [`format`] (the `pickfleet-dataset` crate, which CODs
+//! training reads without the simulator).
 
-pub mod format;
+pub use pickfleet_dataset as format;
 pub mod writer;
 
 pub use writer::{DatasetError, DatasetPlan, WriteProgress, WriteSummary, write_dataset};

@@ -5,40 +5,12 @@ use crate::config::CameraConfig;
 use crate::rng::SimRng;
 use rapier3d::math::{Mat3, Vec3};
 
-/// Pinhole intrinsics in pixels; pixel (i, j) has its centre at (i + 0.5, j + 0.5).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Intrinsics {
-    /// Focal length along x, pixels.
-    pub fx: f32,
-    /// Focal length along y, pixels.
-    pub fy: f32,
-    /// Principal point x, pixels.
-    pub cx: f32,
-    /// Principal point y, pixels.
-    pub cy: f32,
-    /// Image width.
-    pub width: usize,
-    /// Image height.
-    pub height: usize,
-}
+/// Pinhole intrinsics in pixels (the dataset format's type: the CODs dataset stores them).
+pub use pickfleet_dataset::Intrinsics;
 
-impl Intrinsics {
-    /// Square image of `resolution` pixels with field of view `fov_deg` and the principal point
-    /// at the centre (*code*: fx = fy = 221.7 px at 256 px and 60°).
-    pub fn square(resolution: usize, fov_deg: f32) -> Self {
-        let f = resolution as f32 / 2.0 / (fov_deg.to_radians() / 2.0).tan();
-        let c = resolution as f32 / 2.0;
-        Self { fx: f, fy: f, cx: c, cy: c, width: resolution, height: resolution }
-    }
-
-    /// The camera-frame point seen at pixel (x, y) at depth `z`.
-    pub fn unproject(&self, x: usize, y: usize, z: f32) -> Vec3 {
-        Vec3::new(
-            (x as f32 + 0.5 - self.cx) / self.fx * z,
-            (y as f32 + 0.5 - self.cy) / self.fy * z,
-            z,
-        )
-    }
+/// The camera-frame point seen at pixel (x, y) of `k` at depth `z`.
+pub fn unproject(k: &Intrinsics, x: usize, y: usize, z: f32) -> Vec3 {
+    Vec3::from(k.unproject(x, y, z))
 }
 
 /// Camera to world: `rotation` is row-major with the camera axes as columns.

@@ -10,8 +10,8 @@ use pickfleet_config::Config;
 use pickfleet_learner::ac::{Batcher, Trainer};
 use pickfleet_nets::PolicyNet;
 use pickfleet_nets::device::supported_precision;
-use pickfleet_sim::stats::median;
 use pickfleet_sim::{Env, Obs, SimRng, Split, heuristics};
+use pickfleet_stats::median;
 use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use std::time::Instant;
 

@@ -1,4 +1,7 @@
-//! The on-disk format of a CODs multi-view dataset (version 1), readable from Python with
+//! pickfleet-dataset: the on-disk format of a CODs multi-view dataset (version 1): what
+//! `pickfleet dataset` writes (the simulator's writer, `pickfleet_sim::dataset`) and CODs
+//! training reads, in a crate of its own so the learner's side never compiles the simulator.
+//! Readable from Python with
 //! `json`, `PIL`/`imageio` and `numpy`:
 //!
 //! ```text
@@ -43,9 +46,38 @@ impl FormatError {
     }
 }
 
-/// Pinhole intrinsics in pixels: the simulator's own type, stored as JSON with the same fields
-/// (`fx`, `fy`, `cx`, `cy`, `width`, `height`).
-pub use crate::capture::Intrinsics;
+/// Pinhole intrinsics in pixels; pixel (i, j) has its centre at (i + 0.5, j + 0.5). The
+/// simulator's cameras use this type; stored as JSON with the same fields.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Intrinsics {
+    /// Focal length along x, pixels.
+    pub fx: f32,
+    /// Focal length along y, pixels.
+    pub fy: f32,
+    /// Principal point x, pixels.
+    pub cx: f32,
+    /// Principal point y, pixels.
+    pub cy: f32,
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+}
+
+impl Intrinsics {
+    /// Square image of `resolution` pixels with field of view `fov_deg` and the principal point
+    /// at the centre (*code*: fx = fy = 221.7 px at 256 px and 60°).
+    pub fn square(resolution: usize, fov_deg: f32) -> Self {
+        let f = resolution as f32 / 2.0 / (fov_deg.to_radians() / 2.0).tan();
+        let c = resolution as f32 / 2.0;
+        Self { fx: f, fy: f, cx: c, cy: c, width: resolution, height: resolution }
+    }
+
+    /// The camera-frame point `[x, y, z]` seen at pixel (x, y) at depth `z`.
+    pub fn unproject(&self, x: usize, y: usize, z: f32) -> [f32; 3] {
+        [(x as f32 + 0.5 - self.cx) / self.fx * z, (y as f32 + 0.5 - self.cy) / self.fy * z, z]
+    }
+}
 
 /// Camera→world pose: `world = rotation · camera + position`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -363,7 +395,7 @@ pub fn read_view(
 mod tests {
     use super::*;
 
-    pub(crate) fn sample_view(width: usize, height: usize) -> View {
+    fn sample_view(width: usize, height: usize) -> View {
         let n = width * height;
         View {
             meta: ViewMeta {

@@ -1,5 +1,7 @@
 //! Summary statistics shared by the benchmark subcommands and the evaluations.
 
+use crate::splitmix::SplitMix64;
+
 /// The median of `values`: the middle one, or the mean of the middle two of an even count; 0
 /// when there are none. Sorts `values`.
 pub fn median(values: &mut [f64]) -> f64 {
@@ -30,13 +32,8 @@ pub fn bootstrap_mean_95(values: &[f64], resamples: usize, seed: u64) -> [f64; 2
     if values.is_empty() {
         return [0.0, 0.0];
     }
-    // The SplitMix64 sequence of `seed`: draw k is `splitmix(seed + k·γ)`.
-    let mut state = seed;
-    let mut next = || {
-        let z = crate::rng::splitmix(state);
-        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        z
-    };
+    let mut rng = SplitMix64::new(seed);
+    let mut next = || rng.next_u64();
     let n = values.len();
     let mut means: Vec<f64> = (0..resamples.max(1))
         .map(|_| (0..n).map(|_| values[(next() % n as u64) as usize]).sum::<f64>() / n as f64)
