@@ -13,7 +13,7 @@ use pickfleet_actor::process::EXIT_REFUSED;
 
 /// mimalloc serves every allocation of the process: built with its `override` feature it
 /// replaces `malloc` and `free` themselves, so libtorch's tensors come from it too (glibc's
-/// malloc took 6–9 % of a learner update's profile; docs/throughput.md).
+/// malloc took 6–9 % of a learner update's profile; docs/results/throughput.md).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -1,6 +1,6 @@
 //! Evaluates a policy (the oracle by default) on one cell: `episodes` bins of `objects` objects
 //! from `split`, seeds `seed..seed + episodes`, and prints the metrics (and the oracle's
-//! diagnostics) as one JSON object, with the wall time. The numbers of `docs/oracle.md`.
+//! diagnostics) as one JSON object, with the wall time. The numbers of `docs/results/oracle.md`.
 //! Usage: `cargo run --release -p pickfleet-sim --example oracle_eval -- --split test
 //! --objects 30 --episodes 50 [--seed 0] [--policy oracle|random|flattest|highest]
 //! [--no-lookahead] [--lookahead-objects 6]`.

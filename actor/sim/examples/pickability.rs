@@ -1,7 +1,7 @@
 //! Drops every instance of every split alone into the basket with seeds `0..seeds` and prints
 //! per family the share of drops with a picking cell and (with `--all`) the mean share of
 //! surface cells that pick; `--instances` also lists every instance. The pickability tables of
-//! `docs/oracle.md`.
+//! `docs/results/oracle.md`.
 //! Usage: `cargo run --release -p pickfleet-sim --example pickability -- [--seeds 100]
 //! [--all] [--instances] [--split train|test|novel]`.
 

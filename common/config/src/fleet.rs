@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 #[serde(default, deny_unknown_fields)]
 pub struct FleetConfig {
     /// Actor processes `launch` starts (`--actors` overrides); `train` runs this many actor
-    /// threads. Default 1 (with `actor.envs` = 4: the fastest fleet on 2 cores, docs/throughput.md).
+    /// threads. Default 1 (with `actor.envs` = 4: the fastest fleet on 2 cores,
+    /// docs/results/throughput.md).
     pub actors: usize,
     /// Delay before restarting a crashed process, in ms; doubles per crash. Default 500.
     pub restart_initial_ms: u64,

@@ -234,7 +234,7 @@ pub struct LearnerConfig {
     /// counted). Default 4.
     pub max_policy_lag: u64,
     /// Threads torch may use in the learner (`train`: the whole process). Default 1: on 2 cores
-    /// shared with the actors, 2 threads trained half as fast (docs/throughput.md).
+    /// shared with the actors, 2 threads trained half as fast (docs/results/throughput.md).
     pub threads: usize,
     /// `pickfleet train` stops after this many environment steps (0 = until Ctrl-C).
     /// Default 20000.
@@ -296,7 +296,7 @@ pub struct ActorConfig {
     /// Environments each actor process steps in turn, with one batched policy inference for all
     /// of them per step; each has its own episodes, RNG streams and chunks. At most
     /// [`ActorConfig::MAX_ENVS`]; 1 in lockstep. Default 4 (2.1x the env steps/s of one env;
-    /// 8 was slower than 4, docs/throughput.md).
+    /// 8 was slower than 4, docs/results/throughput.md).
     pub envs: usize,
     /// Threads that step an actor's environments between two inferences, each free thread taking
     /// the next environment (1: in turn on the actor's thread). Every environment's episodes are

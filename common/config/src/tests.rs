@@ -203,7 +203,7 @@ fn paper_toml_holds_the_papers_sizes() {
 
 #[test]
 fn bench_toml_pins_the_sizes_the_pytorch_mirror_mirrors() {
-    // The sizes ops/bench/torch_mirror.py times and docs/throughput.md reports (575,203
+    // The sizes ops/bench/torch_mirror.py times and docs/results/throughput.md reports (575,203
     // trainable parameters; ops/python/tests/test_update.py checks the mirror against them).
     let bench = load(Some(&repo_file("config/bench.toml")), &[]).unwrap();
     assert_eq!((bench.sim.camera.resolution, bench.sim.camera.action_stride), (128, 2));

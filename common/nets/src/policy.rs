@@ -428,7 +428,7 @@ impl PolicyNet {
     /// Whether inputs enter the network channels-last (channel fastest in memory; the same
     /// shapes and values). On by default on the CPU, where it spares oneDNN's convolutions a
     /// reorder of every input and output (the learner's update 1.4× as fast in bf16,
-    /// docs/throughput.md); off on CUDA, where it was not measured.
+    /// docs/results/throughput.md); off on CUDA, where it was not measured.
     pub fn channels_last(&self) -> bool {
         self.channels_last
     }

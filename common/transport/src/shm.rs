@@ -39,7 +39,7 @@ use std::time::{Duration, Instant};
 const BACKPRESSURE_SPIN: Duration = Duration::from_micros(200);
 /// After that it sleeps this long between retries. iceoryx2's own wait between retries yields
 /// the core 10 000 times before it sleeps; with many actors per core those yields took the
-/// learner's CPU and its intake collapsed (docs/scaling.md).
+/// learner's CPU and its intake collapsed (docs/results/scaling.md).
 const BACKPRESSURE_NAP: Duration = Duration::from_micros(500);
 
 type Svc = ipc_threadsafe::Service;

@@ -73,7 +73,7 @@ spec:
             - name: metrics
               containerPort: 9451
           resources:
-            # 4 envs (actor.envs), actor.threads = 1; ~210 MB resident (docs/throughput.md).
+            # 4 envs (actor.envs), actor.threads = 1; ~210 MB resident (docs/results/throughput.md).
             requests:
               cpu: "1"
               memory: 256Mi

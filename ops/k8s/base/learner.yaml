@@ -92,7 +92,8 @@ spec:
               containerPort: 9450
           resources:
             # A learner host of its own: raise learner.threads (default 1, set for 2 cores shared
-            # with actors, docs/throughput.md) to its cores; ~0.7 GB resident at the defaults.
+            # with actors, docs/results/throughput.md) to its cores; ~0.7 GB resident at the
+            # defaults.
             # For a GPU add `nvidia.com/gpu: 1` to limits: the learner loads libtorch_cuda itself.
             requests:
               cpu: "2"

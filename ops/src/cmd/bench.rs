@@ -34,7 +34,7 @@ enum BenchWhat {
     /// One actor's env steps/s with K environments per actor (batched inference).
     Actor(super::bench_actor::ActorBenchArgs),
     /// Many synthetic actors against one learner that only receives: chunks/s taken, latency,
-    /// drops (see docs/scaling.md).
+    /// drops (see docs/results/scaling.md).
     Fanin(super::bench_fanin::FaninArgs),
     /// One synthetic actor of `bench fanin` (started by it).
     #[command(hide = true)]

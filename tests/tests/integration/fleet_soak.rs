@@ -1,4 +1,4 @@
-//! The CI-sized soak (issue 17; the 30-minute runs by hand are in docs/soak.md, made with
+//! The CI-sized soak (the 30-minute runs by hand are in docs/results/soak.md, made with
 //! ops/bench/soak.py): a smoke fleet of two actors and an evaluator on shm trains for two
 //! minutes while every process of it (the supervisor and everything below it in /proc) is
 //! sampled every 10 s — RSS, open fds, threads, the /dev/shm files it maps or holds open and
@@ -27,8 +27,8 @@ const FD_SLACK: usize = 3;
 /// evaluation passes it within seconds.
 const THREAD_SLACK: u64 = 4;
 /// RSS a process may gain from the first half of the counted samples to the second, in KiB, by
-/// `ops/bench/soak.py`'s rule ([`rss_growth`]). Measured (docs/soak.md, this smoke fleet on a
-/// two-core machine): after the warm-up the learner moves within 2.5 MB at a load average of
+/// `ops/bench/soak.py`'s rule ([`rss_growth`]). Measured (docs/results/soak.md, this smoke fleet
+/// on a two-core machine): after the warm-up the learner moves within 2.5 MB at a load average of
 /// 10–45 and creeps by up to 10 MB on a quiet machine (577 updates: torch's allocator settling,
 /// as in the first half hour of the long soaks), every other process within 1 MB. In those 80 s
 /// the learner takes in at least one 8-step chunk of about 55 KiB on the wire (32×32 RGB-D and
