@@ -9,7 +9,7 @@
 //! (`eval.seed`…), so versions are compared on the same bins. A stop (SIGINT/SIGTERM) ends it
 //! within one policy decision: the evaluation in progress is abandoned.
 
-use crate::network::{NetworkPolicy, WeightsSource};
+use crate::policy::{NetworkPolicy, WeightsSource};
 use pickfleet_config::{Config, EvalCell};
 use pickfleet_metrics::curve::{self, EvalLog, EvalRow};
 use pickfleet_metrics::{EvalMetrics, MetricsServer};

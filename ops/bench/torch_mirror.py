@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """pickfleet's policy and learner update in PyTorch (``ops/python/pickfleet_torch``: ``PolicyNet``
-and ``update.Trainer``), timed the way ``pickfleet train --bench N`` (ops/src/cmd/train/bench.rs)
+and ``update.Trainer``), timed the way ``pickfleet train --bench N`` (ops/src/cmd/bench/train.rs)
 times pickfleet's, at the sizes of a pickfleet config (default ``config/bench.toml`` over
 ``config/default.toml``):
 

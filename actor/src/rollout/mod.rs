@@ -22,7 +22,7 @@ mod slot;
 
 pub use handshake::HELLO_AGAIN;
 
-use crate::network::{NetworkPolicy, WeightsSource};
+use crate::policy::{NetworkPolicy, WeightsSource};
 use pickfleet_config::ActorConfig;
 use pickfleet_metrics::ActorMetrics;
 use pickfleet_nets::PolicyError;

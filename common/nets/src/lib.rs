@@ -5,6 +5,7 @@
 //! [`checkpoint`] store, and seeded initialization that other threads cannot disturb. It knows
 //! neither the simulator nor the transport: weights leave and enter as [`NamedF32`] tensors.
 
+mod act;
 pub mod adam;
 pub mod checkpoint;
 pub mod cods;

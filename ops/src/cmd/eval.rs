@@ -11,7 +11,7 @@ use crate::common_args::CommonArgs;
 use crate::plots::heatmap;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use pickfleet_actor::network::NetworkPolicy;
+use pickfleet_actor::policy::NetworkPolicy;
 use pickfleet_config::{Config, EvalCell};
 use pickfleet_nets::checkpoint::{LoadedPolicy, load_policy};
 use pickfleet_sim::oracle::{OracleConfig, evaluate_oracle};

@@ -1,20 +1,14 @@
 //! The subcommands. Only those that really work are listed; each lives in its own file.
 
 mod bench;
-mod bench_actor;
-mod bench_fanin;
-mod bench_fanin_actor;
-#[cfg(test)]
-mod bench_fanin_tests;
-mod bench_fleet;
 mod certs;
 mod cods;
 mod config;
 mod dataset;
 mod eval;
-mod fleet;
 mod pipeline;
 mod plot;
+mod processes;
 mod progress;
 mod sim;
 mod train;
@@ -37,14 +31,14 @@ pub enum Command {
     /// Train the picking policy: learner + actor threads in one process (mem transport).
     Train(train::TrainCmd),
     /// Start and supervise a fleet: the learner and N actor processes (shm or zenoh).
-    Launch(fleet::LaunchCmd),
+    Launch(processes::LaunchCmd),
     /// The learner process of a fleet (`launch` starts it; run by hand across machines).
-    Learner(fleet::LearnerCmd),
+    Learner(processes::LearnerCmd),
     /// One actor process of a fleet (`launch` starts them; run by hand across machines).
-    Actor(fleet::ActorCmd),
+    Actor(processes::ActorCmd),
     /// The fleet's evaluator: the paper's metrics of the newest weights on eval.cells (`launch`
     /// starts fleet.evaluators of them, at a lower CPU priority).
-    Evaluator(fleet::EvaluatorCmd),
+    Evaluator(processes::EvaluatorCmd),
     /// The whole job, resumable: dataset → CODs training → CODs eval → fleet training → eval
     /// table, in runs/NAME/ (with policy.cods_weights set, straight to fleet training).
     Pipeline(pipeline::PipelineCmd),

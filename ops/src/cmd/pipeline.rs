@@ -162,7 +162,7 @@ impl PipelineCmd {
         let total = config.pipeline.fleet_env_steps;
         let bar = Arc::new(std::sync::Mutex::new(Progress::new("fleet env steps", total)));
         let shown = Arc::clone(&bar);
-        let report = crate::cmd::fleet::launch_fleet(
+        let report = crate::cmd::processes::launch_fleet(
             &common,
             true,
             Box::new(move |status| {

@@ -11,7 +11,7 @@ use crate::common_args::CommonArgs;
 use crate::plots::curve as picture;
 use anyhow::{Context, Result};
 use clap::Args;
-use pickfleet_actor::network::NetworkPolicy;
+use pickfleet_actor::policy::NetworkPolicy;
 use pickfleet_config::TransportBackend;
 use pickfleet_learner::ac::{LearnerLoop, UpdateReport};
 use pickfleet_learner::process::LearnerOptions;
@@ -22,8 +22,6 @@ use pickfleet_transport::{TransportFactory, TransportMetrics};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-
-mod bench;
 
 #[derive(Debug, Args)]
 pub struct TrainCmd {
@@ -63,7 +61,7 @@ impl TrainCmd {
             let spec = PolicySpec::from_config(&config);
             let policy = PolicyNet::new(spec, &cods, tch::Device::Cpu, config.seed)?;
             tracing::info!("{}", policy.describe());
-            let report = bench::run(policy, &config, iterations.max(1))?;
+            let report = super::bench::train::run(policy, &config, iterations.max(1))?;
             tracing::info!("train bench: {report}");
             self.common.emit_json(&report);
             return Ok(());

@@ -3,7 +3,7 @@
 //! largest), invalid pixels darkened, and the chosen pixel marked by a green cross.
 
 use super::WriteError;
-use pickfleet_actor::network::pick_obs;
+use pickfleet_actor::policy::pick_obs;
 use pickfleet_nets::{Decision, PolicyNet};
 use pickfleet_sim::Obs;
 use std::path::Path;

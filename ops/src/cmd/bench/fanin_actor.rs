@@ -10,7 +10,7 @@
 //! Each chunk carries its send time in `policy_version` (nanoseconds of `CLOCK_MONOTONIC`,
 //! one clock for every process of the machine), so the receiver measures send → take latency.
 
-use super::bench::{Backend, percentile};
+use super::common::{Backend, clock_ns, monotonic_ns, percentile};
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -30,16 +30,6 @@ const WAITING_NOTICE: Duration = Duration::from_secs(30);
 const HELLO_AGAIN: Duration = Duration::from_secs(1);
 /// The policy hashes every synthetic actor and the bench's learner agree on.
 const BENCH_HASH: &str = "fanin-bench";
-
-/// Nanoseconds of `clock` (0 where the system refuses it).
-pub(super) fn clock_ns(clock: libc::clockid_t) -> u64 {
-    super::bench::clock_ns(clock).unwrap_or(0)
-}
-
-/// Nanoseconds of `CLOCK_MONOTONIC`: the same clock in every process of this machine.
-pub(super) fn monotonic_ns() -> u64 {
-    clock_ns(libc::CLOCK_MONOTONIC)
-}
 
 /// The spec of the synthetic chunks: `side`² images, `side / stride`² action map.
 pub(super) fn bench_spec(side: u32, stride: u32) -> PeerSpec {
@@ -223,7 +213,7 @@ pub(super) fn run_actor(
     // Actors are not in step: each starts at its own phase of the interval.
     let phase = (f64::from(id) * 0.618_034).fract() * interval;
     let start = Instant::now();
-    let cpu = |clock| clock_ns(clock) as f64 / 1e6;
+    let cpu = |clock| clock_ns(clock).unwrap_or(0) as f64 / 1e6;
     let (thread0, process0) =
         (cpu(libc::CLOCK_THREAD_CPUTIME_ID), cpu(libc::CLOCK_PROCESS_CPUTIME_ID));
     let mut report = ActorReport { id, chunk_bytes, ..ActorReport::default() };

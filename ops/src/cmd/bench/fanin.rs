@@ -1,6 +1,6 @@
 //! `pickfleet bench fanin --transport shm|zenoh|mem --actors 8,32,64 --rate R --secs S --json`:
 //! many synthetic actors against one learner that only receives. For each actor count, N
-//! actors ([`super::bench_fanin_actor`]: processes of their own, or threads with `--threads`),
+//! actors ([`super::fanin_actor`]: processes of their own, or threads with `--threads`),
 //! each with its own id and endpoint from the real [`TransportFactory`], go through the real
 //! handshake (the learner answers their Hellos with [`Admission`], the learner's own gate, then
 //! publishes one small weights frame: the start signal), then send chunks of the default size
@@ -15,10 +15,10 @@
 //! Every run gets its own iceoryx2 service prefix, zenoh key prefix and port, so the bench never
 //! touches a running fleet.
 
-use super::bench::{Backend, free_loopback_endpoint, load_average, percentile};
-use super::bench_fanin_actor::{
-    ActorReport, Plan, SETUP_WAIT, bench_spec, clock_ns, monotonic_ns, run_actor,
+use super::common::{
+    Backend, clock_ns, free_loopback_endpoint, load_average, monotonic_ns, percentile,
 };
+use super::fanin_actor::{ActorReport, Plan, SETUP_WAIT, bench_spec, run_actor};
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -142,8 +142,8 @@ struct RunStats {
 
 /// CPU seconds of this thread and of this process so far.
 fn cpu_secs() -> (f64, f64) {
-    let thread = clock_ns(libc::CLOCK_THREAD_CPUTIME_ID) as f64 / 1e9;
-    (thread, clock_ns(libc::CLOCK_PROCESS_CPUTIME_ID) as f64 / 1e9)
+    let secs = |clock| clock_ns(clock).unwrap_or(0) as f64 / 1e9;
+    (secs(libc::CLOCK_THREAD_CPUTIME_ID), secs(libc::CLOCK_PROCESS_CPUTIME_ID))
 }
 
 impl FaninArgs {
@@ -443,7 +443,7 @@ impl FaninArgs {
                 intake.hellos += u64::from(matches!(incoming, Incoming::Hello(_)));
                 match admission.admit(incoming) {
                     Admitted::Chunk(view) => {
-                        // The send time rides in policy_version (see bench_fanin_actor).
+                        // The send time rides in policy_version (see fanin_actor).
                         let ns = monotonic_ns().saturating_sub(view.policy_version);
                         intake.taken += 1;
                         intake.latencies_ms.push(ns as f64 / 1e6);

@@ -6,10 +6,11 @@
 //! node or zenoh session), so the bytes take the backend's real path. Chunks are 16 steps of
 //! 128² RGB-D; weights are the policy's real trainable tensors (`pickfleet_learner::broadcast::weights_message`).
 
+use super::common::{Backend, free_loopback_endpoint, load_average, percentile};
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
-use clap::{Args, Subcommand, ValueEnum};
-use pickfleet_config::{Config, TransportBackend};
+use clap::{Args, ValueEnum};
+use pickfleet_config::Config;
 use pickfleet_nets::{CodsNet, PolicyNet, PolicySpec, weights as net_weights};
 use pickfleet_stats::median;
 use pickfleet_transport::wire::{self, Message, WeightsBuffer, synthetic};
@@ -20,54 +21,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Args)]
-pub struct BenchCmd {
-    #[command(subcommand)]
-    what: BenchWhat,
-}
-
-#[derive(Debug, Subcommand)]
-enum BenchWhat {
-    /// Trajectory throughput/latency and weights broadcast of one transport backend.
-    Transport(TransportArgs),
-    /// A real fleet per actor count: env steps/s, transport share of step time, memory.
-    Fleet(super::bench_fleet::FleetBenchArgs),
-    /// One actor's env steps/s with K environments per actor (batched inference).
-    Actor(super::bench_actor::ActorBenchArgs),
-    /// Many synthetic actors against one learner that only receives: chunks/s taken, latency,
-    /// drops (see docs/results/scaling.md).
-    Fanin(super::bench_fanin::FaninArgs),
-    /// One synthetic actor of `bench fanin` (started by it).
-    #[command(hide = true)]
-    FaninActor(super::bench_fanin_actor::FaninActorArgs),
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub(super) enum Backend {
-    Shm,
-    Zenoh,
-    Mem,
-}
-
-impl Backend {
-    pub(super) fn name(self) -> &'static str {
-        match self {
-            Backend::Shm => "shm",
-            Backend::Zenoh => "zenoh",
-            Backend::Mem => "mem",
-        }
-    }
-
-    pub(super) fn backend(self) -> TransportBackend {
-        match self {
-            Backend::Shm => TransportBackend::Shm,
-            Backend::Zenoh => TransportBackend::Zenoh,
-            Backend::Mem => TransportBackend::Mem,
-        }
-    }
-}
-
-#[derive(Debug, Args)]
-struct TransportArgs {
+pub(super) struct TransportArgs {
     /// Backend to measure.
     #[arg(long, value_enum)]
     transport: Backend,
@@ -113,23 +67,6 @@ enum Model {
 const SIDE: u32 = 128;
 const STEPS: usize = 16;
 const WAIT: Duration = Duration::from_secs(60);
-
-impl BenchCmd {
-    pub fn run(self) -> Result<()> {
-        match self.what {
-            BenchWhat::Transport(args) => args.run(),
-            BenchWhat::Fleet(args) => args.run(),
-            BenchWhat::Actor(args) => args.run(),
-            BenchWhat::Fanin(args) => args.run(),
-            BenchWhat::FaninActor(args) => args.run(),
-        }
-    }
-}
-
-pub(super) fn percentile(v: &mut [f64], p: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[((v.len() as f64 - 1.0) * p).round() as usize]
-}
 
 /// Working set of the memcpy reference: larger than the private caches, so the bytes come from
 /// and go to memory, as the transport's (distinct chunks into distinct slots) do.
@@ -217,30 +154,8 @@ fn policy_weights(config: &Config) -> Result<WeightsBuffer> {
     Ok(pickfleet_learner::broadcast::weights_message(&net?, 1)?)
 }
 
-/// Nanoseconds of `clock` (`clock_gettime`); `None` where the system refuses it.
-pub(super) fn clock_ns(clock: libc::clockid_t) -> Option<u64> {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed one given.
-    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
-    (rc == 0)
-        .then(|| (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64))
-}
-
-/// A zenoh endpoint on a free loopback port, for a bench's own fleet (zenoh's scouting is off,
-/// so its processes find each other only through endpoints).
-pub(super) fn free_loopback_endpoint() -> std::io::Result<String> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-    Ok(format!("tcp/127.0.0.1:{port}"))
-}
-
-/// The 1, 5 and 15 minute load averages (Linux), as context for the numbers.
-pub(super) fn load_average() -> Option<String> {
-    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
-    Some(text.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-}
-
 impl TransportArgs {
-    fn run(self) -> Result<()> {
+    pub(super) fn run(self) -> Result<()> {
         let mut config = self.common.load_config()?;
         let paper = pickfleet_config::load(Some(&self.paper_config), &[])
             .with_context(|| format!("paper config {}", self.paper_config.display()))?;
@@ -254,11 +169,7 @@ impl TransportArgs {
         }
         let max_subscribers = self.subscribers.iter().copied().max().unwrap_or(1);
         let t = &mut config.transport;
-        t.backend = match self.transport {
-            Backend::Shm => TransportBackend::Shm,
-            Backend::Zenoh => TransportBackend::Zenoh,
-            Backend::Mem => TransportBackend::Mem,
-        };
+        t.backend = self.transport.backend();
         let mut largest = 0;
         for (_, w) in &models {
             largest = largest.max(Message::Weights(w).encoded_len()?);
@@ -366,7 +277,7 @@ impl TransportArgs {
         subscribers: usize,
         base: u64,
     ) -> Result<serde_json::Value> {
-        let shm_before = super::bench_fanin::dev_shm_used_bytes();
+        let shm_before = super::fanin::dev_shm_used_bytes();
         let wait = Duration::from_secs(self.wait_secs.max(1));
         let mut learner = factory.learner()?;
         let (done_tx, done_rx) = mpsc::channel::<Result<(u64, Instant)>>();
@@ -447,7 +358,7 @@ impl TransportArgs {
             }
         }
         // /dev/shm with every slot written and every subscriber still connected.
-        let shm_during = super::bench_fanin::dev_shm_used_bytes();
+        let shm_during = super::fanin::dev_shm_used_bytes();
         drop(stop_tx);
         for t in threads {
             t.join().map_err(|_| anyhow::anyhow!("subscriber panicked"))?;

@@ -12,7 +12,7 @@
 //! Each fleet checkpoints into a fresh temporary directory (removed after) and gets its own
 //! iceoryx2/zenoh names, so the bench never touches a running fleet.
 
-use super::bench::free_loopback_endpoint;
+use super::common::free_loopback_endpoint;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};

@@ -1,5 +1,5 @@
-//! `pickfleet learner`, `pickfleet actor` and `pickfleet launch`: the fleet's processes and
-//! their supervisor (the whole fleet, or one host's part of it: `--role`). SIGINT and SIGTERM set a stop flag that the loops check between steps.
+//! `pickfleet learner`, `pickfleet actor`, `pickfleet evaluator` and `pickfleet launch`: the
+//! fleet's processes and their supervisor (the whole fleet, or one host's part of it: `--role`). SIGINT and SIGTERM set a stop flag that the loops check between steps.
 
 use crate::common_args::CommonArgs;
 use crate::launch::{

@@ -5,7 +5,7 @@
 //! simulator's train split with random valid picks.
 
 use anyhow::Result;
-use pickfleet_actor::network::pick_obs;
+use pickfleet_actor::policy::pick_obs;
 use pickfleet_config::Config;
 use pickfleet_learner::ac::{Batcher, Trainer};
 use pickfleet_nets::PolicyNet;
@@ -15,13 +15,7 @@ use pickfleet_stats::median;
 use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use std::time::Instant;
 
-/// CPU time this thread has used, in seconds. With one torch thread all of torch's work runs on
-/// the calling thread, so on a busy machine this is the bench's own cost, free of the time other
-/// processes hold the core (the wall-clock figures are reported too).
-fn thread_cpu_secs() -> f64 {
-    crate::cmd::bench::clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
-        .map_or(f64::NAN, |ns| ns as f64 * 1e-9)
-}
+use super::common::thread_cpu_secs;
 
 /// `steps` observations from random-valid episodes, as one chunk per observation.
 fn observations(config: &Config, steps: usize) -> Result<Vec<Obs>> {

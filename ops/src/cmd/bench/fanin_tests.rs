@@ -1,7 +1,7 @@
 //! `bench fanin` run tiny (2 actor threads, 1 s) on mem and shm: the JSON report's fields are
 //! present and consistent. Not a timed test: only counts and orderings are checked.
 
-use super::bench_fanin::FaninArgs;
+use super::fanin::FaninArgs;
 use clap::Parser;
 
 #[derive(Parser)]
