@@ -25,8 +25,8 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 # tch builds against the wheel's libtorch (LIBTORCH_USE_PYTORCH=1 inside the venv, as
 # ops/scripts/env.sh does). The binary gets an rpath to the wheel's torch/lib
-# (ops/build/torch_rpath.rs); the runtime stage puts the libraries at the same path, so no
-# LD_LIBRARY_PATH is needed. Debian bookworm's python3 is 3.11.
+# (common/torch-rpath, every torch crate's build script); the runtime stage puts the libraries
+# at the same path, so no LD_LIBRARY_PATH is needed. Debian bookworm's python3 is 3.11.
 ENV VIRTUAL_ENV=/opt/torch \
     PATH=/opt/torch/bin:$PATH \
     LIBTORCH_USE_PYTORCH=1 \

@@ -1,5 +1,8 @@
 //! The simulator's seeded random numbers: a small PCG-XSH-RR generator owned here so that an
-//! episode depends only on its seed (no global state, no thread-dependent draws).
+//! episode depends only on its seed (no global state, no thread-dependent draws), seeded through
+//! SplitMix64.
+
+use pickfleet_stats::GOLDEN_GAMMA;
 
 /// A 64-bit-state PCG32 stream. `SimRng::new(seed)` is the whole state of an episode's draws.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -20,7 +23,7 @@ impl SimRng {
 
     /// An independent stream derived from this seed and a stream label (e.g. object index).
     pub fn derive(seed: u64, stream: u64) -> Self {
-        Self::new(splitmix(seed ^ splitmix(stream.wrapping_add(0x9e37_79b9_7f4a_7c15))))
+        Self::new(splitmix(seed ^ splitmix(stream.wrapping_add(GOLDEN_GAMMA))))
     }
 
     /// The next 32 random bits.
@@ -60,13 +63,8 @@ impl SimRng {
     }
 }
 
-/// SplitMix64 finaliser: spreads a seed over all 64 bits.
-pub fn splitmix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
-}
+/// The SplitMix64 seed mixer every stream is seeded through (`pickfleet-stats`).
+pub use pickfleet_stats::splitmix;
 
 #[cfg(test)]
 mod tests {
@@ -94,6 +92,19 @@ mod tests {
             .collect();
         assert_eq!(a, b);
         assert_ne!(a, c);
+    }
+
+    /// The values the streams gave before SplitMix64 moved to pickfleet-stats: every episode,
+    /// object and sampler seeded from them stays the same.
+    #[test]
+    fn the_streams_keep_their_known_values() {
+        let mut r = SimRng::new(7);
+        let got: Vec<u32> = (0..4).map(|_| r.next_u32()).collect();
+        assert_eq!(got, [3_588_876_358, 3_652_475_679, 1_230_234, 3_053_796_825]);
+        let mut r = SimRng::derive(3, 5);
+        let got: Vec<u32> = (0..4).map(|_| r.next_u32()).collect();
+        assert_eq!(got, [3_862_456_877, 2_535_722_534, 1_533_705_668, 2_880_409_122]);
+        assert_eq!(splitmix(7), 7_191_089_600_892_374_487);
     }
 
     #[test]

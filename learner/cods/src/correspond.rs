@@ -6,8 +6,8 @@
 //! is the match. Non-matches are drawn in three kinds: object–object,
 //! object–background and background–background.
 
-use super::rng::SplitMix64;
 use pickfleet_dataset::View;
+use pickfleet_stats::SplitMix64;
 
 /// Pixel index `y * width + x` in a view.
 pub type PixelIndex = usize;

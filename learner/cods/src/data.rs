@@ -3,9 +3,9 @@
 //! input for an [`InputMode`].
 
 use super::CodsError;
-use super::rng::SplitMix64;
 use pickfleet_dataset::{self as format, View};
 use pickfleet_nets::InputMode;
+use pickfleet_stats::SplitMix64;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

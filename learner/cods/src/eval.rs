@@ -8,10 +8,10 @@
 use super::CodsError;
 use super::correspond::{find_match, sample_matches};
 use super::data::{Split, pair_input};
-use super::rng::SplitMix64;
 use pickfleet_config::CodsEvalConfig;
 use pickfleet_dataset::{self as format, View};
 use pickfleet_nets::{CodsNet, CodsNetSpec, weights};
+use pickfleet_stats::SplitMix64;
 use pickfleet_stats::median;
 use serde::Serialize;
 use std::path::{Path, PathBuf};

@@ -6,7 +6,6 @@ pub mod correspond;
 pub mod data;
 pub mod eval;
 pub mod loss;
-pub mod rng;
 pub mod train;
 
 pub use eval::{EvalReport, evaluate, load_network, write_figures};

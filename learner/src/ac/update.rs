@@ -13,6 +13,7 @@ use pickfleet_nets::checkpoint::NamedTensor;
 use pickfleet_nets::policy::CodsLevels;
 use pickfleet_nets::policy_io::{PickObs, PolicyInput, masked_entropy, masked_log_probs};
 use pickfleet_nets::{PolicyNet, weights};
+use pickfleet_stats::SplitMix64;
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -91,15 +92,6 @@ pub struct Trainer {
     rng: u64,
 }
 
-/// SplitMix64 step: advances `state`, returns the next word.
-fn next_u64(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
 impl Trainer {
     /// Adam over the policy's trainable part with `config.lr`; `seed` drives minibatch shuffling.
     pub fn new(policy: PolicyNet, config: &LearnerConfig, seed: u64) -> Self {
@@ -114,11 +106,8 @@ impl Trainer {
     }
 
     fn shuffled(&mut self, n: usize) -> Vec<usize> {
-        let mut order: Vec<usize> = (0..n).collect();
-        for i in (1..n).rev() {
-            let j = (next_u64(&mut self.rng) % (i as u64 + 1)) as usize;
-            order.swap(i, j);
-        }
+        let (order, state) = shuffled(n, self.rng);
+        self.rng = state;
         order
     }
 
@@ -379,5 +368,29 @@ fn step_obs(batch: &Batch, c: usize, s: usize) -> PickObs<'_> {
         rgb: &chunk.rgb[s * h * w * 3..(s + 1) * h * w * 3],
         depth: &chunk.depth[s * h * w..(s + 1) * h * w],
         valid: &chunk.valid[s * map..(s + 1) * map],
+    }
+}
+
+/// `0..n` in a Fisher–Yates order drawn from the SplitMix64 stream at `state`, and the stream's
+/// state after it (the trainer's minibatch order; the state is checkpointed).
+fn shuffled(n: usize, state: u64) -> (Vec<usize>, u64) {
+    let mut rng = SplitMix64::new(state);
+    let mut order: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        order.swap(i, j);
+    }
+    (order, rng.state())
+}
+
+#[cfg(test)]
+mod order_tests {
+    /// The order and state the trainer's own SplitMix64 gave before it moved to pickfleet-stats
+    /// (checkpoints store the state, so a resumed run must go on with the same stream).
+    #[test]
+    fn the_minibatch_order_keeps_its_known_values() {
+        let (order, state) = super::shuffled(10, 42);
+        assert_eq!(order, [0, 9, 5, 8, 6, 4, 7, 2, 1, 3]);
+        assert_eq!(state, 10_372_713_005_361_028_327);
     }
 }

@@ -1,11 +1,11 @@
 //! The workspace's dependency rules (docs/architecture.md, "Crates and their rules"), read from
-//! `cargo metadata`: every edge between
-//! pickfleet crates must be one the table allows, torch (`tch`, `torch-sys`) may not reach
-//! config, stats, dataset, transport, metrics or sim, rapier (`rapier3d`, `parry3d`) may not
-//! reach config, stats, dataset, transport or the learner's side (learner, cods), and the
-//! learner's side reaches neither the simulator nor the actor — directly or through another
-//! pickfleet crate. Every kind of dependency counts
-//! (normal, build, dev). Other external crates are free.
+//! `cargo metadata`: every edge between pickfleet crates must be one the table allows, torch
+//! (`tch`, `torch-sys`) may not reach config, stats, dataset, transport, metrics or sim, rapier
+//! (`rapier3d`, `parry3d`) may not reach config, stats, dataset, transport or the learner's side
+//! (learner, cods), and the learner's side reaches neither the simulator nor the actor —
+//! directly or through another pickfleet crate. Every kind of dependency counts (normal, build,
+//! dev). Other external crates are free. Every crate that links libtorch gets its rpath from the
+//! build-support crate `pickfleet-torch-rpath`, a build dependency that `cargo metadata` shows.
 
 use pickfleet_tests::repo_root;
 use std::collections::{BTreeMap, BTreeSet};
@@ -16,9 +16,10 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("pickfleet-config", &[]),
     ("pickfleet-stats", &[]),
     ("pickfleet-dataset", &[]),
+    ("pickfleet-torch-rpath", &[]),
     ("pickfleet-metrics", &["pickfleet-config"]),
-    ("pickfleet-transport", &["pickfleet-config", "pickfleet-metrics"]),
-    ("pickfleet-nets", &["pickfleet-config"]),
+    ("pickfleet-transport", &["pickfleet-config"]),
+    ("pickfleet-nets", &["pickfleet-config", "pickfleet-torch-rpath"]),
     ("pickfleet-sim", &["pickfleet-config", "pickfleet-dataset", "pickfleet-stats"]),
     ("pickfleet-sim-python", &["pickfleet-config", "pickfleet-sim"]),
     (
@@ -29,15 +30,29 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "pickfleet-transport",
             "pickfleet-nets",
             "pickfleet-metrics",
+            "pickfleet-torch-rpath",
         ],
     ),
     (
         "pickfleet-learner",
-        &["pickfleet-transport", "pickfleet-nets", "pickfleet-metrics", "pickfleet-config"],
+        &[
+            "pickfleet-transport",
+            "pickfleet-nets",
+            "pickfleet-metrics",
+            "pickfleet-config",
+            "pickfleet-stats",
+            "pickfleet-torch-rpath",
+        ],
     ),
     (
         "pickfleet-cods",
-        &["pickfleet-config", "pickfleet-dataset", "pickfleet-stats", "pickfleet-nets"],
+        &[
+            "pickfleet-config",
+            "pickfleet-dataset",
+            "pickfleet-stats",
+            "pickfleet-nets",
+            "pickfleet-torch-rpath",
+        ],
     ),
     ("pickfleet", &["*"]),
     ("pickfleet-tests", &["*"]),
@@ -46,6 +61,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
 /// Torch may not reach these crates.
 const TORCH_FREE: &[&str] = &[
     "pickfleet-config",
+    "pickfleet-torch-rpath",
     "pickfleet-stats",
     "pickfleet-dataset",
     "pickfleet-transport",
@@ -74,8 +90,8 @@ const KEPT_OUT: &[(&str, &[&str])] = &[
     ("pickfleet-actor", &["pickfleet-learner", "pickfleet-cods"]),
 ];
 
-/// Each workspace crate's declared dependencies (names), from `cargo metadata --no-deps`.
-fn declared() -> BTreeMap<String, BTreeSet<String>> {
+/// `cargo metadata --no-deps` of the workspace.
+fn metadata() -> serde_json::Value {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
         .args(["metadata", "--format-version", "1", "--no-deps", "--offline"])
@@ -83,8 +99,12 @@ fn declared() -> BTreeMap<String, BTreeSet<String>> {
         .output()
         .expect("run cargo metadata");
     assert!(out.status.success(), "cargo metadata: {}", String::from_utf8_lossy(&out.stderr));
-    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata JSON");
-    meta["packages"]
+    serde_json::from_slice(&out.stdout).expect("metadata JSON")
+}
+
+/// Each workspace crate's declared dependencies (names), from `cargo metadata --no-deps`.
+fn declared() -> BTreeMap<String, BTreeSet<String>> {
+    metadata()["packages"]
         .as_array()
         .expect("packages")
         .iter()
@@ -179,4 +199,49 @@ fn a_forbidden_edge_is_caught() {
         let path = format!("{kept_out} reaches pickfleet-cods: pickfleet-cods → pickfleet-nets");
         assert!(found.iter().any(|f| f.starts_with(&path)), "{kept_out}: {found:?}");
     }
+}
+
+/// Each workspace crate's build dependencies and whether it has a build script, from `cargo
+/// metadata --no-deps`.
+fn build_scripts() -> BTreeMap<String, (BTreeSet<String>, bool)> {
+    metadata()["packages"]
+        .as_array()
+        .expect("packages")
+        .iter()
+        .map(|p| {
+            let build_deps = p["dependencies"]
+                .as_array()
+                .expect("dependencies")
+                .iter()
+                .filter(|d| d["kind"].as_str() == Some("build"))
+                .map(|d| d["name"].as_str().expect("name").to_string())
+                .collect();
+            let script = p["targets"].as_array().expect("targets").iter().any(|t| {
+                t["kind"].as_array().is_some_and(|k| k.iter().any(|k| k == "custom-build"))
+            });
+            (p["name"].as_str().expect("name").to_string(), (build_deps, script))
+        })
+        .collect()
+}
+
+/// Every crate that links libtorch (depends on `torch-sys`) has a build script and
+/// `pickfleet-torch-rpath` as its build dependency (the script's rpath, which `cargo metadata`
+/// then shows as an edge), and no other crate has that build dependency.
+#[test]
+fn every_torch_crate_gets_its_rpath_from_the_build_support_crate() {
+    let graph = declared();
+    let scripts = build_scripts();
+    let mut torch_crates = 0;
+    for (krate, deps) in &graph {
+        let (build_deps, script) = &scripts[krate];
+        let links_torch = deps.contains("torch-sys");
+        let has_support = build_deps.contains("pickfleet-torch-rpath");
+        torch_crates += usize::from(links_torch);
+        assert_eq!(
+            has_support, links_torch,
+            "{krate}: torch-sys {links_torch}, build support {has_support}"
+        );
+        assert!(!links_torch || *script, "{krate} links libtorch without a build script");
+    }
+    assert!(torch_crates >= 6, "{torch_crates} crates link libtorch");
 }

@@ -8,6 +8,7 @@ use super::format::{self, FormatError, Pose, SceneMeta, View, ViewMeta};
 use crate::capture::{self, StaticScene};
 use crate::{SimConfig, SimError, Split};
 use pickfleet_config::CodsDatasetConfig;
+use pickfleet_stats::{GOLDEN_GAMMA, mix64};
 use std::path::{Path, PathBuf};
 
 /// Why the dataset could not be written.
@@ -56,14 +57,9 @@ pub struct WriteSummary {
     pub views_skipped: usize,
 }
 
-/// SplitMix64 step: derives independent seeds from (seed, stream, index).
+/// Independent seeds from (seed, stream, index): SplitMix64's mixer over their combination.
 fn derive(seed: u64, stream: u64, index: u64) -> u64 {
-    let mut z = seed
-        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    mix64(seed ^ stream.wrapping_mul(GOLDEN_GAMMA) ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03))
 }
 
 /// Objects in scene `index` of `scenes`: the first `single_object_fraction` of the scenes have
@@ -207,6 +203,14 @@ mod tests {
         let sim = SimConfig::default();
         let config = CodsDatasetConfig { resolution: 24, max_objects: 3, ..Default::default() };
         (sim, config)
+    }
+
+    /// The seeds the writer derived before it used pickfleet-stats' mixer: every scene, object
+    /// count and camera pose of a dataset stays the same.
+    #[test]
+    fn derived_seeds_keep_their_known_values() {
+        assert_eq!(derive(11, 1, 4), 16_055_653_128_467_169_581);
+        assert_eq!(derive(0, 3, 0), 487_617_019_471_545_679);
     }
 
     #[test]
