@@ -25,7 +25,8 @@ def test_bench_sizes_give_pickfleets_parameter_counts_and_action_map(tmp_path):
     # The counts do not depend on the batch: a small one keeps pickfleet's bench short.
     got = run_json([rust_binary("pickfleet"), "train", "--bench", "1",
                     "--config", "config/bench.toml", "--set", f"checkpoint.dir={tmp_path}",
-                    "--set", "learner.batch_steps=4", "--set", "learner.epochs=1", "--json"])
+                    "--set", "learner.batch_steps=4", "--set", "learner.minibatch_steps=4",
+                    "--set", "learner.epochs=1", "--json"])
     assert got["variant"] == spec.variant
     assert got["action_map"] == list(spec.action_size)
     assert got["trainable_parameters"] == sum(p.numel() for p in trainer.params)
@@ -99,7 +100,8 @@ def test_the_minibatch_order_is_splitmix64s():
         state, word = splitmix64(state)
         words.append(word)
     assert words == [0xE220A8397B1DCDAF, 0x6E789E6AA1B965F4, 0x06C45D188009454F]
+    # The order and state of learner/src/ac/update.rs's test of its shuffle (seed 42, 10 rows).
     trainer = Trainer(PolicyNet(PolicySpec(variant="depth_only", action_size=(8, 8))),
-                      LearnerSpec(), seed=7)
-    order = trainer.shuffled(16)
-    assert sorted(order) == list(range(16)) and order != list(range(16))
+                      LearnerSpec(), seed=42)
+    assert trainer.shuffled(10) == [0, 9, 5, 8, 6, 4, 7, 2, 1, 3]
+    assert trainer.rng == 10_372_713_005_361_028_327
