@@ -1,11 +1,12 @@
 //! The environment: `reset(seed)` drops the objects and renders the top camera;
 //! `step(pixel)` turns an action-map pixel into a grasp, plans the UR5 approach, tries the
 //! suction cup, removes a held object, re-settles, and scores the step with the paper's reward
-//! table and terminal rules. [`Env::predict`] is what a step at a cell would report, computed
+//! table and terminal rules ([`crate::episode::score`]). [`Env::predict`] is what a step at a cell would report, computed
 //! without moving anything; `step` acts on that same prediction, so the two cannot drift.
 
 use crate::arm::{Approach, Arm};
 use crate::config::SimConfig;
+use crate::episode::{self, StepOutcome};
 use crate::grasp::{self, Grasp, WorldPoints};
 use crate::metrics::{EndCause, EpisodeStats};
 use crate::objects::{ObjectModel, ObjectSet};
@@ -288,8 +289,6 @@ impl Env {
         if let Prediction::Hold { object, .. } = prediction {
             self.pick(object, &mut info);
         }
-        let c = &self.config.reward;
-        let mut reward = if info.picked { c.pick_success } else { c.pick_failure };
         if info.picked {
             self.stats.successes += 1;
         }
@@ -298,13 +297,20 @@ impl Env {
         self.stats.lost_in_picking = self.scene.lost - self.lost_in_drop;
         info.objects_lost = self.scene.lost;
         info.actions = self.stats.attempts;
-        let budget = (self.stats.objects_start as f32 * c.max_actions_per_object).ceil() as usize;
-        let unsafe_arm = info.ik_failure || info.collision;
-        info.completed = info.objects_left == 0 && self.stats.successes == self.stats.objects_start;
-        self.done = unsafe_arm || info.objects_left == 0 || self.stats.attempts >= budget;
-        if self.done && !info.completed {
-            reward = c.terminal_failure;
-        }
+        let verdict = episode::score(
+            &self.config.reward,
+            &StepOutcome {
+                picked: info.picked,
+                unsafe_arm: info.ik_failure || info.collision,
+                objects_left: info.objects_left,
+                objects_start: self.stats.objects_start,
+                successes: self.stats.successes,
+                attempts: self.stats.attempts,
+            },
+        );
+        let reward = verdict.reward;
+        info.completed = verdict.completed;
+        self.done = verdict.done;
         self.stats.ik_failures += usize::from(info.ik_failure);
         self.stats.collisions += usize::from(info.collision);
         self.stats.episode_return += reward;

@@ -7,13 +7,13 @@
 //! segmentation, surface coordinates; texture randomization) → [`grasp`] (valid mask, point, PCA
 //! normal, 60° clip) → [`suction`] (7-ray rule, optional seal model) → [`arm`] (UR5 FK/IK and
 //! approach collision checks; [`plan_mask`] clears the cells it cannot plan) → [`env`](mod@env)
-//! (episodes, rewards, terminal rules) → [`metrics`] (completion, average picked, success rate,
-//! losses, end causes). [`heuristics`] are the baseline policies, [`policy`] the seam every picker
-//! implements and the one [`evaluate`] loop, [`oracle`] the privileged upper bound, [`pickability`]
-//! the drop-alone check of object sets; [`capture`] renders settled scenes from many poses and
-//! [`dataset`] stores them for CODs (in `pickfleet-dataset`'s format); [`parallel`] steps many environments on a few threads. The
-//! `[sim]` config section lives in `pickfleet-config` and is
-//! re-exported as [`config`].
+//! (episodes; the reward and terminal rules are [`episode`]'s pure `score`) → [`metrics`]
+//! (completion, average picked, success rate, losses, end causes). [`heuristics`] are the
+//! baseline policies, [`policy`] the seam every picker implements and the one [`evaluate`] loop,
+//! [`oracle`] the privileged upper bound, [`pickability`] the drop-alone check of object sets;
+//! [`capture`] renders settled scenes from many poses and [`dataset`] stores them for CODs (in
+//! `pickfleet-dataset`'s format); [`parallel`] steps many environments on a few threads. The
+//! `[sim]` config section lives in `pickfleet-config` and is re-exported as [`config`].
 //!
 //! The API others build on:
 //! - [`Env`]: `new(config, split)`, `reset(seed)`, `reset_with(seed, n)`,
@@ -34,6 +34,7 @@ pub mod capture;
 pub use pickfleet_config::sim as config;
 pub mod dataset;
 pub mod env;
+pub mod episode;
 pub mod grasp;
 pub mod heuristics;
 pub mod image;
