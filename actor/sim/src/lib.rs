@@ -1,4 +1,4 @@
-//! pickfleet-sim: the cluttered-bin simulator (DESIGN §4). It never depends on torch, so it builds
+//! pickfleet-sim: the cluttered-bin simulator. It never depends on torch, so it builds
 //! and tests on its own.
 //!
 //! The pipeline, one module per stage:
@@ -7,13 +7,13 @@
 //! segmentation, surface coordinates; texture randomization) → [`grasp`] (valid mask, point, PCA
 //! normal, 60° clip) → [`suction`] (7-ray rule, optional seal model) → [`arm`] (UR5 FK/IK and
 //! approach collision checks; [`plan_mask`] clears the cells it cannot plan) → [`env`](mod@env)
-//! (episodes, rewards, terminal rules) → [`metrics`] (completion, average picked, success rate,
-//! losses, end causes). [`heuristics`] are the baseline policies, [`policy`] the seam every picker
-//! implements and the one [`evaluate`] loop, [`oracle`] the privileged upper bound, [`pickability`]
-//! the drop-alone check of object sets; [`capture`] renders settled scenes from many poses and
-//! [`dataset`] stores them for CODs; [`parallel`] steps many environments on a few threads. The
-//! `[sim]` config section lives in `pickfleet-config` and is
-//! re-exported as [`config`].
+//! (episodes; the reward and terminal rules are [`episode`]'s pure `score`) → [`metrics`]
+//! (completion, average picked, success rate, losses, end causes). [`heuristics`] are the
+//! baseline policies, [`policy`] the seam every picker implements and the one [`evaluate`] loop,
+//! [`oracle`] the privileged upper bound, [`pickability`] the drop-alone check of object sets;
+//! [`capture`] renders settled scenes from many poses and [`dataset`] stores them for CODs (in
+//! `pickfleet-dataset`'s format); [`parallel`] steps many environments on a few threads. The
+//! `[sim]` config section lives in `pickfleet-config` and is re-exported as [`config`].
 //!
 //! The API others build on:
 //! - [`Env`]: `new(config, split)`, `reset(seed)`, `reset_with(seed, n)`,
@@ -34,6 +34,7 @@ pub mod capture;
 pub use pickfleet_config::sim as config;
 pub mod dataset;
 pub mod env;
+pub mod episode;
 pub mod grasp;
 pub mod heuristics;
 pub mod image;
@@ -48,7 +49,6 @@ pub mod policy;
 pub mod render;
 pub mod rng;
 pub mod scene;
-pub mod stats;
 pub mod suction;
 
 pub use config::SimConfig;
@@ -59,7 +59,7 @@ pub use rng::SimRng;
 
 use std::path::PathBuf;
 
-/// Which object set an environment draws from (DESIGN §4: train 28, test 47 unseen instances of
+/// Which object set an environment draws from (train 28, test 47 unseen instances of
 /// the train families, novel 13 of held-out families).
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,

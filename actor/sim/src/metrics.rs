@@ -1,9 +1,9 @@
-//! The paper's three metrics (DESIGN §4): completion (share of runs in which every object was
+//! The paper's three metrics: completion (share of runs in which every object was
 //! picked), average objects picked per run, and success rate (successful picks / picks, averaged
 //! over the completed runs); plus IK failures, collisions, objects lost (in the drop and while
 //! picking, apart) and why the episodes ended.
 
-use crate::stats::{bootstrap_mean_95, wilson_95};
+use pickfleet_stats::{bootstrap_mean_95, wilson_95};
 use serde::Serialize;
 
 /// Counters of one episode.

@@ -1,10 +1,11 @@
-//! pickfleet-nets: the networks (DESIGN §5), on libtorch through tch — the ResNet building
+//! pickfleet-nets: the networks, on libtorch through tch — the ResNet building
 //! blocks, the CODs ResNet34-8s descriptor network, the picking policy and its variants, the
 //! one [`input`] normalization, an Adam optimizer whose state we own (so checkpoints can restore
 //! it), checked safetensors loading that names the tensor that does not fit, the
 //! [`checkpoint`] store, and seeded initialization that other threads cannot disturb. It knows
 //! neither the simulator nor the transport: weights leave and enter as [`NamedF32`] tensors.
 
+mod act;
 pub mod adam;
 pub mod checkpoint;
 pub mod cods;

@@ -1,4 +1,4 @@
-//! The picking policy network (DESIGN §5, after the reference `ResUNet4.py`): a frozen CODs
+//! The picking policy network (after the reference `ResUNet4.py`): a frozen CODs
 //! ResNet34-8s stream (RGB-D, loaded from its weights file, SHA-256 recorded) and a trainable
 //! depth ResNet34-8s stream. The paper's baselines reuse the parts: `shao` has one trainable
 //! stream on RGB-D (`rgbd.*`) and no CODs; `direct_cods` feeds the CODs network's descriptors
@@ -428,7 +428,7 @@ impl PolicyNet {
     /// Whether inputs enter the network channels-last (channel fastest in memory; the same
     /// shapes and values). On by default on the CPU, where it spares oneDNN's convolutions a
     /// reorder of every input and output (the learner's update 1.4× as fast in bf16,
-    /// docs/throughput.md); off on CUDA, where it was not measured.
+    /// docs/results/throughput.md); off on CUDA, where it was not measured.
     pub fn channels_last(&self) -> bool {
         self.channels_last
     }

@@ -3,11 +3,11 @@
 //! and pose put the pixel in the world, B's pose and intrinsics project it; B must see that
 //! point (its depth agrees, so it is not occluded), and among the pixels around the projection
 //! the one on object o whose surface coordinate is nearest p — within the footprint of a pixel —
-//! is the match. Non-matches are drawn in three kinds (DESIGN §6): object–object,
+//! is the match. Non-matches are drawn in three kinds: object–object,
 //! object–background and background–background.
 
-use super::rng::SplitMix64;
-use pickfleet_sim::dataset::format::View;
+use pickfleet_dataset::View;
+use pickfleet_stats::SplitMix64;
 
 /// Pixel index `y * width + x` in a view.
 pub type PixelIndex = usize;
@@ -202,7 +202,7 @@ pub fn sample_pair(a: &View, b: &View, counts: SampleCounts, rng: &mut SplitMix6
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use pickfleet_sim::dataset::format::{Intrinsics, Pose, ViewMeta};
+    use pickfleet_dataset::{Intrinsics, Pose, ViewMeta};
 
     /// A view of the plane z = 0 seen from height `height` above (`x_offset`, 0) looking straight
     /// down, with an "object" (id 1) on the square |x|, |y| < 0.1 whose surface coordinate is its

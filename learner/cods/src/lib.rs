@@ -1,4 +1,4 @@
-//! CODs (dense object descriptors, DESIGN §5–§6): exact correspondences between views of a
+//! CODs (dense object descriptors): exact correspondences between views of a
 //! static scene, the pixelwise contrastive loss, training of the ResNet34-8s with checkpoints
 //! and resume, and evaluation (matching error, accuracy, figures).
 
@@ -6,14 +6,13 @@ pub mod correspond;
 pub mod data;
 pub mod eval;
 pub mod loss;
-pub mod rng;
 pub mod train;
 
 pub use eval::{EvalReport, evaluate, load_network, write_figures};
 pub use train::{TrainPaths, TrainProgress, TrainSummary, bench, new_network, train};
 
+use pickfleet_dataset::FormatError;
 use pickfleet_nets::WeightsError;
-use pickfleet_sim::dataset::format::FormatError;
 use std::path::PathBuf;
 
 /// Why CODs training or evaluation stopped.

@@ -1,4 +1,4 @@
-//! Contrastive training of the descriptor network (DESIGN §6): batch 1 (one image pair),
+//! Contrastive training of the descriptor network: batch 1 (one image pair),
 //! Adam with L2 weight decay, learning rate ×`lr_decay` every `lr_decay_every` iterations.
 //! Checkpoints (`OUT/checkpoint/`: weights, Adam moments, iteration and random-stream state)
 //! are replaced atomically, so an interrupted run resumes exactly where the last one ended.
@@ -7,11 +7,11 @@ use super::CodsError;
 use super::correspond::{SampleCounts, sample_pair};
 use super::data::{Split, pair_input};
 use super::loss::contrastive_loss;
-use super::rng::SplitMix64;
 use pickfleet_config::CodsConfig;
 use pickfleet_nets::adam::AdamConfig;
 use pickfleet_nets::device::flush_denormals;
 use pickfleet_nets::{Adam, CodsNet, CodsNetSpec, InputMode, weights};
+use pickfleet_stats::SplitMix64;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -1,11 +1,11 @@
 //! `pickfleet sim render` (drop N objects, write RGB, depth, segmentation, normals and valid-mask
-//! PNGs) and `pickfleet sim bench` (time the environment's stages; DESIGN §3).
+//! PNGs) and `pickfleet sim bench` (time the environment's stages).
 
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use pickfleet_sim::stats::median;
 use pickfleet_sim::{Env, Pixel, SimRng, Split, heuristics, image};
+use pickfleet_stats::median;
 use std::path::PathBuf;
 use std::time::Instant;
 
