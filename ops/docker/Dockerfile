@@ -10,7 +10,8 @@
 # has one). For a CPU-only image (well under 1 GB of libraries; the learner then trains on CPU):
 #   --build-arg TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 # Not built by the tests (the development machine has no Docker daemon): docs/cluster.md says
-# what they check instead (every COPY source exists, the manifests name the image above, the
+# what they check instead (every COPY source exists, `cargo metadata --locked --offline` resolves
+# in a copy of exactly what the build stage copies, the manifests name the image above, the
 # Rust and torch versions match the repository's).
 
 ARG TORCH_VERSION=2.13.0
@@ -38,6 +39,8 @@ RUN python3 -m venv /opt/torch \
  && mkdir -p /opt/torch/lib/python3.11/site-packages/nvidia
 WORKDIR /src
 COPY Cargo.toml Cargo.lock rustfmt.toml ./
+# Cargo.toml's [patch.crates-io] builds zenoh-link-tls from here (third_party/README.md).
+COPY third_party third_party
 COPY common common
 COPY actor actor
 COPY learner learner

@@ -7,7 +7,9 @@ Prometheus jobs); and the image's Dockerfile against the repository."""
 
 from __future__ import annotations
 
+import fnmatch
 import json
+import os
 import re
 import shutil
 import socket
@@ -627,7 +629,11 @@ def test_the_router_image_is_the_zenoh_version_pickfleet_links():
 
 
 def dockerfile_instructions() -> list[tuple[str, str]]:
-    text = re.sub(r"\\\n", " ", DOCKERFILE.read_text())
+    return dockerfile_instructions_of(DOCKERFILE.read_text())
+
+
+def dockerfile_instructions_of(text: str) -> list[tuple[str, str]]:
+    text = re.sub(r"\\\n", " ", text)
     out = []
     for line in text.splitlines():
         line = line.strip()
@@ -652,6 +658,70 @@ def test_the_dockerfile_copies_only_what_the_repository_has():
         assert m.split("/")[0] in copied, f"workspace member {m} is not copied into the build stage"
     ignore = (DOCKERFILE.parent / "Dockerfile.dockerignore").read_text().split()
     assert "ops/k8s/base/certs" in ignore and "target" in ignore
+
+
+def dockerignored(relative: str, patterns: list[str]) -> bool:
+    """Whether the .dockerignore `patterns` leave `relative` (a path from the context root) out
+    of the build context: Docker's matching as far as that file uses it (`**/` for any depth,
+    `*` within a name, a directory taking its contents with it; no `!` exceptions)."""
+    parts = relative.split("/")
+    for depth in range(1, len(parts) + 1):
+        prefix = "/".join(parts[:depth])
+        for pattern in patterns:
+            assert not pattern.startswith("!"), "exceptions in .dockerignore are not modelled"
+            if fnmatch.fnmatchcase(prefix, pattern) or (
+                    pattern.startswith("**/") and fnmatch.fnmatchcase(prefix, pattern[3:])):
+                return True
+    return False
+
+
+def build_stage_context(into: Path) -> None:
+    """What the build stage's COPY instructions put under its WORKDIR, copied from the
+    repository into `into`, with the .dockerignore applied: the tree `cargo build` sees there."""
+    build = DOCKERFILE.read_text().split("\nFROM ")[1]
+    workdir = re.search(r"^WORKDIR (\S+)$", build, re.M).group(1)
+    patterns = [line.strip() for line in (DOCKERFILE.parent / "Dockerfile.dockerignore").read_text().splitlines()
+                if line.strip() and not line.startswith("#")]
+
+    def ignore(directory: str, names: list[str]) -> set[str]:
+        here = Path(directory).relative_to(REPO)
+        return {n for n in names if dockerignored((here / n).as_posix(), patterns)}
+
+    copies = [rest for op, rest in dockerfile_instructions_of(build) if op == "COPY" and "--from=" not in rest]
+    assert copies, "the build stage copies nothing"
+    for rest in copies:
+        *sources, dest = rest.split()
+        target = into / dest if not dest.startswith("/") else into / Path(dest).relative_to(workdir)
+        for s in sources:
+            assert not dockerignored(s, patterns), f"COPY {s}: left out by the .dockerignore"
+            source = REPO / s
+            if source.is_dir():
+                shutil.copytree(source, target, ignore=ignore, dirs_exist_ok=True)
+            elif dest.endswith("/"):
+                target.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(source, target / source.name)
+            else:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(source, target)
+
+
+def test_the_build_stage_context_resolves_every_locked_crate_offline(tmp_path):
+    # `cargo build --locked` in the image sees only what the build stage copies: every path
+    # dependency and [patch] source of the workspace must be in it, and the lock file must still
+    # hold (cargo metadata --locked reads the same manifests, offline, from the local registry).
+    context = tmp_path / "src"
+    context.mkdir()
+    build_stage_context(context)
+    # The image's platform only: the registry cache holds what a Linux build downloads.
+    meta = subprocess.run(["cargo", "metadata", "--locked", "--offline", "--format-version", "1",
+                           "--filter-platform", "x86_64-unknown-linux-gnu"],
+                          capture_output=True, text=True, cwd=context, timeout=120,
+                          env={**os.environ, "CARGO_TARGET_DIR": str(tmp_path / "target")})
+    assert meta.returncode == 0, f"cargo metadata in the build stage's context failed:\n{meta.stderr}"
+    data = json.loads(meta.stdout)
+    local = {Path(p["manifest_path"]).parent for p in data["packages"] if p["source"] is None}
+    assert all(context in d.parents for d in local), sorted(map(str, local))
+    assert len(local) >= len(tomllib.loads((REPO / "Cargo.toml").read_text())["workspace"]["members"])
 
 
 def test_the_image_holds_the_shipped_models_and_the_torch_the_scripts_install(all_pods):
