@@ -50,6 +50,37 @@ spec:
         runAsUser: 10001
         runAsGroup: 10001
         fsGroup: 10001
+      # The actor Secret holds every actor's pair (one template for all pods): this init
+      # container copies only this pod's pair and the CA into `tls`, a memory-backed emptyDir, and
+      # exits; the actor container mounts `tls` and never the Secret (docs/cluster.md says what
+      # stays exposed).
+      initContainers:
+        - name: own-key
+          image: pickfleet:0.1.0
+          env:
+            - name: ACTOR_ID
+              valueFrom:
+                fieldRef:
+                  fieldPath: metadata.labels['apps.kubernetes.io/pod-index']
+          command: ["/bin/sh", "-c"]
+          args:
+            - >-
+              cp /etc/pickfleet/actor-keys/ca.pem
+              "/etc/pickfleet/actor-keys/actor-$ACTOR_ID.pem"
+              "/etc/pickfleet/actor-keys/actor-$ACTOR_ID.key" /etc/pickfleet/tls/
+              && chmod 0400 "/etc/pickfleet/tls/actor-$ACTOR_ID.key"
+          resources:
+            requests:
+              cpu: 10m
+              memory: 16Mi
+            limits:
+              memory: 32Mi
+          volumeMounts:
+            - name: actor-keys
+              mountPath: /etc/pickfleet/actor-keys
+              readOnly: true
+            - name: tls
+              mountPath: /etc/pickfleet/tls
       containers:
         - name: actor
           image: pickfleet:0.1.0
@@ -104,9 +135,15 @@ spec:
         - name: config
           configMap:
             name: pickfleet-config
-        - name: tls
-          # Every actor's pair (actor-0 … actor-15) and ca.pem; {name} in the config picks this
-          # pod's. No learner or router key reaches an actor pod.
+        - name: actor-keys
+          # Every actor's pair (actor-0 … actor-15) and ca.pem, mounted by the init container
+          # only. No learner or router key reaches an actor pod.
           secret:
             secretName: pickfleet-actor-tls
             defaultMode: 0440
+        - name: tls
+          # This pod's pair and ca.pem (the init container's copies); {name} in the config
+          # names this pod's files.
+          emptyDir:
+            medium: Memory
+            sizeLimit: 1Mi

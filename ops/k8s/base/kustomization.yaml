@@ -10,6 +10,7 @@ resources:
   - learner.yaml
   - actors.yaml
   - evaluator.yaml
+  - network-policy.yaml
 # The settings every pod reads (cluster.toml). Generated, so its name carries a hash of the file:
 # an edit gives a new ConfigMap and rolls every pod that mounts it.
 configMapGenerator:

@@ -78,3 +78,25 @@ spec:
             secretName: pickfleet-router-tls
             # zenohd runs as root in its image: the key needs no group or world bits.
             defaultMode: 0400
+---
+# The router admits only the fleet's pods (label app.kubernetes.io/part-of: pickfleet, in this
+# namespace; ../base/network-policy.yaml has the rest).
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: pickfleet-router
+  labels:
+    app.kubernetes.io/part-of: pickfleet
+spec:
+  podSelector:
+    matchLabels:
+      app.kubernetes.io/name: pickfleet-router
+  policyTypes: [Ingress]
+  ingress:
+    - from:
+        - podSelector:
+            matchLabels:
+              app.kubernetes.io/part-of: pickfleet
+      ports:
+        - port: zenoh
+          protocol: TCP

@@ -417,3 +417,96 @@ def unhash_generated_names(rendered: list[dict]) -> tuple[list[dict], dict[str, 
 
 def strip_comments(text: str) -> str:
     return "".join(line + "\n" for line in text.splitlines() if not line.startswith("//"))
+
+
+# --- init containers -----------------------------------------------------------------------------
+
+def init_container_files(variant: str, workload: dict, ordinal: int, work: Path) -> dict[str, dict[str, str]]:
+    """What the pod's init containers leave in its emptyDir volumes, run for real through
+    /bin/sh with every mount path of theirs moved under `work`: {volume: {file: origin}}, the
+    origin of a file copied from a Secret or ConfigMap being `NAME/KEY` (each such volume is
+    filled with one file per key holding that text)."""
+    spec = workload["spec"]["template"]["spec"]
+    volumes = {v["name"]: v for v in spec.get("volumes", [])}
+    secrets = generated_secrets(variant)
+    maps = generated_configmaps(variant)
+    root = work / f"{variant}-{workload['metadata']['name']}-{ordinal}"
+    if root.exists():
+        shutil.rmtree(root)
+    for name, vol in volumes.items():
+        (root / name).mkdir(parents=True)
+        source = vol.get("secret", {}).get("secretName") or vol.get("configMap", {}).get("name")
+        keys = secrets.get(source) or maps.get(source) or {}
+        for key in keys:
+            (root / name / key).write_text(f"{source}/{key}")
+    for c in spec.get("initContainers", []):
+        env = pod_env(workload, c, ordinal)
+        argv = [k8s_expand(a, env) for a in c.get("command", []) + c.get("args", [])]
+        assert argv and argv[0] in ("/bin/sh", "sh"), f"{c['name']}: only shell init containers are modelled"
+        mounts = sorted(c.get("volumeMounts", []), key=lambda m: -len(m["mountPath"]))
+        for m in mounts:
+            assert m["name"] in volumes, f"{c['name']} mounts {m['name']}, which the pod lacks"
+            argv = [a.replace(m["mountPath"], str(root / m["name"])) for a in argv]
+        out = subprocess.run(["/bin/sh", *argv[1:]], env={**env, "PATH": "/usr/bin:/bin"},
+                             capture_output=True, text=True, timeout=30)
+        assert out.returncode == 0, f"{c['name']}: {out.stderr}"
+    return {name: {f.name: f.read_text() for f in sorted((root / name).iterdir())}
+            for name, vol in volumes.items() if "emptyDir" in vol}
+
+
+# --- network policies ------------------------------------------------------------------------------
+
+def selector_matches(selector: dict, labels: dict[str, str]) -> bool:
+    """A Kubernetes label selector (matchLabels, matchExpressions) against `labels`."""
+    if not selector.get("matchLabels", {}).items() <= labels.items():
+        return False
+    for e in selector.get("matchExpressions", []):
+        key, op, values = e["key"], e["operator"], e.get("values", [])
+        ok = {"In": labels.get(key) in values,
+              "NotIn": key not in labels or labels[key] not in values,
+              "Exists": key in labels,
+              "DoesNotExist": key not in labels}[op]
+        if not ok:
+            return False
+    return True
+
+
+@dataclass(frozen=True)
+class Peer:
+    """A pod that opens a connection: its namespace's labels and its own."""
+    namespace: str
+    labels: tuple[tuple[str, str], ...]
+
+    def namespace_labels(self) -> dict[str, str]:
+        return {"kubernetes.io/metadata.name": self.namespace}
+
+
+def network_admits(variant: str, workload: dict, port: dict, peer: Peer) -> bool:
+    """Whether the variant's NetworkPolicies let `peer` connect to container port `port` (its
+    name and number) of the workload's pods, as Kubernetes defines it: a pod no policy selects
+    for Ingress takes anything; a selected one takes what any rule of any of them admits."""
+    namespace = kustomization(variant)["namespace"]
+    labels = workload["spec"]["template"]["metadata"]["labels"]
+    policies = [r for r in resources(variant) if r["kind"] == "NetworkPolicy"
+                and "Ingress" in r["spec"].get("policyTypes", ["Ingress"])
+                and selector_matches(r["spec"]["podSelector"], labels)]
+    if not policies:
+        return True
+    peer_labels = dict(peer.labels)
+    for policy in policies:
+        for rule in policy["spec"].get("ingress", []):
+            ports = rule.get("ports")
+            if ports is not None and not any(
+                    p.get("protocol", "TCP") == "TCP" and p.get("port") in (None, port.get("name"), port["containerPort"])
+                    for p in ports):
+                continue
+            sources = rule.get("from")
+            if sources is None:
+                return True
+            for s in sources:
+                assert "ipBlock" not in s, "ipBlock peers are not modelled"
+                in_namespace = (selector_matches(s["namespaceSelector"], peer.namespace_labels())
+                                if "namespaceSelector" in s else peer.namespace == namespace)
+                if in_namespace and selector_matches(s.get("podSelector", {}), peer_labels):
+                    return True
+    return False

@@ -22,12 +22,12 @@ import kubernetes_validate
 import pytest
 import yaml
 
-from k8s_model import (DOCKERFILE, K8S, REPO, VARIANTS, Invocation, binary, config_args,
+from k8s_model import (DOCKERFILE, K8S, REPO, VARIANTS, Invocation, Peer, binary, config_args,
                        config_keys, dockerfile_image, endpoint, find, flatten, generated_configmaps,
-                       generated_secrets, is_pickfleet, kustomization, kustomize_build,
-                       kustomize_command, load_yaml_docs, manifest_files, mounted, parse,
-                       pickfleet, pickfleet_argvs, process_names, resources, strip_comments,
-                       tomllib, unhash_generated_names, workloads)
+                       generated_secrets, init_container_files, is_pickfleet, kustomization,
+                       kustomize_build, kustomize_command, load_yaml_docs, manifest_files, mounted,
+                       network_admits, parse, pickfleet, pickfleet_argvs, process_names, resources,
+                       selector_matches, strip_comments, tomllib, unhash_generated_names, workloads)
 
 # The Kubernetes version the manifests are validated against (the newest kubernetes-validate
 # 1.34.1 bundles). The actor StatefulSet needs >= 1.28 (the pod-index label).
@@ -298,7 +298,23 @@ def test_the_effective_config_is_a_tls_fleet_over_zenoh_reachable_by_probes(all_
 
 # --- (c) cross-references --------------------------------------------------------------------
 
-def test_the_tls_files_each_process_reads_are_keys_of_the_secret_mounted_there(all_pods):
+def tls_files_seen(p: Pod, path: str, work: Path) -> tuple[str, dict[str, str]]:
+    """The file the process reads at `path` as `SECRET/KEY`, and every file of the volume it lies
+    on (the same form): straight from a Secret, or from an emptyDir an init container filled."""
+    secrets = generated_secrets(p.variant)
+    volume, key = mounted(p.container, p.spec, path)
+    if "secret" in volume:
+        secret = volume["secret"]["secretName"]
+        assert secret in secrets, f"{p.label}: no generated Secret {secret}"
+        files = {k: f"{secret}/{k}" for k in secrets[secret]}
+    else:
+        assert "emptyDir" in volume, f"{p.label}: {path} is neither on a Secret nor on an emptyDir"
+        files = init_container_files(p.variant, p.workload, p.ordinal, work)[volume["name"]]
+    assert key in files, f"{p.label}: no {key} on the volume of {path} ({sorted(files)})"
+    return files[key], files
+
+
+def test_the_tls_files_each_process_reads_are_keys_of_the_secret_mounted_there(all_pods, tmp_path):
     for ps in all_pods.values():
         for p in ps:
             secrets = generated_secrets(p.variant)
@@ -306,17 +322,33 @@ def test_the_tls_files_each_process_reads_are_keys_of_the_secret_mounted_there(a
             for name in process_names(p.inv):
                 for path in (tls["root_ca"], tls["certificate"].replace("{name}", name),
                              tls["private_key"].replace("{name}", name)):
-                    volume, key = mounted(p.container, p.spec, path)
-                    assert "secret" in volume, f"{p.label}: {path} is not on a Secret"
-                    secret = volume["secret"]["secretName"]
-                    assert secret in secrets, f"{p.label}: no generated Secret {secret}"
-                    assert key in secrets[secret], f"{p.label}: Secret {secret} has no key {key} ({path})"
-                # No other role's private key reaches the pod.
-                secret = mounted(p.container, p.spec, tls["root_ca"])[0]["secret"]["secretName"]
-                role = name.split("-")[0]
-                for key in secrets[secret]:
-                    if key.endswith(".key"):
-                        assert key.startswith(role), f"{p.label}: Secret {secret} holds {key}"
+                    origin, files = tls_files_seen(p, path, tmp_path)
+                    secret, _, key = origin.partition("/")
+                    assert secret in secrets and key in secrets[secret], f"{p.label}: {path} is {origin}"
+                    assert key == Path(path).name, f"{p.label}: {path} holds {origin}"
+                    # The process sees no private key but its own.
+                    for seen, came_from in files.items():
+                        if seen.endswith(".key"):
+                            assert seen == f"{name}.key", f"{p.label}: {name} also sees {came_from}"
+
+
+def test_each_actor_pod_copies_only_its_own_pair_out_of_the_actor_secret(all_pods, tmp_path):
+    # Every ordinal scaling can reach: the init container leaves ca.pem and this pod's pair, and
+    # the actor container mounts that emptyDir, not the Secret holding every pair.
+    for variant, ps in all_pods.items():
+        actors = [p for p in ps if p.workload["metadata"]["name"] == "pickfleet-actor"]
+        assert len(actors) == actors[0].config["transport"]["max_actors"]
+        for p in actors:
+            (name,) = process_names(p.inv)
+            volume, _ = mounted(p.container, p.spec, p.config["transport"]["zenoh"]["tls"]["root_ca"])
+            assert "emptyDir" in volume and volume["emptyDir"].get("medium") == "Memory", p.label
+            left = init_container_files(variant, p.workload, p.ordinal, tmp_path)[volume["name"]]
+            assert left == {"ca.pem": "pickfleet-actor-tls/ca.pem",
+                            f"{name}.pem": f"pickfleet-actor-tls/{name}.pem",
+                            f"{name}.key": f"pickfleet-actor-tls/{name}.key"}, f"{p.label}: {left}"
+            mounts = {m["name"] for m in p.container["volumeMounts"]}
+            secret_volumes = {v["name"] for v in p.spec["volumes"] if "secret" in v}
+            assert not mounts & secret_volumes, f"{p.label}: the actor container mounts a Secret"
 
 
 def image_user() -> tuple[int, int]:
@@ -333,7 +365,7 @@ def test_every_mounted_secret_and_config_file_is_readable_by_the_pods_user():
         for w in workloads(resources(v)):
             spec = w["spec"]["template"]["spec"]
             pod_ctx = spec.get("securityContext", {})
-            for c in spec["containers"]:
+            for c in spec.get("initContainers", []) + spec["containers"]:
                 ctx = {**pod_ctx, **c.get("securityContext", {})}
                 if is_pickfleet(c):
                     uid, gid = image_user()
@@ -439,6 +471,60 @@ def router_listen(variant: str) -> tuple[int, dict]:
     return endpoint(m.group(1))[2], c
 
 
+# Prometheus as ops/k8s/base/network-policy.yaml takes it to run, and pods that must be refused:
+# one outside the fleet in its namespace, one with the fleet's labels in another namespace, one
+# with Prometheus' labels outside `monitoring`.
+PROMETHEUS = Peer("monitoring", (("app.kubernetes.io/name", "prometheus"),))
+OUTSIDERS = [
+    Peer("pickfleet", (("app", "debug-shell"),)),
+    Peer("default", (("app.kubernetes.io/name", "pickfleet-actor"), ("app.kubernetes.io/part-of", "pickfleet"))),
+    Peer("default", (("app.kubernetes.io/name", "prometheus"),)),
+]
+
+
+def fleet_peers(variant: str) -> list[Peer]:
+    namespace = kustomization(variant)["namespace"]
+    return [Peer(namespace, tuple(sorted(w["spec"]["template"]["metadata"]["labels"].items())))
+            for w in workloads(resources(variant))]
+
+
+def test_a_network_policy_admits_the_fleet_to_the_zenoh_ports_and_prometheus_to_the_metrics_ports():
+    for v in VARIANTS:
+        policies = [r for r in resources(v) if r["kind"] == "NetworkPolicy"]
+        for w in workloads(resources(v)):
+            labels = w["spec"]["template"]["metadata"]["labels"]
+            assert any(selector_matches(pol["spec"]["podSelector"], labels) for pol in policies), (
+                f"{v}: no NetworkPolicy selects {w['metadata']['name']}: anyone may connect to it")
+            for c in w["spec"]["template"]["spec"]["containers"]:
+                for port in c.get("ports", []):
+                    where = f"{v}: {w['metadata']['name']}:{port.get('name', port['containerPort'])}"
+                    for peer in OUTSIDERS:
+                        assert not network_admits(v, w, port, peer), f"{where} admits {peer}"
+                    fleet = [network_admits(v, w, port, peer) for peer in fleet_peers(v)]
+                    prometheus = network_admits(v, w, port, PROMETHEUS)
+                    if port.get("name") == "metrics":
+                        assert prometheus and not any(fleet), f"{where}: Prometheus only"
+                    else:
+                        assert port.get("name") == "zenoh", f"{where}: a port no test expects"
+                        assert all(fleet) and not prometheus, f"{where}: the fleet's pods only"
+
+
+def test_every_endpoint_a_pod_dials_is_admitted_by_the_network_policies(all_pods):
+    for variant, ps in all_pods.items():
+        namespace = kustomization(variant)["namespace"]
+        for p in ps:
+            me = Peer(namespace, tuple(sorted(p.workload["spec"]["template"]["metadata"]["labels"].items())))
+            for ep in p.config["transport"]["zenoh"]["connect"]:
+                _, host, port = endpoint(ep)
+                svc, sp = service_port_for(variant, host, port)
+                for w in selected(variant, svc):
+                    targets = [cp for c in w["spec"]["template"]["spec"]["containers"]
+                               for cp in c.get("ports", []) if sp.get("targetPort", port) in (cp.get("name"), cp["containerPort"])]
+                    assert targets, f"{p.label}: {ep} reaches no container port of {w['metadata']['name']}"
+                    for target in targets:
+                        assert network_admits(variant, w, target, me), f"{p.label}: {ep} is refused"
+
+
 def test_the_learner_listens_where_its_service_points_and_everyone_dials_a_service(all_pods, made_certs):
     for variant, ps in all_pods.items():
         for p in ps:
@@ -488,7 +574,8 @@ def test_the_learner_keeps_its_checkpoints_on_a_persistent_volume_and_resumes(al
 def test_every_pod_has_resource_requests_and_memory_limits():
     for v in VARIANTS:
         for w in workloads(resources(v)):
-            for c in w["spec"]["template"]["spec"]["containers"]:
+            spec = w["spec"]["template"]["spec"]
+            for c in spec.get("initContainers", []) + spec["containers"]:
                 r = c["resources"]
                 assert r["requests"]["cpu"] and r["requests"]["memory"] and r["limits"]["memory"], c["name"]
 
