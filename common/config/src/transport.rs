@@ -96,6 +96,10 @@ pub struct ZenohConfig {
     /// Prefix of every key expression, so two fleets on one network do not collide.
     /// Default `pickfleet`.
     pub key_prefix: String,
+    /// A process whose session has found no peer or router this many seconds after it opened
+    /// warns once, naming the endpoints it tried and the keys that set them (and exports
+    /// `pickfleet_transport_no_peer` = 1 until one shows up); 0 = never. Default 20.
+    pub no_peer_warn_secs: u64,
     /// `[transport.zenoh.tls]`: mutual TLS and the learner's access control. Default off.
     pub tls: ZenohTlsConfig,
 }
@@ -170,6 +174,7 @@ impl Default for ZenohConfig {
             multicast_scouting: false,
             rx_buffer_size: 16 << 20,
             key_prefix: "pickfleet".into(),
+            no_peer_warn_secs: 20,
             tls: ZenohTlsConfig::default(),
         }
     }
@@ -216,6 +221,9 @@ impl TransportConfig {
         name_part("zenoh.key_prefix", &self.zenoh.key_prefix)?;
         if !(65_535..=(1 << 30)).contains(&self.zenoh.rx_buffer_size) {
             return Err(InvalidValue::new("zenoh.rx_buffer_size", "must be 65535 to 1 GiB"));
+        }
+        if self.zenoh.no_peer_warn_secs > 86_400 {
+            return Err(InvalidValue::new("zenoh.no_peer_warn_secs", "must be 0 to 86400 (a day)"));
         }
         for (key, list) in
             [("zenoh.listen", &self.zenoh.listen), ("zenoh.connect", &self.zenoh.connect)]

@@ -1,11 +1,13 @@
 //! The transport's Prometheus metrics: bytes and messages each way, frames the decoder refused
-//! by reason, and messages the learner's handshake refused by reason. Every endpoint of a
+//! by reason, messages the learner's handshake refused by reason, and whether a zenoh session
+//! has found no peer past its grace. Every endpoint of a
 //! process shares one [`TransportMetrics`] (cheap to clone).
 
 use crate::wire::{Kind, WireError};
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::registry::Registry;
 
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
@@ -34,13 +36,15 @@ pub const REFUSAL_REASONS: &[&str] = &[
     "shape",
 ];
 
-/// Counters `pickfleet_transport_{bytes,messages,decode_errors,refused}_total`.
+/// Counters `pickfleet_transport_{bytes,messages,decode_errors,refused}_total` and the gauge
+/// `pickfleet_transport_no_peer`.
 #[derive(Debug, Clone, Default)]
 pub struct TransportMetrics {
     bytes: Family<FlowLabels, Counter>,
     messages: Family<FlowLabels, Counter>,
     decode_errors: Family<ReasonLabels, Counter>,
     refused: Family<ReasonLabels, Counter>,
+    no_peer: Gauge,
 }
 
 impl TransportMetrics {
@@ -67,6 +71,12 @@ impl TransportMetrics {
             "Messages that decoded but the learner's handshake refused (Hellos) or dropped \
              (chunks), by reason",
             metrics.refused.clone(),
+        );
+        registry.register(
+            "pickfleet_transport_no_peer",
+            "1 while this process's zenoh session has found no peer or router past \
+             transport.zenoh.no_peer_warn_secs, else 0",
+            metrics.no_peer.clone(),
         );
         // Every reason is exported from the start (at 0), so rates and alerts see the series.
         metrics.decode_errors_total();
@@ -117,6 +127,11 @@ impl TransportMetrics {
             .iter()
             .map(|reason| self.decode_errors.get_or_create(&ReasonLabels { reason }).get())
             .sum()
+    }
+
+    /// Whether the session has found no peer past its grace (`pickfleet_transport_no_peer`).
+    pub(crate) fn set_no_peer(&self, alone: bool) {
+        self.no_peer.set(i64::from(alone));
     }
 
     /// Frames of `kind` received so far.

@@ -21,8 +21,9 @@
 //! abandon a large reply in flight and ask again.
 //!
 //! The learner listens on `listen` and connects to those `connect` endpoints it does not listen
-//! on itself; actors only connect (router mode: both listen). zenoh runs its own multi-thread
-//! tokio runtime; this module uses its blocking API.
+//! on itself; actors only connect (router mode: both listen). A session that has found no peer
+//! or router `transport.zenoh.no_peer_warn_secs` after it opened warns once ([`PeerWatch`]).
+//! zenoh runs its own multi-thread tokio runtime; this module uses its blocking API.
 
 use super::zenoh_queue::KeyedQueue;
 use super::zenoh_security;
@@ -50,6 +51,8 @@ const TX_DATA_BATCHES: usize = 16;
 const WEIGHTS_REQUERY: Duration = Duration::from_millis(250);
 /// Control messages an actor's subscriber keeps.
 const CONTROL_BUFFER: usize = 16;
+/// How often a session that has found no peer yet looks again.
+const PEER_LOOK_EVERY: Duration = Duration::from_millis(500);
 
 fn err(operation: impl Into<String>, reason: impl std::fmt::Display) -> TransportError {
     TransportError::Backend {
@@ -109,6 +112,87 @@ fn key(config: &TransportConfig, suffix: &str) -> String {
     format!("{}/{suffix}", config.zenoh.key_prefix)
 }
 
+/// Watches whether a session found a peer or router: once `transport.zenoh.no_peer_warn_secs`
+/// passed without one, it warns once (naming the endpoints and the keys that set them) and sets
+/// `pickfleet_transport_no_peer` to 1, back to 0 when one shows up. Looked at from the calls
+/// a process makes all the time anyway (receives, sends), at most every [`PEER_LOOK_EVERY`].
+#[derive(Debug)]
+struct PeerWatch {
+    name: String,
+    grace: Option<Duration>,
+    opened: Instant,
+    next_look: Instant,
+    warned: bool,
+    found: bool,
+    /// What the warning says about the endpoints.
+    endpoints: String,
+}
+
+impl PeerWatch {
+    /// `listen`: the endpoints this session was given to listen on (None: it listens on none of
+    /// `transport.zenoh.listen`, an actor outside router mode).
+    fn new(
+        config: &TransportConfig,
+        name: &str,
+        listen: Option<&[String]>,
+        connect: &[String],
+    ) -> Self {
+        let z = &config.zenoh;
+        let listening = match listen {
+            None => "listening on no endpoint of its own (an actor only connects unless \
+                     transport.zenoh.mode = \"router\")"
+                .to_string(),
+            Some([]) => "listening on zenoh's default, a random port".to_string(),
+            Some(listen) => format!("listening on {listen:?}"),
+        };
+        let endpoints = format!(
+            "connecting to {connect:?} (transport.zenoh.connect), {listening} \
+             (transport.zenoh.listen), multicast scouting {} (transport.zenoh.multicast_scouting)",
+            if z.multicast_scouting { "on" } else { "off" }
+        );
+        let now = Instant::now();
+        Self {
+            name: name.to_string(),
+            grace: (z.no_peer_warn_secs > 0).then(|| Duration::from_secs(z.no_peer_warn_secs)),
+            opened: now,
+            next_look: now,
+            warned: false,
+            found: false,
+            endpoints,
+        }
+    }
+
+    fn look(&mut self, session: &zenoh::Session, metrics: &TransportMetrics) {
+        let Some(grace) = self.grace else { return };
+        let now = Instant::now();
+        if self.found || now < self.next_look {
+            return;
+        }
+        self.next_look = now + PEER_LOOK_EVERY;
+        let info = session.info();
+        if info.peers_zid().wait().next().is_some() || info.routers_zid().wait().next().is_some() {
+            self.found = true;
+            metrics.set_no_peer(false);
+            if self.warned {
+                tracing::info!("zenoh: {} found a peer after all", self.name);
+            }
+            return;
+        }
+        if !self.warned && now.duration_since(self.opened) >= grace {
+            self.warned = true;
+            metrics.set_no_peer(true);
+            tracing::warn!(
+                "zenoh: {} has found no peer {} s after opening its session \
+                 (transport.zenoh.no_peer_warn_secs): {}; is the other side up, and does one \
+                 side listen where the other connects?",
+                self.name,
+                grace.as_secs(),
+                self.endpoints
+            );
+        }
+    }
+}
+
 /// The learner's end.
 pub struct ZenohLearner {
     config: TransportConfig,
@@ -119,6 +203,7 @@ pub struct ZenohLearner {
     latest_weights: Arc<Mutex<Option<ZBytes>>>,
     _weights_queryable: Queryable<()>,
     actors: Subscriber<FifoChannelHandler<Sample>>,
+    peer_watch: PeerWatch,
     metrics: TransportMetrics,
 }
 
@@ -150,6 +235,7 @@ impl ZenohLearner {
                 zenoh_security::fleet_access_control(&z.key_prefix, config.max_actors as u32, &[])
             });
         let session = open_session(config, "learner", &z.listen, &connect, access_control)?;
+        let peer_watch = PeerWatch::new(config, "the learner", Some(&z.listen), &connect);
         // `trajectory_queue` chunks per actor, as on shm; the total bounds what many keys hold.
         let queue = Arc::new(KeyedQueue::new(
             config.trajectory_queue,
@@ -200,6 +286,7 @@ impl ZenohLearner {
             latest_weights,
             _weights_queryable: weights_queryable,
             actors,
+            peer_watch,
             metrics,
         })
     }
@@ -263,6 +350,7 @@ impl LearnerTransport for ZenohLearner {
     }
 
     fn poll_peers(&mut self) -> Result<Vec<PeerEvent>, TransportError> {
+        self.peer_watch.look(&self.session, &self.metrics);
         let mut events = Vec::new();
         while let Some(sample) = self.actors.try_recv().map_err(|e| err("reading liveliness", e))? {
             let Some(id) =
@@ -344,6 +432,7 @@ pub struct ZenohActor {
     have_weights: bool,
     last_query: Option<Instant>,
     _token: LivelinessToken,
+    peer_watch: PeerWatch,
     metrics: TransportMetrics,
 }
 
@@ -384,6 +473,8 @@ impl ZenohActor {
         let listen = if z.mode == ZenohMode::Router { z.listen.clone() } else { Vec::new() };
         let name = format!("{role}-{actor_id}");
         let session = open_session(config, &name, &listen, &z.connect, None)?;
+        let given = (z.mode == ZenohMode::Router).then_some(listen.as_slice());
+        let peer_watch = PeerWatch::new(config, &name, given, &z.connect);
         let trajectories = session
             .declare_publisher(key(config, &format!("traj/{actor_id}")))
             .congestion_control(CongestionControl::Block)
@@ -425,6 +516,7 @@ impl ZenohActor {
             have_weights: false,
             last_query: None,
             _token: token,
+            peer_watch,
             metrics,
         })
     }
@@ -433,10 +525,11 @@ impl ZenohActor {
     /// With no link left (a partition, the learner gone) the matching status may still say
     /// yes while puts go nowhere, so a session without any peer or router waits too: the
     /// caller's chunk then times out and is dropped and counted.
-    fn wait_for_learner(&self) -> Result<(), TransportError> {
+    fn wait_for_learner(&mut self) -> Result<(), TransportError> {
         let timeout = Duration::from_millis(self.config.send_timeout_ms);
         let deadline = Instant::now() + timeout;
         loop {
+            self.peer_watch.look(&self.session, &self.metrics);
             let status = self
                 .trajectories
                 .matching_status()
@@ -557,6 +650,7 @@ impl ActorTransport for ZenohActor {
         f: &mut dyn FnMut(&WeightsView<'_>),
     ) -> Result<Option<u64>, TransportError> {
         let deadline = Instant::now() + timeout;
+        self.peer_watch.look(&self.session, &self.metrics);
         loop {
             let (frames, querying) = {
                 let mut inbox = self.inbox.lock();

@@ -217,6 +217,14 @@ pub fn launch_host(
     let probe = CommonArgs { overrides: overrides.clone(), ..common.clone() };
     let mut config = probe.load_config()?;
     host.check_config(&config)?;
+    if let Some(endpoint) = host.loopback_endpoint(&config).context("choosing a loopback port")? {
+        eprintln!(
+            "pickfleet launch: no zenoh endpoint configured (transport.zenoh.listen and .connect empty, multicast scouting off): the fleet meets on {endpoint}, a free loopback port"
+        );
+        overrides.extend(HostPlan::meet_on(&endpoint));
+        config.transport.zenoh.listen = vec![endpoint.clone()];
+        config.transport.zenoh.connect = vec![endpoint];
+    }
     if host.runs_learner() {
         pickfleet_learner::process::refuse_occupied(&config, resume)?;
     }

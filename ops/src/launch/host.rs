@@ -140,6 +140,35 @@ impl HostPlan {
         Ok(())
     }
 
+    /// For a whole zenoh fleet on this machine (`--role all`) with no endpoint configured and
+    /// multicast scouting off, whose processes would never find each other: a free loopback
+    /// endpoint (`tcp/127.0.0.1:PORT`) for the learner to listen on and everyone to connect to.
+    /// None when any endpoint is configured, with scouting or TLS (its certificates name the
+    /// hosts dialled: the endpoints are the user's), for another role or backend.
+    pub fn loopback_endpoint(&self, config: &Config) -> std::io::Result<Option<String>> {
+        let z = &config.transport.zenoh;
+        if self.role != Role::All
+            || config.transport.backend != TransportBackend::Zenoh
+            || !z.listen.is_empty()
+            || !z.connect.is_empty()
+            || z.multicast_scouting
+            || z.tls.enabled()
+        {
+            return Ok(None);
+        }
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+        Ok(Some(format!("tcp/127.0.0.1:{port}")))
+    }
+
+    /// The `--set` overrides that make the fleet meet on `endpoint` (the learner listens there,
+    /// everyone connects there).
+    pub fn meet_on(endpoint: &str) -> Vec<String> {
+        ["listen", "connect"]
+            .iter()
+            .map(|key| format!("transport.zenoh.{key}=[{endpoint:?}]"))
+            .collect()
+    }
+
     /// Whether this host runs the learner (and its checkpoints).
     pub fn runs_learner(&self) -> bool {
         self.role != Role::Actors
@@ -246,6 +275,24 @@ mod tests {
         }));
         assert_eq!(config.transport.zenoh.connect, ["tcp/10.0.0.1:7447"]);
         assert!(too_high.check_config(&config).unwrap_err().to_string().starts_with("--first-id"));
+    }
+
+    #[test]
+    fn a_whole_zenoh_fleet_without_endpoints_meets_on_a_loopback_port_and_no_other_does() {
+        let all = HostPlan::default();
+        let endpoint = all.loopback_endpoint(&zenoh_config(&[])).expect("a port").expect("chosen");
+        assert!(endpoint.starts_with("tcp/127.0.0.1:"), "{endpoint}");
+        let met = zenoh_config(&HostPlan::meet_on(&endpoint));
+        assert_eq!(met.transport.zenoh.listen, [endpoint.clone()]);
+        assert_eq!(met.transport.zenoh.connect, [endpoint]);
+        let untouched = |config: &Config, plan: HostPlan| {
+            assert_eq!(plan.loopback_endpoint(config).expect("no error"), None);
+        };
+        untouched(&met, all);
+        untouched(&zenoh_config(&["transport.zenoh.connect=['tcp/10.0.0.1:7447']".into()]), all);
+        untouched(&zenoh_config(&["transport.zenoh.multicast_scouting=true".into()]), all);
+        untouched(&pickfleet_config::load(None, &[]).expect("defaults: shm"), all);
+        untouched(&zenoh_config(&[]), HostPlan { role: Role::Learner, first_id: 0 });
     }
 
     #[test]

@@ -2,7 +2,9 @@
 //! processes' own `/metrics` (the learner, every actor, every evaluator; `pickfleet_metrics::
 //! scrape`) and logs one line: env steps and steps/s, updates, weights version, mean return and
 //! pick success of the episodes since the last line, mean policy lag, dropped steps and chunks,
-//! actors alive, and the evaluator's latest values. On an actor host (`--role actors`, no
+//! actors alive (with `(no peer found)` while the learner or an actor reports that its zenoh
+//! session found no peer past its grace, `pickfleet_transport_no_peer`), and the evaluator's
+//! latest values. On an actor host (`--role actors`, no
 //! learner) the line sums that host's actors instead: their env steps, their newest weights
 //! version, return, pick success, dropped chunks and how many answer. Needs fixed metrics ports
 //! (`metrics.port` ≠ 0) and `metrics.enabled`.
@@ -51,6 +53,8 @@ pub struct Status {
     /// Actors the learner sees (on an actor host: its actors that answer).
     pub actors_alive: u64,
     pub actors: usize,
+    /// The learner or one of this host's actors has found no zenoh peer past its grace.
+    pub no_peer: bool,
     /// The weights version the evaluator's values belong to, and the values.
     pub eval_version: Option<u64>,
     pub eval: Vec<EvalCellStatus>,
@@ -73,6 +77,7 @@ impl Status {
             "dropped_steps": self.dropped_steps,
             "chunks_dropped": self.chunks_dropped,
             "actors_alive": self.actors_alive,
+            "no_peer": self.no_peer,
             "eval_version": self.eval_version,
             "eval": self.eval.iter().map(|c| serde_json::json!({
                 "cell": c.cell, "completion": c.completion, "avg_picked": c.avg_picked,
@@ -87,10 +92,11 @@ impl std::fmt::Display for Status {
         let opt = |v: Option<f64>, digits: usize| {
             v.filter(|v| v.is_finite()).map_or("-".to_string(), |v| format!("{v:.digits$}"))
         };
+        let no_peer = if self.no_peer { " (no peer found)" } else { "" };
         if !self.learner {
             return write!(
                 f,
-                "actor host: {} env steps ({:.1}/s), v{}, return {}, pick success {}, dropped {} chunks, actors {}/{}",
+                "actor host: {} env steps ({:.1}/s), v{}, return {}, pick success {}, dropped {} chunks, actors {}/{}{no_peer}",
                 self.env_steps,
                 self.steps_per_s,
                 self.version,
@@ -103,7 +109,7 @@ impl std::fmt::Display for Status {
         }
         write!(
             f,
-            "{} env steps ({:.1}/s), {} updates, v{}, return {}, pick success {}, lag {}, dropped {} steps + {} chunks, actors {}/{}",
+            "{} env steps ({:.1}/s), {} updates, v{}, return {}, pick success {}, lag {}, dropped {} steps + {} chunks, actors {}/{}{no_peer}",
             self.env_steps,
             self.steps_per_s,
             self.updates,
@@ -201,8 +207,10 @@ fn read(endpoints: &Endpoints, previous: &Totals, started: Instant) -> Option<(S
     };
     let (mut chunks_dropped, mut answering, mut actor_steps, mut actor_version) =
         (0.0, 0, 0.0, 0.0);
+    let mut no_peer = from_learner("pickfleet_transport_no_peer") > 0.0;
     for text in endpoints.actors.iter().filter_map(|u| body(u)) {
         answering += 1;
+        no_peer |= value(&text, "pickfleet_transport_no_peer") > 0.0;
         actor_steps += value(&text, "pickfleet_actor_env_steps_total");
         actor_version = f64::max(actor_version, value(&text, "pickfleet_actor_weight_version"));
         now.return_sum += value(&text, "pickfleet_actor_episode_return_sum");
@@ -244,6 +252,7 @@ fn read(endpoints: &Endpoints, previous: &Totals, started: Instant) -> Option<(S
             None => answering,
         },
         actors: endpoints.actors.len(),
+        no_peer,
         ..Default::default()
     };
     // The evaluator that evaluated the newest version speaks for the fleet.
@@ -385,5 +394,10 @@ mod tests {
             host.to_string(),
             "actor host: 1200 env steps (12.3/s), v18, return -0.457, pick success -, dropped 1 chunks, actors 2/2"
         );
+        let alone = Status { actors_alive: 0, no_peer: true, ..host.clone() };
+        assert!(alone.to_string().ends_with(", actors 0/2 (no peer found)"), "{alone}");
+        assert_eq!(alone.json()["no_peer"], true);
+        let alone = Status { learner: true, ..alone };
+        assert!(alone.to_string().ends_with(", actors 0/2 (no peer found)"), "{alone}");
     }
 }

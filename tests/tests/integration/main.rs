@@ -9,6 +9,7 @@ mod fleet_faults;
 mod fleet_handshake;
 mod fleet_hosts;
 mod fleet_netns;
+mod fleet_no_peer;
 mod fleet_partition;
 mod fleet_prometheus;
 mod fleet_resume;
