@@ -4,7 +4,7 @@
 //! [`pickfleet_metrics::curve`]), and a clean stop on SIGINT/SIGTERM (a final checkpoint is
 //! written).
 
-use crate::ac::{LearnerCounters, LearnerError, LearnerLoop, Trainer, UpdateReport};
+use crate::ac::{LearnerCounters, LearnerError, LearnerLoop, SaveMetrics, Trainer, UpdateReport};
 use pickfleet_config::Config;
 use pickfleet_metrics::curve::{self, CurveLog};
 use pickfleet_metrics::{LearnerMetrics, MetricsServer};
@@ -108,6 +108,20 @@ pub fn refuse_occupied(config: &Config, resume: bool) -> Result<(), ProcessError
     Ok(())
 }
 
+/// Removes what saves of crashed learners left in `checkpoint.dir` (`.tmp-…-PID` folders); a
+/// folder that cannot be removed is logged, not fatal (the next start tries again).
+fn remove_stale_saves(config: &Config) {
+    let store = CheckpointStore::new(&config.checkpoint.dir, config.checkpoint.keep);
+    match store.remove_stale() {
+        Ok(cleaned) => {
+            for path in cleaned {
+                tracing::info!("cleaned up {}, left by a save that never finished", path.display());
+            }
+        }
+        Err(e) => tracing::warn!("cannot clean up checkpoint.dir: {e}"),
+    }
+}
+
 /// The learner as every entry point builds it: the occupied-folder refusal, the
 /// fleet's CODs file (see [`resolve_cods_weights`]; the returned config names it), the policy
 /// on the best device with seeded initialization, computing in `learner.precision` where the
@@ -118,6 +132,7 @@ pub fn build(
     options: LearnerOptions,
 ) -> Result<(LearnerLoop, Config), ProcessError> {
     refuse_occupied(config, options.resume)?;
+    remove_stale_saves(config);
     let cods = resolve_cods_weights(config)?;
     model_card::log_cods_source("learner", config.policy.variant, &cods);
     let device = pickfleet_nets::device::best_device();
@@ -187,7 +202,12 @@ pub fn run(
     pickfleet_nets::device::flush_denormals();
     let (learner, config) = build(config, options)?;
     let telemetry = LearnerTelemetry::start(&config)?;
-    let mut learner = learner.with_transport_metrics(telemetry.transport.clone());
+    let mut learner = learner
+        .with_transport_metrics(telemetry.transport.clone())
+        .with_checkpoint_metrics(SaveMetrics {
+            written: telemetry.metrics.checkpoints.clone(),
+            failed: telemetry.metrics.checkpoint_failures.clone(),
+        });
     let factory = TransportFactory::new(&config.transport, telemetry.transport.clone());
     let mut transport = factory.learner()?;
     let mut last = learner.counters();

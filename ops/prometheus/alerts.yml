@@ -62,6 +62,15 @@ groups:
           summary: "the learner {{ $labels.instance }} keeps getting chunks from actors that did not say Hello"
           description: "Chunks without an accepted Hello for 5 minutes: normal for a few seconds after the learner restarts, not for longer (an actor of an old build, or a peer that is not an actor)."
 
+      - alert: PickfleetCheckpointFailing
+        expr: sum by (job, instance, kind) (increase(pickfleet_learner_checkpoint_failures_total[15m])) > 0
+        for: 0s
+        labels:
+          severity: critical
+        annotations:
+          summary: "the learner {{ $labels.instance }} cannot write checkpoints ({{ $labels.kind }})"
+          description: "{{ $value }} checkpoint saves failed in the last 15 minutes ({{ $labels.kind }}: disk_full, quota, read_only, permission or io). Training goes on, but a restart resumes from the last checkpoint that was written: free space on checkpoint.dir's volume (the learner's log names the error once per kind)."
+
       - alert: PickfleetPolicyLagHigh
         expr: histogram_quantile(0.9, sum by (job, instance, le) (rate(pickfleet_learner_policy_lag_bucket[10m]))) > 4
         for: 10m

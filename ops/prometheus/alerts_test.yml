@@ -166,3 +166,26 @@ tests:
             exp_annotations:
               summary: "127.0.0.1:9451 uses 10 % more memory than an hour ago"
               description: "The resident memory of pickfleet-actors at 127.0.0.1:9451 grew by more than 10 % in an hour and stayed there for 15 minutes: a leak (a fleet's processes should stay flat after their first minutes)."
+
+  - name: a failing checkpoint save alerts at once, per kind, and clears when saves succeed again
+    interval: 1m
+    input_series:
+      # The disk fills at minute 5: every save (one a minute) fails until minute 10.
+      - series: 'pickfleet_learner_checkpoint_failures_total{job="pickfleet-learner",instance="127.0.0.1:9450",kind="disk_full"}'
+        values: '0x5 1+1x5 6x30'
+      - series: 'pickfleet_learner_checkpoint_failures_total{job="pickfleet-learner",instance="127.0.0.1:9450",kind="io"}'
+        values: '0x40'
+    alert_rule_test:
+      - eval_time: 4m
+        alertname: PickfleetCheckpointFailing
+        exp_alerts: []
+      - eval_time: 8m
+        alertname: PickfleetCheckpointFailing
+        exp_alerts:
+          - exp_labels: { severity: critical, job: pickfleet-learner, instance: "127.0.0.1:9450", kind: disk_full }
+            exp_annotations:
+              summary: "the learner 127.0.0.1:9450 cannot write checkpoints (disk_full)"
+              description: "3 checkpoint saves failed in the last 15 minutes (disk_full: disk_full, quota, read_only, permission or io). Training goes on, but a restart resumes from the last checkpoint that was written: free space on checkpoint.dir's volume (the learner's log names the error once per kind)."
+      - eval_time: 30m
+        alertname: PickfleetCheckpointFailing
+        exp_alerts: []

@@ -143,6 +143,9 @@ pub struct LearnerMetrics {
     pub actors_alive: Gauge,
     /// `pickfleet_learner_checkpoints_total`: checkpoints written.
     pub checkpoints: Counter,
+    /// `pickfleet_learner_checkpoint_failures_total{kind}`: checkpoint saves that failed, by
+    /// kind (`disk_full`, `quota`, `read_only`, `permission`, `io`, …); training went on.
+    pub checkpoint_failures: Family<CellLabels, Counter>,
 }
 
 impl LearnerMetrics {
@@ -163,6 +166,7 @@ impl LearnerMetrics {
             update_seconds: Histogram::new(exponential_buckets(0.01, 2.0, 12)),
             actors_alive: Gauge::default(),
             checkpoints: Counter::default(),
+            checkpoint_failures: Family::default(),
         };
         let r = registry;
         r.register("pickfleet_learner_updates", "Gradient updates", metrics.updates.clone());
@@ -231,6 +235,11 @@ impl LearnerMetrics {
             "pickfleet_learner_checkpoints",
             "Checkpoints written",
             metrics.checkpoints.clone(),
+        );
+        r.register(
+            "pickfleet_learner_checkpoint_failures",
+            "Checkpoint saves that failed, by kind (training went on)",
+            metrics.checkpoint_failures.clone(),
         );
         metrics
     }

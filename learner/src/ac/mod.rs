@@ -1,11 +1,13 @@
 //! The clipped actor-critic learner (DESIGN §6): [`batch`] (chunks → lag check → GAE →
 //! batches), [`loss`] (clipped surrogate, smooth-L1 value loss, entropy, gradient clip),
 //! [`update`] (epochs of minibatches, Adam on the trainable part of the policy, checkpoint form)
-//! and [`run`] (the learner loop over a `LearnerTransport`).
+//! [`run`] (the learner loop over a `LearnerTransport`) and [`saves`] (its checkpoint writes, which
+//! may fail without stopping it).
 
 pub mod batch;
 pub mod loss;
 pub mod run;
+pub mod saves;
 pub mod update;
 
 #[cfg(test)]
@@ -13,4 +15,5 @@ mod tests;
 
 pub use batch::{Batch, Batcher, Offer, gae};
 pub use run::{LearnerCounters, LearnerError, LearnerLoop, UpdateReport};
+pub use saves::SaveMetrics;
 pub use update::{Trainer, UpdateStats};

@@ -1,9 +1,11 @@
 //! The learner loop over a [`LearnerTransport`]: Hellos answered and chunks checked by the
 //! [`Admission`], trajectory chunks → batcher (lag check) →
-//! update → versioned weights broadcast to every actor, checkpoints by count and by time, and a
-//! report per update for the caller (progress bar, evaluation, learning curve).
+//! update → versioned weights broadcast to every actor, checkpoints by count and by time (a
+//! failed one logged and counted, training goes on: [`super::saves`]), and a report per update
+//! for the caller (progress bar, evaluation, learning curve).
 
 use super::batch::{Batcher, Offer};
+use super::saves::{SaveMetrics, Saves};
 use super::update::{Trainer, UpdateStats};
 use crate::admission::{Admission, Admitted, learner_spec};
 use pickfleet_config::Config;
@@ -83,7 +85,7 @@ pub struct LearnerLoop {
     pub trainer: Trainer,
     batcher: Batcher,
     config: Config,
-    store: CheckpointStore,
+    saves: Saves,
     counters: LearnerCounters,
     episode_returns: std::collections::BTreeMap<(u32, u64), f64>,
     admission: Admission,
@@ -108,7 +110,7 @@ impl LearnerLoop {
             admission: Admission::new(spec, TransportMetrics::unregistered()),
             trainer,
             batcher: Batcher::new(l.gamma, l.gae_lambda, l.max_policy_lag),
-            store: CheckpointStore::new(&config.checkpoint.dir, config.checkpoint.keep),
+            saves: Saves::new(CheckpointStore::new(&config.checkpoint.dir, config.checkpoint.keep)),
             config: config.clone(),
             counters: LearnerCounters::default(),
             episode_returns: Default::default(),
@@ -122,6 +124,12 @@ impl LearnerLoop {
     /// Counts the handshake's refusals into `metrics` (the process's registered families).
     pub fn with_transport_metrics(mut self, metrics: TransportMetrics) -> Self {
         self.admission.set_metrics(metrics);
+        self
+    }
+
+    /// Counts checkpoints written and failed saves into `metrics`.
+    pub fn with_checkpoint_metrics(mut self, metrics: SaveMetrics) -> Self {
+        self.saves.set_metrics(metrics);
         self
     }
 
@@ -161,7 +169,7 @@ impl LearnerLoop {
 
     /// Resumes from the newest whole checkpoint in the store, if any; returns its path.
     pub fn resume(&mut self) -> Result<Option<std::path::PathBuf>, LearnerError> {
-        let Some(loaded) = self.store.load_latest()? else { return Ok(None) };
+        let Some(loaded) = self.saves.store.load_latest()? else { return Ok(None) };
         for skipped in &loaded.skipped {
             tracing::warn!("skipped damaged checkpoint: {skipped}");
         }
@@ -187,7 +195,14 @@ impl LearnerLoop {
 
     /// Writes a checkpoint of the current state; returns its directory.
     pub fn checkpoint(&self) -> Result<std::path::PathBuf, LearnerError> {
-        Ok(self.store.save(&self.checkpoint_data())?)
+        Ok(self.saves.store.save(&self.checkpoint_data())?)
+    }
+
+    /// Writes a checkpoint of the current state as the loop does: a failure is logged and
+    /// counted, not returned ([`Saves::save`]).
+    fn save_checkpoint(&mut self) -> Option<std::path::PathBuf> {
+        let data = self.checkpoint_data();
+        self.saves.save(&data)
     }
 
     /// The current state in checkpoint form (copied out of the networks).
@@ -305,7 +320,7 @@ impl LearnerLoop {
                     "stopping: the update in progress was abandoned; checkpoint at version {}",
                     self.counters.version
                 );
-                self.store.save(&before)?;
+                self.saves.save(&before);
                 return Ok(self.counters);
             };
             self.counters.updates += 1;
@@ -314,7 +329,7 @@ impl LearnerLoop {
             // Lockstep checkpoints every update, before the actor sees the new weights: a
             // learner killed at any point resumes at the actor's version or one ahead of it.
             if lockstep {
-                self.checkpoint()?;
+                self.save_checkpoint();
                 last_checkpoint = Instant::now();
             }
             let broadcast_secs =
@@ -329,8 +344,9 @@ impl LearnerLoop {
                 ck.every_updates > 0 && self.counters.updates.is_multiple_of(ck.every_updates);
             let by_time = ck.every_secs > 0 && last_checkpoint.elapsed().as_secs() >= ck.every_secs;
             if !lockstep && (by_count || by_time) {
-                let path = self.checkpoint()?;
-                tracing::debug!(path = %path.display(), "checkpoint");
+                if let Some(path) = self.save_checkpoint() {
+                    tracing::debug!(path = %path.display(), "checkpoint");
+                }
                 last_checkpoint = Instant::now();
             }
             let mean_return = (since_report.1 > 0).then(|| since_report.0 / since_report.1 as f64);
@@ -345,7 +361,7 @@ impl LearnerLoop {
             };
             on_update(self, &report);
         }
-        self.checkpoint()?;
+        self.save_checkpoint();
         Ok(self.counters)
     }
 }

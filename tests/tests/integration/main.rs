@@ -6,6 +6,7 @@ mod cods_cli;
 mod crate_graph;
 mod fleet_alerts;
 mod fleet_faults;
+mod fleet_full_disk;
 mod fleet_handshake;
 mod fleet_hosts;
 mod fleet_netns;

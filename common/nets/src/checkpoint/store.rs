@@ -1,4 +1,5 @@
-//! [`CheckpointStore`]: atomic save, keep-N pruning, and loading the newest whole checkpoint.
+//! [`CheckpointStore`]: atomic save, keep-N pruning, loading the newest whole checkpoint, and
+//! removing what a crashed save left behind.
 
 use super::files::{
     Manifest, NamedTensor, decode_safetensors, encode_safetensors, sha256_hex, sync_dir,
@@ -14,6 +15,10 @@ const STATE: &str = "state.json";
 const CONFIG: &str = "config.toml";
 const MANIFEST: &str = "MANIFEST.json";
 const PREFIX: &str = "ckpt-";
+/// A save in progress writes into `.tmp-ckpt-<version>-<pid>`; replacing a checkpoint of the
+/// same version moves the old one to `.old-ckpt-<version>-<pid>` for a moment.
+const TMP_PREFIX: &str = ".tmp-";
+const OLD_PREFIX: &str = ".old-";
 /// The manifest entry naming the checkpoint format.
 const FORMAT_KEY: &str = "format";
 /// The format this code writes and reads. Checkpoints written before formats were numbered
@@ -35,6 +40,32 @@ pub enum CheckpointError {
     /// A tensor could not be encoded (shape and length disagree).
     #[error("tensor `{name}` cannot be stored: {message}")]
     BadTensor { name: String, message: String },
+}
+
+impl CheckpointError {
+    /// Every value [`Self::kind`] returns.
+    pub const KINDS: &'static [&'static str] =
+        &["disk_full", "quota", "read_only", "permission", "io", "damaged", "encode"];
+
+    /// What kind of failure this is, as a metric label: `disk_full`, `quota`, `read_only`,
+    /// `permission` and `io` (any other I/O error) for the file system, `damaged` (a
+    /// checkpoint that does not verify or has another format), `encode` (a tensor).
+    pub fn kind(&self) -> &'static str {
+        use std::io::ErrorKind;
+        match self {
+            CheckpointError::Io { source, .. } => match source.kind() {
+                ErrorKind::StorageFull => "disk_full",
+                ErrorKind::QuotaExceeded => "quota",
+                ErrorKind::ReadOnlyFilesystem => "read_only",
+                ErrorKind::PermissionDenied => "permission",
+                _ => "io",
+            },
+            CheckpointError::Damaged { .. } | CheckpointError::UnsupportedFormat { .. } => {
+                "damaged"
+            }
+            CheckpointError::BadTensor { .. } => "encode",
+        }
+    }
 }
 
 /// Counters and identity of a checkpoint: everything but the tensors.
@@ -122,20 +153,37 @@ impl CheckpointStore {
     }
 
     /// Writes `checkpoint` atomically as `ckpt-<version>`, replacing one of the same version, and
-    /// prunes to the newest `keep`. Returns its directory.
+    /// prunes to the newest `keep`. Returns its directory. A save that fails (a full disk)
+    /// removes what it wrote and leaves the checkpoints as they were.
     pub fn save(&self, checkpoint: &Checkpoint) -> Result<PathBuf, CheckpointError> {
+        let name = format!("{PREFIX}{:020}", checkpoint.state.version);
+        let tmp_dir = self.dir.join(format!("{TMP_PREFIX}{name}-{}", std::process::id()));
+        let saved = self.write(checkpoint, &name, &tmp_dir);
+        if saved.is_err() && tmp_dir.exists() {
+            // Best effort: what stays is removed at the next start (`remove_stale`).
+            if let Err(e) = std::fs::remove_dir_all(&tmp_dir) {
+                tracing::warn!("cannot remove {}: {e}", tmp_dir.display());
+            }
+        }
+        saved
+    }
+
+    fn write(
+        &self,
+        checkpoint: &Checkpoint,
+        name: &str,
+        tmp_dir: &Path,
+    ) -> Result<PathBuf, CheckpointError> {
         let io = |path: &Path| {
             let path = path.to_path_buf();
             move |source| CheckpointError::Io { path, source }
         };
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-        let name = format!("{PREFIX}{:020}", checkpoint.state.version);
-        let final_dir = self.dir.join(&name);
-        let tmp_dir = self.dir.join(format!(".tmp-{name}-{}", std::process::id()));
+        let final_dir = self.dir.join(name);
         if tmp_dir.exists() {
             std::fs::remove_dir_all(&tmp_dir).map_err(io(&tmp_dir))?;
         }
-        std::fs::create_dir(&tmp_dir).map_err(io(&tmp_dir))?;
+        std::fs::create_dir(tmp_dir).map_err(io(tmp_dir))?;
 
         let state_json = serde_json::to_vec_pretty(&checkpoint.state)
             .expect("checkpoint state serializes to JSON");
@@ -153,15 +201,19 @@ impl CheckpointStore {
         manifest.insert(FORMAT_KEY.to_string(), FORMAT.to_string());
         let manifest_json = serde_json::to_vec_pretty(&manifest).expect("manifest serializes");
         write_synced(&tmp_dir.join(MANIFEST), &manifest_json)?;
-        sync_dir(&tmp_dir)?;
+        sync_dir(tmp_dir)?;
 
         if final_dir.exists() {
-            let old = self.dir.join(format!(".old-{name}-{}", std::process::id()));
+            let old = self.dir.join(format!("{OLD_PREFIX}{name}-{}", std::process::id()));
             std::fs::rename(&final_dir, &old).map_err(io(&final_dir))?;
-            std::fs::rename(&tmp_dir, &final_dir).map_err(io(&final_dir))?;
+            if let Err(source) = std::fs::rename(tmp_dir, &final_dir) {
+                // Put the previous one back: the version stays whole.
+                let _ = std::fs::rename(&old, &final_dir);
+                return Err(CheckpointError::Io { path: final_dir, source });
+            }
             std::fs::remove_dir_all(&old).map_err(io(&old))?;
         } else {
-            std::fs::rename(&tmp_dir, &final_dir).map_err(io(&final_dir))?;
+            std::fs::rename(tmp_dir, &final_dir).map_err(io(&final_dir))?;
         }
         sync_dir(&self.dir)?;
         self.prune()?;
@@ -220,6 +272,30 @@ impl CheckpointStore {
         Ok(None)
     }
 
+    /// Removes what saves of processes no longer running left behind: `.tmp-ckpt-…-PID`
+    /// folders (a save cut short) and `.old-ckpt-…-PID` ones (a replacement cut short: put back
+    /// as `ckpt-…` when that is missing). Returns the folders removed or put back.
+    pub fn remove_stale(&self) -> Result<Vec<PathBuf>, CheckpointError> {
+        let entries = match std::fs::read_dir(&self.dir) {
+            Ok(entries) => entries,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(source) => return Err(CheckpointError::Io { path: self.dir.clone(), source }),
+        };
+        let mut cleaned = Vec::new();
+        for path in entries.filter_map(Result::ok).map(|e| e.path()) {
+            let Some((prefix, name)) = stale_save(&path) else { continue };
+            let io = |source| CheckpointError::Io { path: path.clone(), source };
+            let whole = self.dir.join(name);
+            if prefix == OLD_PREFIX && !whole.exists() {
+                std::fs::rename(&path, &whole).map_err(io)?;
+            } else {
+                std::fs::remove_dir_all(&path).map_err(io)?;
+            }
+            cleaned.push(path);
+        }
+        Ok(cleaned)
+    }
+
     fn prune(&self) -> Result<(), CheckpointError> {
         let all = self.list()?;
         let excess = all.len().saturating_sub(self.keep);
@@ -229,4 +305,24 @@ impl CheckpointStore {
         }
         Ok(())
     }
+}
+
+/// For a `.tmp-ckpt-<version>-<pid>` or `.old-ckpt-<version>-<pid>` folder whose process is not
+/// running (another pid than this one, not in `/proc`): its prefix and the `ckpt-<version>` name.
+fn stale_save(path: &Path) -> Option<(&'static str, &str)> {
+    if !path.is_dir() {
+        return None;
+    }
+    let file_name = path.file_name()?.to_str()?;
+    let (prefix, rest) = [TMP_PREFIX, OLD_PREFIX]
+        .into_iter()
+        .find_map(|prefix| file_name.strip_prefix(prefix).map(|rest| (prefix, rest)))?;
+    let (name, pid) = rest.rsplit_once('-')?;
+    let pid: u32 = pid.parse().ok()?;
+    let version = name.strip_prefix(PREFIX)?;
+    if version.is_empty() || !version.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let running = pid == std::process::id() || Path::new("/proc").join(pid.to_string()).exists();
+    (!running).then_some((prefix, name))
 }

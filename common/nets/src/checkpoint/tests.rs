@@ -133,3 +133,64 @@ fn the_format_is_recorded_and_another_format_is_refused_by_name() {
     let error = store.load_latest().unwrap_err().to_string();
     assert!(error.contains("pickfleet-checkpoint/99") && error.contains(FORMAT), "{error}");
 }
+
+#[test]
+fn a_failed_save_leaves_no_temporary_and_the_previous_checkpoint_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = CheckpointStore::new(dir.path(), 2);
+    let good = store.save(&sample(1)).unwrap();
+    let mut bad = sample(2);
+    bad.weights[0].shape = vec![7];
+    let e = store.save(&bad).expect_err("a tensor that does not encode");
+    assert_eq!(e.kind(), "encode");
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, [format!("ckpt-{:020}", 1)], "the failed save left {names:?}");
+    let loaded = store.load_latest().unwrap().expect("the previous checkpoint");
+    assert_eq!((loaded.path, loaded.checkpoint), (good, sample(1)));
+}
+
+#[test]
+fn stale_temporaries_of_dead_processes_are_removed_and_an_interrupted_replacement_put_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = CheckpointStore::new(dir.path(), 3);
+    store.save(&sample(1)).unwrap();
+    let saved = store.save(&sample(2)).unwrap();
+    // No process has this pid (above the kernel's largest pid_max).
+    let dead = 4_999_999;
+    let name = |v: u64| format!("ckpt-{v:020}");
+    let cut_short = dir.path().join(format!(".tmp-{}-{dead}", name(3)));
+    std::fs::create_dir(&cut_short).unwrap();
+    std::fs::write(cut_short.join("weights.safetensors"), b"half").unwrap();
+    let replaced = dir.path().join(format!(".old-{}-{dead}", name(1)));
+    std::fs::rename(dir.path().join(name(1)), &replaced).unwrap();
+    let superseded = dir.path().join(format!(".old-{}-{dead}", name(2)));
+    std::fs::create_dir(&superseded).unwrap();
+    let ours = dir.path().join(format!(".tmp-{}-{}", name(4), std::process::id()));
+    std::fs::create_dir(&ours).unwrap();
+    let not_ours = dir.path().join(".tmp-notes");
+    std::fs::create_dir(&not_ours).unwrap();
+
+    let mut cleaned = store.remove_stale().unwrap();
+    cleaned.sort();
+    let mut expected = vec![cut_short.clone(), replaced.clone(), superseded.clone()];
+    expected.sort();
+    assert_eq!(cleaned, expected);
+    assert!(!cut_short.exists() && !replaced.exists() && !superseded.exists());
+    assert!(ours.exists() && not_ours.exists(), "a live save and a foreign folder stay");
+    assert_eq!(store.load(&dir.path().join(name(1))).unwrap(), sample(1));
+    assert_eq!(store.load(&saved).unwrap(), sample(2));
+}
+
+#[test]
+fn a_full_disk_is_its_own_kind() {
+    let io = |kind| CheckpointError::Io { path: "x".into(), source: std::io::Error::from(kind) };
+    assert_eq!(io(std::io::ErrorKind::StorageFull).kind(), "disk_full");
+    assert_eq!(io(std::io::ErrorKind::NotFound).kind(), "io");
+    for e in [io(std::io::ErrorKind::QuotaExceeded), io(std::io::ErrorKind::ReadOnlyFilesystem)] {
+        assert!(CheckpointError::KINDS.contains(&e.kind()), "{}", e.kind());
+    }
+}
