@@ -283,7 +283,7 @@ mod tests {
         let endpoint = all.loopback_endpoint(&zenoh_config(&[])).expect("a port").expect("chosen");
         assert!(endpoint.starts_with("tcp/127.0.0.1:"), "{endpoint}");
         let met = zenoh_config(&HostPlan::meet_on(&endpoint));
-        assert_eq!(met.transport.zenoh.listen, [endpoint.clone()]);
+        assert_eq!(met.transport.zenoh.listen, std::slice::from_ref(&endpoint));
         assert_eq!(met.transport.zenoh.connect, [endpoint]);
         let untouched = |config: &Config, plan: HostPlan| {
             assert_eq!(plan.loopback_endpoint(config).expect("no error"), None);

@@ -181,7 +181,7 @@ impl CheckpointStore {
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
         let final_dir = self.dir.join(name);
         if tmp_dir.exists() {
-            std::fs::remove_dir_all(&tmp_dir).map_err(io(&tmp_dir))?;
+            std::fs::remove_dir_all(tmp_dir).map_err(io(tmp_dir))?;
         }
         std::fs::create_dir(tmp_dir).map_err(io(tmp_dir))?;
 
