@@ -1,22 +1,34 @@
 //! Pickability of the procedural object sets (DESIGN §4): every instance of every split, dropped
 //! alone into the basket, has a cell that the oracle's test picks in at least 99 % of the drops.
 //! The definition is seeds 0–99 (`cargo test --release -p pickfleet-sim --test pickability --
-//! --ignored`, ~20 s); the default run checks seeds 0–19. Also: the novel ring is no output of a
-//! train family (it has a hole through it; no train or test instance has one).
+//! --ignored`, ~20 s); the default run checks seeds 0–19. Both instance sets are checked: the
+//! shipped one (`sim.objects.family_seed` 2024) and the validation set's
+//! (`pickfleet_config::VALIDATION_FAMILY_SEED`). Also: the novel ring is no output of a train
+//! family (it has a hole through it; no train or test instance has one).
 
 use pickfleet_sim::objects::ObjectModel;
 use pickfleet_sim::pickability::split_pickability;
 use pickfleet_sim::{Env, SimConfig, Split};
 use rapier3d::math::Vec3;
 
+/// The default config, and the same with the validation set's object instances.
+fn instance_sets() -> [SimConfig; 2] {
+    let mut validation = SimConfig::default();
+    validation.objects.family_seed = pickfleet_config::VALIDATION_FAMILY_SEED;
+    [SimConfig::default(), validation]
+}
+
 fn every_instance_is_pickable(seeds: u64) {
-    let config = SimConfig::default();
     let mut failing = Vec::new();
-    for split in Split::ALL {
-        for i in split_pickability(&config, split, 0..seeds, false).unwrap() {
-            // At least 99 % of the drops: no more than one failure per hundred.
-            if i.drops - i.pickable_drops > i.drops / 100 {
-                failing.push(format!("{split} {}: {}/{}", i.name, i.pickable_drops, i.drops));
+    for config in instance_sets() {
+        let family_seed = config.objects.family_seed;
+        for split in Split::ALL {
+            for i in split_pickability(&config, split, 0..seeds, false).unwrap() {
+                // At least 99 % of the drops: no more than one failure per hundred.
+                if i.drops - i.pickable_drops > i.drops / 100 {
+                    let (name, got, of) = (&i.name, i.pickable_drops, i.drops);
+                    failing.push(format!("family seed {family_seed}, {split} {name}: {got}/{of}"));
+                }
             }
         }
     }
@@ -56,15 +68,16 @@ fn has_hole(model: &ObjectModel) -> bool {
 
 #[test]
 fn the_novel_ring_has_a_hole_no_train_or_test_instance_has() {
-    let config = SimConfig::default();
-    let models = |split| Env::new(&config, split).unwrap().object_models().to_vec();
-    let novel = models(Split::Novel);
-    let rings: Vec<_> = novel.iter().filter(|m| m.family == "ring").collect();
-    assert!(!rings.is_empty());
-    for ring in rings {
-        assert!(has_hole(ring), "{} has no hole", ring.name);
-    }
-    for model in models(Split::Train).iter().chain(&models(Split::Test)) {
-        assert!(!has_hole(model), "{} ({}) has a hole", model.name, model.family);
+    for config in instance_sets() {
+        let models = |split| Env::new(&config, split).unwrap().object_models().to_vec();
+        let novel = models(Split::Novel);
+        let rings: Vec<_> = novel.iter().filter(|m| m.family == "ring").collect();
+        assert!(!rings.is_empty());
+        for ring in rings {
+            assert!(has_hole(ring), "{} has no hole", ring.name);
+        }
+        for model in models(Split::Train).iter().chain(&models(Split::Test)) {
+            assert!(!has_hole(model), "{} ({}) has a hole", model.name, model.family);
+        }
     }
 }

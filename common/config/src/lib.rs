@@ -4,6 +4,7 @@
 //! Loading, `--set` overrides and the error messages live in [`load`].
 
 mod cods;
+mod eval_set;
 mod fleet;
 mod load;
 mod pipeline;
@@ -16,6 +17,7 @@ pub use cods::{
     CodsConfig, CodsDatasetConfig, CodsEvalConfig, CodsNetConfig, CodsNetSpec, CodsTrainConfig,
     InputMode,
 };
+pub use eval_set::{EvalBins, EvalSet, SEEDS_PER_SET, VALIDATION_FAMILY_SEED};
 pub use fleet::FleetConfig;
 pub use load::{ConfigError, load, load_str};
 pub use pipeline::PipelineConfig;
@@ -80,6 +82,7 @@ impl Config {
         self.transport.validate().map_err(|e| prefixed("transport", e))?;
         self.fleet.validate().map_err(|e| prefixed("fleet", e))?;
         self.pipeline.validate().map_err(|e| prefixed("pipeline", e))?;
+        self.validate_family_seed()?;
         for (key, coef) in [
             ("learner.safety_coef", self.learner.safety_coef),
             ("learner.safety_margin_coef", self.learner.safety_margin_coef),

@@ -3,6 +3,7 @@
 //! evaluation harness. Paper (*paper*) and reference-code (*code*) values are noted per field.
 
 use crate::InvalidValue;
+use crate::eval_set::EvalSet;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -330,10 +331,18 @@ impl Default for ActorConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvalConfig {
+    /// Which bins every evaluation plays ([`EvalSet`]): `validation` (its own seeds and object
+    /// instances: what every decision is read on), `test` (the reserved test seeds on the shipped
+    /// instances: the table of a candidate that ships) or `legacy` (seeds 0… on the shipped
+    /// instances: the tables before the sets existed). `pickfleet eval`, `train`'s periodic
+    /// evaluation, the fleet's evaluator and the pipeline's table all follow it. Default
+    /// `validation`.
+    pub set: EvalSet,
     /// Episodes per (split, object count). Default 50.
     pub episodes: usize,
-    /// Seed of the first evaluation episode (episode i uses seed + i). Default 0: every
-    /// published number is on seeds 0–49.
+    /// Offset of the first episode's seed in the set's block of seeds: episode i plays the
+    /// set's first seed + seed + i (validation 1 000 000 000…, test 2 000 000 000…, legacy 0…).
+    /// Default 0.
     pub seed: u64,
     /// `pickfleet train` evaluates every this many learner updates, the fleet's evaluator every
     /// this many weights versions (0 = never). Default 25.
@@ -354,6 +363,7 @@ pub struct EvalConfig {
 impl Default for EvalConfig {
     fn default() -> Self {
         Self {
+            set: EvalSet::Validation,
             episodes: 50,
             seed: 0,
             every_updates: 25,
@@ -500,6 +510,7 @@ impl EvalConfig {
     pub fn validate(&self) -> Result<(), InvalidValue> {
         at_least_one("episodes", self.episodes)?;
         at_least_one("train_episodes", self.train_episodes)?;
+        self.set.first_seed(self.seed, self.episodes.max(self.train_episodes))?;
         if self.cells.is_empty() {
             return Err(InvalidValue::new("cells", "must name at least one cell (e.g. `test-20`)"));
         }

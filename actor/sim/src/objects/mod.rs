@@ -266,6 +266,27 @@ mod tests {
     }
 
     #[test]
+    fn the_validation_family_seed_draws_other_instances_of_the_same_families() {
+        let validation = pickfleet_config::VALIDATION_FAMILY_SEED;
+        for split in Split::ALL {
+            let shipped = procedural(2024, split, SPLIT_SIZES[0]).unwrap();
+            let other = procedural(validation, split, SPLIT_SIZES[0]).unwrap();
+            assert_eq!(shipped.len(), other.len());
+            for (a, b) in shipped.iter().zip(&other) {
+                assert_eq!(a.family, b.family, "{split}: the same families");
+                assert!(
+                    shipped.iter().all(|s| s.mesh.positions != b.mesh.positions),
+                    "{split}: validation's {} is a shipped instance",
+                    b.name
+                );
+                let (lo, hi) = bounds(b.mesh.positions.iter().copied());
+                let size = (hi - lo).max_element();
+                assert!((0.025..=0.16).contains(&size), "{} is {size} m", b.name);
+            }
+        }
+    }
+
+    #[test]
     fn more_train_instances_keep_the_papers_and_never_meet_a_test_instance() {
         let paper = procedural(2024, Split::Train, SPLIT_SIZES[0]).unwrap();
         let more = procedural(2024, Split::Train, 100).unwrap();
