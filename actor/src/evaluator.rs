@@ -5,12 +5,13 @@
 //! [`NetworkPolicy`] (greedy unless `eval.greedy` is false), exporting the paper's metrics as
 //! `pickfleet_eval_*{split,objects}` with the weights version they belong to, and writing them
 //! to its file in `checkpoint.dir` (`eval.csv` for evaluator 0, beside the learner's
-//! `curve.csv`; see [`pickfleet_metrics::curve`]). Every evaluation uses the same seeds
-//! (`eval.seed`…), so versions are compared on the same bins. A stop (SIGINT/SIGTERM) ends it
-//! within one policy decision: the evaluation in progress is abandoned.
+//! `curve.csv`; see [`pickfleet_metrics::curve`]). Every evaluation plays the same bins, those of
+//! `eval.set` (validation by default: its own seeds and object instances), so versions are
+//! compared on the same bins. A stop (SIGINT/SIGTERM) ends it within one policy decision: the
+//! evaluation in progress is abandoned.
 
 use crate::network::{NetworkPolicy, WeightsSource};
-use pickfleet_config::{Config, EvalCell};
+use pickfleet_config::{Config, EvalBins, EvalCell};
 use pickfleet_metrics::curve::{self, EvalLog, EvalRow};
 use pickfleet_metrics::{EvalMetrics, MetricsServer};
 use pickfleet_nets::{PolicyNet, PolicySpec};
@@ -32,6 +33,8 @@ pub enum EvaluatorError {
     NoCodsWeights,
     #[error("eval.cells: {0}")]
     Cells(String),
+    #[error("the bins of eval.set")]
+    Bins(#[from] pickfleet_config::InvalidValue),
     #[error("metrics endpoint")]
     Metrics(#[from] pickfleet_metrics::ServeError),
     #[error("transport")]
@@ -86,10 +89,14 @@ impl Policy for UntilStopped<'_> {
     }
 }
 
-/// The cells of `eval.cells` as evaluation specs of `eval.train_episodes` episodes each.
-pub fn cell_specs(config: &Config) -> Result<Vec<(EvalCell, EvalSpec)>, EvaluatorError> {
+/// The bins of `eval.set` and the cells of `eval.cells` as evaluation specs of
+/// `eval.train_episodes` episodes each on them.
+pub fn cell_specs(
+    config: &Config,
+) -> Result<(EvalBins, Vec<(EvalCell, EvalSpec)>), EvaluatorError> {
     let cells = config.eval.parsed_cells().map_err(|e| EvaluatorError::Cells(e.to_string()))?;
-    cells
+    let bins = config.eval_bins(config.eval.train_episodes)?;
+    let specs = cells
         .into_iter()
         .map(|cell| {
             let split: Split = cell
@@ -100,11 +107,12 @@ pub fn cell_specs(config: &Config) -> Result<Vec<(EvalCell, EvalSpec)>, Evaluato
                 split,
                 objects: cell.objects,
                 episodes: config.eval.train_episodes,
-                seed: config.eval.seed,
+                seed: bins.first_seed,
             };
             Ok((cell, spec))
         })
-        .collect()
+        .collect::<Result<_, EvaluatorError>>()?;
+    Ok((bins, specs))
 }
 
 /// Runs evaluator `id` until `stop` is set.
@@ -118,7 +126,7 @@ pub fn run(
     if config.policy.cods_weights.as_os_str().is_empty() {
         return Err(EvaluatorError::NoCodsWeights);
     }
-    let cells = cell_specs(config)?;
+    let (bins, cells) = cell_specs(config)?;
     let spec = PolicySpec::from_config(config);
     let net = PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, config.seed)?;
     let mut policy = NetworkPolicy::new(net, config.eval.greedy, format!("evaluator {id}"));
@@ -142,10 +150,13 @@ pub fn run(
         tracing::info!("evaluator {id}: eval.every_updates = 0, nothing to evaluate");
     }
     tracing::info!(
-        "evaluator {id}: every {every} weights versions, {} {} episodes on {}",
+        "evaluator {id}: every {every} weights versions, {} {} episodes on {} of the {} set \
+         (seeds {}…)",
         config.eval.train_episodes,
         if config.eval.greedy { "greedy" } else { "sampled" },
-        config.eval.cells.join(", ")
+        config.eval.cells.join(", "),
+        bins.set,
+        bins.first_seed
     );
     while !stop.load(Ordering::Relaxed) {
         // The first weights that come, then every `every` versions after the last evaluated.
@@ -163,7 +174,7 @@ pub fn run(
         let mut results = Vec::with_capacity(cells.len());
         for (cell, spec) in &cells {
             let mut guarded = UntilStopped { inner: &mut policy, stop };
-            match evaluate(&mut guarded, &config.sim, spec, |_, _| {}) {
+            match evaluate(&mut guarded, &bins.sim, spec, |_, _| {}) {
                 Ok(m) => results.push((cell, m)),
                 Err(_) if stop.load(Ordering::Relaxed) => {
                     tracing::info!(

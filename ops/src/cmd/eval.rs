@@ -1,18 +1,25 @@
 //! `pickfleet eval --policy random|heuristic|CKPT …`: runs episodes on a split through the
 //! simulator's one `evaluate` loop and reports the paper's metrics (completion, avg_picked,
-//! success_rate) plus IK failures, collisions and objects lost. Episodes and seeds come from
-//! `[eval]` (`eval.episodes`, `eval.seed`; `--episodes` overrides the count), so every policy
-//! meets the same bins. A checkpoint policy is rebuilt from the config stored with it (shape,
-//! CODs file); the simulator comes from this command's config. `--matrix` runs the paper's
-//! table: train/test/novel × 20 and 30 objects (× sampled and greedy for a checkpoint).
-//! [`checkpoint_table`] is the same rows on `eval.cells`, for `pickfleet pipeline`.
+//! success_rate, with 95 % intervals) plus IK failures, collisions and objects lost, as a table
+//! (or JSON with `--json`). The bins come from `[eval]`: the set (`eval.set`: validation, test
+//! or legacy — its seeds and object instances, [`pickfleet_config::EvalSet`]), the episodes
+//! (`eval.episodes`; `--episodes` overrides the count) and the offset `eval.seed`, so every
+//! policy meets the same bins; every row names its set and first seed. A checkpoint policy is
+//! rebuilt from the config stored with it (shape, CODs file); the simulator comes from this
+//! command's config. `--matrix` runs the paper's table: train/test/novel × 20 and 30 objects
+//! (× sampled and greedy for a checkpoint, greedy only with `--greedy`). [`checkpoint_table`]
+//! is the same rows on `eval.cells`, for `pickfleet pipeline`.
+
+mod table;
+
+pub use table::markdown_table;
 
 use crate::common_args::CommonArgs;
 use crate::plots::heatmap;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use pickfleet_actor::network::NetworkPolicy;
-use pickfleet_config::{Config, EvalCell};
+use pickfleet_config::{Config, EvalBins, EvalCell, SimConfig};
 use pickfleet_nets::checkpoint::{LoadedPolicy, load_policy};
 use pickfleet_sim::oracle::{OracleConfig, evaluate_oracle};
 use pickfleet_sim::policy::{Heuristic, RandomPolicy, stream};
@@ -52,7 +59,8 @@ pub struct EvalCmd {
     /// the chosen pixel.
     #[arg(long, value_name = "FILE")]
     heatmap: Option<PathBuf>,
-    /// Every split × 20 and 30 objects (× sampled and greedy for a checkpoint).
+    /// Every split × 20 and 30 objects (× sampled and greedy for a checkpoint; greedy only
+    /// with --greedy).
     #[arg(long)]
     matrix: bool,
     #[command(flatten)]
@@ -78,36 +86,50 @@ impl EvalCmd {
         let config = self.common.load_config()?;
         let split: Split = self.split.parse()?;
         let objects = self.objects.unwrap_or(config.sim.num_objects);
-        let chosen = self.choose(&config, split, objects)?;
-        let spec = |split, objects| EvalSpec {
-            split,
-            objects,
-            episodes: self.episodes.unwrap_or(config.eval.episodes),
-            seed: config.eval.seed,
-        };
-        let report = if self.matrix {
-            let mut rows = Vec::new();
+        let episodes = self.episodes.unwrap_or(config.eval.episodes);
+        let bins = config.eval_bins(episodes)?;
+        tracing::info!("{}", describe_bins(&bins, episodes));
+        let chosen = self.choose(&config, &bins, split, objects)?;
+        let spec = |split, objects| EvalSpec { split, objects, episodes, seed: bins.first_seed };
+        let mut rows = Vec::new();
+        if self.matrix {
+            let modes: &[bool] = match (self.greedy, chosen.stochastic) {
+                (true, _) => &[true],
+                (false, true) => &[false, true],
+                (false, false) => &[false],
+            };
             for split in Split::ALL {
                 for objects in [20, 30] {
-                    let modes: &[bool] = if chosen.stochastic { &[false, true] } else { &[false] };
                     for &greedy in modes {
-                        rows.push(row(&chosen, &config, spec(split, objects), greedy, &mut || {})?);
+                        rows.push(row(&chosen, &bins, spec(split, objects), greedy, &mut || {})?);
                     }
                 }
             }
-            serde_json::json!({ "rows": rows })
         } else {
-            row(&chosen, &config, spec(split, objects), self.greedy, &mut || {})?
-        };
+            rows.push(row(&chosen, &bins, spec(split, objects), self.greedy, &mut || {})?);
+        }
         if self.common.json {
+            let report = if self.matrix {
+                let mut report = bins_json(&bins);
+                report["rows"] = serde_json::json!(rows);
+                report
+            } else {
+                rows.remove(0)
+            };
             self.common.emit_json(&report);
         } else {
-            println!("{}", serde_json::to_string_pretty(&report)?);
+            println!("{}\n\n{}", describe_bins(&bins, episodes), markdown_table(&rows));
         }
         Ok(())
     }
 
-    fn choose(&self, config: &Config, split: Split, objects: usize) -> Result<Chosen> {
+    fn choose(
+        &self,
+        config: &Config,
+        bins: &EvalBins,
+        split: Split,
+        objects: usize,
+    ) -> Result<Chosen> {
         fn fixed<P: Policy + Copy + 'static>(policy: P) -> Chosen {
             Chosen {
                 make: Some(Box::new(move |_| Ok(Box::new(policy)))),
@@ -127,7 +149,7 @@ impl EvalCmd {
                 HeuristicKind::Highest => Heuristic::Highest,
             }),
             dir if Path::new(dir).is_dir() => {
-                self.checkpoint(config, Path::new(dir), split, objects)?
+                self.checkpoint(config, bins, Path::new(dir), split, objects)?
             }
             other => {
                 bail!("--policy `{other}`: not random, heuristic, oracle or a checkpoint directory")
@@ -140,13 +162,14 @@ impl EvalCmd {
     fn checkpoint(
         &self,
         config: &Config,
+        bins: &EvalBins,
         dir: &Path,
         split: Split,
         objects: usize,
     ) -> Result<Chosen> {
         tch::set_num_threads(config.learner.threads as i32);
         let loaded = load_checkpoint(dir)?;
-        check_fits(config, &loaded)?;
+        check_fits(&bins.sim, &loaded)?;
         tracing::info!(
             "checkpoint {} (version {}, {} env steps): {}",
             loaded.path.display(),
@@ -155,9 +178,9 @@ impl EvalCmd {
             loaded.policy.describe()
         );
         if let Some(path) = &self.heatmap {
-            let mut env = Env::new(&config.sim, split)?;
-            let obs = env.reset_with(config.eval.seed, objects);
-            let u = f64::from(SimRng::derive(config.eval.seed, stream::EVAL_POLICY).unit());
+            let mut env = Env::new(&bins.sim, split)?;
+            let obs = env.reset_with(bins.first_seed, objects);
+            let u = f64::from(SimRng::derive(bins.first_seed, stream::EVAL_POLICY).unit());
             let d = heatmap::write(&loaded.policy, &obs, self.greedy, u, path)?;
             tracing::info!(
                 "heatmap of the pick at ({}, {}) written to {}",
@@ -175,10 +198,10 @@ fn load_checkpoint(dir: &Path) -> Result<LoadedPolicy> {
     load_policy(dir, tch::Device::Cpu).context("loading the --policy checkpoint")
 }
 
-/// Refuses a checkpoint whose images or action map differ from those `config` simulates (its
+/// Refuses a checkpoint whose images or action map differ from those `sim` simulates (its
 /// network cannot read them).
-fn check_fits(config: &Config, loaded: &LoadedPolicy) -> Result<()> {
-    let (trained, here) = (&loaded.config.sim, &config.sim);
+fn check_fits(sim: &SimConfig, loaded: &LoadedPolicy) -> Result<()> {
+    let (trained, here) = (&loaded.config.sim, sim);
     if trained.camera.resolution != here.camera.resolution
         || trained.action_map() != here.action_map()
     {
@@ -217,8 +240,8 @@ fn checkpoint_chosen(loaded: &LoadedPolicy) -> Chosen {
 
 /// The evaluation table of the checkpoint in `dir` (`pickfleet pipeline`'s last stage): for each
 /// cell the row `pickfleet eval --policy DIR --split S --objects N --episodes E [--greedy]`
-/// prints (greedy as `eval.greedy` says, seeds from `eval.seed`). `on_episode` is called after
-/// every episode.
+/// prints (greedy as `eval.greedy` says, on the bins of `eval.set`). `on_episode` is called
+/// after every episode.
 pub fn checkpoint_table(
     config: &Config,
     dir: &Path,
@@ -227,8 +250,9 @@ pub fn checkpoint_table(
     on_episode: &mut dyn FnMut(),
 ) -> Result<Vec<serde_json::Value>> {
     tch::set_num_threads(config.learner.threads as i32);
+    let bins = config.eval_bins(episodes)?;
     let loaded = load_checkpoint(dir)?;
-    check_fits(config, &loaded)?;
+    check_fits(&bins.sim, &loaded)?;
     let chosen = checkpoint_chosen(&loaded);
     cells
         .iter()
@@ -237,18 +261,38 @@ pub fn checkpoint_table(
                 split: cell.split.parse()?,
                 objects: cell.objects,
                 episodes,
-                seed: config.eval.seed,
+                seed: bins.first_seed,
             };
-            row(&chosen, config, spec, config.eval.greedy, &mut *on_episode)
+            row(&chosen, &bins, spec, config.eval.greedy, &mut *on_episode)
         })
         .collect()
 }
 
+/// What a report says about its bins: the set, the first seed and the object family seed
+/// (`null` for an imported object set).
+fn bins_json(bins: &EvalBins) -> serde_json::Value {
+    serde_json::json!({
+        "set": bins.set.name(),
+        "first_seed": bins.first_seed,
+        "family_seed": bins.family_seed(),
+    })
+}
+
+/// The bins in words, for the log and above the table.
+fn describe_bins(bins: &EvalBins, episodes: usize) -> String {
+    let last = bins.first_seed + episodes.saturating_sub(1) as u64;
+    let objects = match bins.family_seed() {
+        Some(seed) => format!("object instances of sim.objects.family_seed {seed}"),
+        None => format!("imported objects of {}", bins.sim.objects.dir.display()),
+    };
+    format!("eval.set = {}: seeds {}–{last}, {objects}", bins.set, bins.first_seed)
+}
+
 /// One evaluation as a JSON row: the metrics, the split, the object count (and greedy, for a
-/// checkpoint), and what `chosen` says about the policy.
+/// checkpoint), the bins ([`bins_json`]) and what `chosen` says about the policy.
 fn row(
     chosen: &Chosen,
-    config: &Config,
+    bins: &EvalBins,
     spec: EvalSpec,
     greedy: bool,
     on_episode: &mut dyn FnMut(),
@@ -257,21 +301,25 @@ fn row(
     let (m, diagnostics) = match &chosen.make {
         Some(make) => {
             let mut policy = make(greedy)?;
-            let m = evaluate(policy.as_mut(), &config.sim, &spec, |_, _| on_episode());
+            let m = evaluate(policy.as_mut(), &bins.sim, &spec, |_, _| on_episode());
             (m.with_context(context)?, None)
         }
         None => {
             let oracle = OracleConfig::default();
-            let (m, d) = evaluate_oracle(&config.sim, &spec, oracle, |_, _| on_episode())
+            let (m, d) = evaluate_oracle(&bins.sim, &spec, oracle, |_, _| on_episode())
                 .with_context(context)?;
             (m, Some(serde_json::to_value(d)?))
         }
     };
     tracing::info!(
-        split = %spec.split, objects = spec.objects, greedy, completion = m.completion,
-        avg_picked = m.avg_picked, success_rate = ?m.success_rate, "eval"
+        set = %bins.set, split = %spec.split, objects = spec.objects, greedy,
+        completion = m.completion, avg_picked = m.avg_picked,
+        success_rate = %m.success_rate.map_or("n/a".to_string(), |r| format!("{r:.4}")), "eval"
     );
     let mut value = serde_json::to_value(&m)?;
+    for (k, v) in bins_json(bins).as_object().into_iter().flatten() {
+        value[k] = v.clone();
+    }
     value["split"] = serde_json::json!(spec.split.name());
     value["objects"] = serde_json::json!(spec.objects);
     if chosen.stochastic {

@@ -127,6 +127,8 @@ impl PipelineCmd {
             .context("the fleet stage left no checkpoint")?;
         let budget = serde_json::json!({
             "cells": config.eval.cells,
+            "set": config.eval.set.name(),
+            "seed": config.eval.seed,
             "episodes": config.pipeline.eval_episodes,
             "checkpoint": newest.file_name().map(|n| n.to_string_lossy().to_string()),
         });
@@ -269,7 +271,7 @@ fn eval_table(
         bar.set(done, "");
     })?;
     bar.finish();
-    let markdown = stages::markdown_table(&rows);
+    let markdown = crate::cmd::eval::markdown_table(&rows);
     stages::write_json(&run.root().join("eval.json"), &serde_json::json!(rows))?;
     std::fs::write(run.root().join("eval.md"), format!("{markdown}\n"))
         .with_context(|| format!("writing {}", run.root().join("eval.md").display()))?;

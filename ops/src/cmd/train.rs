@@ -100,14 +100,25 @@ impl TrainCmd {
         let (mut unsafe_mass_sum, mut updates_this_run) = (0.0, 0u64);
         let mut eval_error = None;
         let eval_every = config.eval.every_updates;
-        // The same seeds every time, as the fleet's evaluator: versions are compared on the
-        // same bins.
+        // The same bins every time (those of eval.set, validation by default), as the fleet's
+        // evaluator: versions are compared on the same bins.
+        let eval_bins = config.eval_bins(config.eval.train_episodes)?;
         let eval_spec = EvalSpec {
             split: Split::Test,
             objects: config.sim.num_objects,
             episodes: config.eval.train_episodes,
-            seed: config.eval.seed,
+            seed: eval_bins.first_seed,
         };
+        if eval_every > 0 {
+            tracing::info!(
+                "periodic evaluation every {eval_every} updates: {} episodes of test-{} on the {} \
+                 set (seeds {}…)",
+                config.eval.train_episodes,
+                config.sim.num_objects,
+                eval_bins.set,
+                eval_bins.first_seed
+            );
+        }
         let mut on_update = |l: &LearnerLoop, r: &UpdateReport| {
             let c = r.counters;
             last_update = Some(r.stats);
@@ -116,7 +127,7 @@ impl TrainCmd {
             let mut point = r.curve_point();
             if eval_every > 0 && c.updates.is_multiple_of(eval_every) {
                 let mut live = NetworkPolicy::new(&l.trainer.policy, config.eval.greedy, "live");
-                match evaluate(&mut live, &config.sim, &eval_spec, |_, _| {}) {
+                match evaluate(&mut live, &eval_bins.sim, &eval_spec, |_, _| {}) {
                     Ok(m) => {
                         point.eval_success_rate = Some(m.success_rate_all);
                         point.eval_completion = Some(m.completion);

@@ -63,6 +63,40 @@ fn eval_reports_the_paper_metrics_and_refuses_bad_input() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown split `validation`"));
 }
 
+/// `pickfleet eval` names the set it played (validation by default, its own seeds and object
+/// instances; `eval.set` switches), in JSON with the 95 % intervals and as a readable table.
+#[test]
+fn eval_reports_its_set_and_intervals() {
+    let args = ["eval", "--policy", "heuristic", "--split", "test", "--objects", "3"];
+    let args = [&args[..], &["--episodes", "2", "--config", "config/smoke.toml"]].concat();
+    let validation = last_json(&pickfleet(&[&args[..], &["--json"]].concat()));
+    assert_eq!(validation["set"], "validation", "{validation}");
+    assert_eq!(validation["first_seed"], 1_000_000_000u64, "{validation}");
+    assert_eq!(validation["family_seed"], 4242, "{validation}");
+    let [lo, hi] = [0, 1].map(|i| validation["intervals"]["completion"][i].as_f64().unwrap());
+    let completion = validation["completion"].as_f64().unwrap();
+    assert!(lo <= completion && completion <= hi && hi - lo > 0.0, "{validation}");
+    assert!(validation["intervals"]["avg_picked"].is_array(), "{validation}");
+
+    let test = last_json(&pickfleet(&[&args[..], &["--set", "eval.set=test", "--json"]].concat()));
+    assert_eq!(test["set"], "test", "{test}");
+    assert_eq!(test["first_seed"], 2_000_000_000u64, "{test}");
+    assert_eq!(test["family_seed"], 2024, "the shipped instances: {test}");
+
+    let out = pickfleet(&[&args[..], &["--set", "eval.set=legacy"]].concat());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.starts_with("eval.set = legacy: seeds 0–1,"), "{stdout}");
+    let row =
+        stdout.lines().find(|l| l.starts_with("| test-3 |")).unwrap_or_else(|| panic!("{stdout}"));
+    assert!(row.contains("| legacy |") && row.contains(" ["), "{row}");
+    assert!(!stdout.contains("Some(") && !stdout.contains('{'), "no debug forms or JSON: {stdout}");
+
+    let bad = pickfleet(&[&args[..], &["--set", "eval.set=fresh"]].concat());
+    assert_eq!(bad.status.code(), Some(2), "a bad set is a config error");
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("eval.set"));
+}
+
 /// The oracle through the CLI: the same metrics JSON as every policy, its diagnostics beside
 /// them, and on small train bins it clears every one (it picks only where the simulator says a
 /// pick holds and the arm's approach is clear).

@@ -137,30 +137,6 @@ pub fn newest_checkpoint(dir: &Path, keep: usize) -> Result<Option<(PathBuf, u64
     Ok(loaded.map(|l| (l.path, l.checkpoint.state.env_steps)))
 }
 
-/// The rows of `pickfleet eval` as a Markdown table.
-pub fn markdown_table(rows: &[serde_json::Value]) -> String {
-    let num = |v: &serde_json::Value, digits: usize| {
-        v.as_f64().map_or("–".to_string(), |x| format!("{x:.digits$}"))
-    };
-    let mut text = String::from(
-        "| cell | episodes | completion | avg picked | success rate | version | env steps |\n|---|---|---|---|---|---|---|",
-    );
-    for r in rows {
-        text.push_str(&format!(
-            "\n| {}-{} | {} | {} | {} | {} | {} | {} |",
-            r["split"].as_str().unwrap_or("?"),
-            r["objects"],
-            r["episodes"],
-            num(&r["completion"], 3),
-            num(&r["avg_picked"], 2),
-            num(&r["success_rate"], 3),
-            r["version"],
-            r["env_steps"],
-        ));
-    }
-    text
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,16 +162,5 @@ mod tests {
         assert!(run.stage("s", budget.clone(), Whole::No, || work(true)).is_ok_and(|r| !r.skipped));
         assert!(run.stage("t", budget, Whole::Yes, || work(true)).unwrap().skipped);
         assert_eq!(runs, 4);
-    }
-
-    #[test]
-    fn the_table_has_a_row_per_cell() {
-        let rows = [serde_json::json!({
-            "split": "test", "objects": 20, "episodes": 5, "completion": 0.2,
-            "avg_picked": 12.5, "success_rate": null, "version": 7, "env_steps": 640,
-        })];
-        let table = markdown_table(&rows);
-        assert_eq!(table.lines().count(), 3);
-        assert!(table.ends_with("| test-20 | 5 | 0.200 | 12.50 | – | 7 | 640 |"), "{table}");
     }
 }
