@@ -72,8 +72,8 @@ fn a_fleet_writes_its_curve_and_evaluations_and_plot_draws_them() {
     }
     let log = fleet.log().join("\n");
     assert!(
-        log.contains("1 greedy episodes on test-3"),
-        "eval.greedy reaches the evaluator:\n{log}"
+        log.contains("1 greedy episodes on test-3 of the validation set (seeds 1000000000…)"),
+        "eval.greedy and the default eval.set reach the evaluator:\n{log}"
     );
     fleet.interrupt();
     let (status, _) = fleet.wait(Duration::from_secs(90));
