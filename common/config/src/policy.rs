@@ -347,8 +347,8 @@ pub struct EvalConfig {
     /// `pickfleet train` evaluates every this many learner updates, the fleet's evaluator every
     /// this many weights versions (0 = never). Default 25.
     pub every_updates: u64,
-    /// Episodes of each periodic evaluation: during `train` (test split, `sim.num_objects`),
-    /// and per cell of `cells` in the fleet's evaluator. Default 10.
+    /// Episodes of each periodic evaluation, on the bins of `set`: during `train` (test split,
+    /// `sim.num_objects`), and per cell of `cells` in the fleet's evaluator. Default 10.
     pub train_episodes: usize,
     /// The cells (`split-objects`, e.g. `test-20`) the fleet's evaluator and the pipeline's
     /// evaluation table run. Default `["test-20"]`.
