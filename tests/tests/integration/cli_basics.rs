@@ -87,7 +87,17 @@ fn a_missing_file_or_a_bad_checkpoint_prints_each_cause_once() {
     let cods = cods.to_str().expect("utf-8 path");
     let set = format!("policy.cods_weights='{cods}'");
     let line = error_line(
-        &["actor", "--id", "0", "--config", "config/smoke.toml", "--set", &set],
+        &[
+            "actor",
+            "--id",
+            "0",
+            "--config",
+            "config/smoke.toml",
+            "--set",
+            "transport.backend=\"shm\"",
+            "--set",
+            &set,
+        ],
         1,
         &[cods, "No such file or directory", "CODs stream"],
     );
