@@ -10,17 +10,18 @@
 //! under `ONEDNN_MAX_CPU_ISA` (a cap: `AVX2`, `AVX`, …). The end-to-end test runs this command
 //! in a subprocess per cap with `ONEDNN_VERBOSE=1` and reads the ISA oneDNN reports.
 
+use super::bench::train::one_step_batch;
 use crate::common_args::CommonArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
+use pickfleet_actor::policy::pick_obs;
 use pickfleet_config::{Config, PolicyVariant, Precision};
-use pickfleet_learner::ac::{Batcher, Trainer};
+use pickfleet_learner::ac::Trainer;
 use pickfleet_nets::device::supported_precision;
 use pickfleet_nets::fold::{ConvBn, Exec};
 use pickfleet_nets::policy_io::to_channels_last;
-use pickfleet_nets::{PickObs, PolicyInput, PolicyNet, PolicySpec};
+use pickfleet_nets::{PolicyInput, PolicyNet, PolicySpec};
 use pickfleet_sim::{Env, Obs, Split};
-use pickfleet_transport::wire::{ImageDims, StepRecord, TrajectoryChunk};
 use std::time::Instant;
 use tch::{Kind, Tensor};
 
@@ -130,16 +131,6 @@ fn observations(config: &Config, n: usize) -> Result<Vec<Obs>> {
     Ok((0..n as u64).map(|i| env.reset(config.seed + i)).collect())
 }
 
-fn pick_obs(obs: &Obs) -> PickObs<'_> {
-    PickObs {
-        width: obs.width,
-        height: obs.height,
-        rgb: &obs.rgb,
-        depth: &obs.depth,
-        valid: &obs.valid,
-    }
-}
-
 /// One variant's checks, as a JSON report; `failure` names what failed.
 fn check_variant(
     config: &Config,
@@ -188,7 +179,7 @@ fn check_variant(
     let precision = supported_precision(config.learner.precision, tch::Device::Cpu, "check");
     policy.set_precision(precision);
     let mut trainer = Trainer::new(policy, &config.learner, config.seed);
-    let stats = trainer.update(&batch(config, obs)?);
+    let stats = trainer.update(&one_step_batch(config, obs, 0)?);
     let losses = [stats.policy_loss, stats.value_loss, stats.entropy, stats.grad_norm];
     if losses.iter().any(|l| !l.is_finite()) {
         failures.push(format!("the update's losses are not finite: {losses:?}"));
@@ -225,38 +216,4 @@ fn projection_gradient(conv: &ConvBn, xs: &Tensor, channels_last: bool) -> Tenso
     let out = conv.weight().grad().copy();
     let _ = conv.weight().grad().zero_();
     out
-}
-
-/// One batch of `obs` as the learner receives it: one-step episodes with spread actions.
-fn batch(config: &Config, obs: &[Obs]) -> Result<pickfleet_learner::ac::Batch> {
-    let (map_h, map_w) = config.sim.action_map();
-    let dims = ImageDims {
-        height: obs[0].height as u32,
-        width: obs[0].width as u32,
-        map_height: map_h as u32,
-        map_width: map_w as u32,
-    };
-    let mut batcher = Batcher::new(config.learner.gamma, config.learner.gae_lambda, u64::MAX);
-    for (i, o) in obs.iter().enumerate() {
-        let step = StepRecord {
-            episode_id: i as u64,
-            action_x: ((i * 7) % map_w) as u32,
-            action_y: ((i * 3) % map_h) as u32,
-            behaviour_log_prob: -((map_w * map_h) as f32).ln(),
-            value: 0.0,
-            reward: if i % 2 == 0 { 1.0 } else { -0.5 },
-            done: true,
-        };
-        let chunk = TrajectoryChunk::new(
-            0,
-            0,
-            dims,
-            vec![step],
-            o.rgb.clone(),
-            o.depth.clone(),
-            o.valid.clone(),
-        )?;
-        batcher.offer(chunk, 0);
-    }
-    batcher.take(obs.len()).context("a batch of every observation")
 }

@@ -4,10 +4,10 @@
 //! of minibatches, in `learner.precision`). The observations are real: episodes of the
 //! simulator's train split with random valid picks.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use pickfleet_actor::policy::pick_obs;
 use pickfleet_config::Config;
-use pickfleet_learner::ac::{Batcher, Trainer};
+use pickfleet_learner::ac::{Batch, Batcher, Trainer};
 use pickfleet_nets::PolicyNet;
 use pickfleet_nets::device::supported_precision;
 use pickfleet_sim::{Env, Obs, SimRng, Split, heuristics};
@@ -31,6 +31,42 @@ fn observations(config: &Config, steps: usize) -> Result<Vec<Obs>> {
     Ok(out)
 }
 
+/// A batch of one-step episodes, one chunk per frame, their actions spread over the action map
+/// (shifted by `round`) and their rewards mixed: what the learner benchmark and `check kernels`
+/// update on.
+pub(crate) fn one_step_batch(config: &Config, frames: &[Obs], round: usize) -> Result<Batch> {
+    let (map_h, map_w) = config.sim.action_map();
+    let dims = ImageDims {
+        height: frames[0].height as u32,
+        width: frames[0].width as u32,
+        map_height: map_h as u32,
+        map_width: map_w as u32,
+    };
+    let mut batcher = Batcher::new(config.learner.gamma, config.learner.gae_lambda, u64::MAX);
+    for (i, obs) in frames.iter().enumerate() {
+        let step = StepRecord {
+            episode_id: i as u64,
+            action_x: ((i * 7 + round) % map_w) as u32,
+            action_y: ((i * 3) % map_h) as u32,
+            behaviour_log_prob: -((map_w * map_h) as f32).ln(),
+            value: 0.0,
+            reward: if i % 3 == 0 { 0.1 } else { -0.1 },
+            done: true,
+        };
+        let chunk = TrajectoryChunk::new(
+            0,
+            0,
+            dims,
+            vec![step],
+            obs.rgb.clone(),
+            obs.depth.clone(),
+            obs.valid.clone(),
+        )?;
+        batcher.offer(chunk, 0);
+    }
+    batcher.take(frames.len()).context("a batch of every frame")
+}
+
 /// Runs the benchmark and returns its JSON report.
 pub fn run(mut policy: PolicyNet, config: &Config, iterations: usize) -> Result<serde_json::Value> {
     let batch_steps = config.learner.batch_steps;
@@ -48,41 +84,13 @@ pub fn run(mut policy: PolicyNet, config: &Config, iterations: usize) -> Result<
         infer_ms.push(started.elapsed().as_secs_f64() * 1e3);
         infer_cpu_ms.push((thread_cpu_secs() - cpu) * 1e3);
     }
-    let (map_w, map_h) = Env::new(&config.sim, Split::Train)?.action_size();
-    let dims = ImageDims {
-        height: frames[0].height as u32,
-        width: frames[0].width as u32,
-        map_height: map_h as u32,
-        map_width: map_w as u32,
-    };
+    let (map_h, map_w) = config.sim.action_map();
     policy.set_precision(learner_precision);
     let mut trainer = Trainer::new(policy, &config.learner, config.seed);
     let mut samples_per_s = Vec::new();
     let mut samples_per_cpu_s = Vec::new();
     for round in 0..3 {
-        let mut batcher = Batcher::new(config.learner.gamma, config.learner.gae_lambda, u64::MAX);
-        for (i, obs) in frames.iter().take(batch_steps).enumerate() {
-            let step = StepRecord {
-                episode_id: i as u64,
-                action_x: ((i * 7 + round) % map_w) as u32,
-                action_y: ((i * 3) % map_h) as u32,
-                behaviour_log_prob: -((map_w * map_h) as f32).ln(),
-                value: 0.0,
-                reward: if i % 3 == 0 { 0.1 } else { -0.1 },
-                done: true,
-            };
-            let chunk = TrajectoryChunk::new(
-                0,
-                0,
-                dims,
-                vec![step],
-                obs.rgb.clone(),
-                obs.depth.clone(),
-                obs.valid.clone(),
-            )?;
-            batcher.offer(chunk, 0);
-        }
-        let batch = batcher.take(batch_steps).expect("a full batch");
+        let batch = one_step_batch(config, &frames[..batch_steps], round)?;
         let (started, cpu) = (Instant::now(), thread_cpu_secs());
         let stats = trainer.update(&batch);
         samples_per_s.push(stats.samples as f64 / started.elapsed().as_secs_f64());
