@@ -10,7 +10,8 @@ use pickfleet_metrics::{ActorMetrics, MetricsServer};
 use pickfleet_nets::device::supported_precision;
 use pickfleet_nets::{PolicyNet, PolicySpec};
 use pickfleet_sim::{Env, Split};
-use pickfleet_transport::{TransportFactory, TransportMetrics};
+use pickfleet_transport::TransportMetrics;
+use pickfleet_transport_all::TransportFactory;
 use prometheus_client::registry::Registry;
 use std::sync::atomic::AtomicBool;
 

@@ -1,5 +1,9 @@
-//! pickfleet-transport: the [`wire`] format and the transport between the learner and its
-//! actors — one abstraction, three backends, one [`conformance`] suite. No torch, no rapier.
+//! pickfleet-transport: the [`wire`] format and the transport seam between the learner and its
+//! actors — the traits, the in-process `mem` backend, the transport's metrics and what every
+//! backend does with a frame (`deliver_*`, [`check_size`]). No torch, no rapier, no iceoryx2,
+//! no zenoh: the `shm` and `zenoh` backends are crates of their own (`pickfleet-transport-shm`,
+//! `pickfleet-transport-zenoh`), `pickfleet-transport-all` picks one from the config and
+//! `pickfleet-transport-conformance` is the suite every backend passes.
 //!
 //! - many-to-one trajectory streams (actor → learner), order kept per actor, nothing dropped
 //!   under back-pressure: a sender blocks (up to `transport.send_timeout_ms`) until there is room;
@@ -15,27 +19,21 @@
 //! Every frame is a [`crate::wire`] frame; received frames that do not decode are refused,
 //! counted in `pickfleet_transport_decode_errors_total` and skipped. Receives block with a
 //! timeout (no busy spinning). The learner and actor code see only [`LearnerTransport`] and
-//! [`ActorTransport`], made by a [`TransportFactory`] from the config: `mem` (in-process),
-//! `shm` (iceoryx2) or `zenoh`.
+//! [`ActorTransport`], made by `pickfleet_transport_all::TransportFactory` from the config: `mem`
+//! (in-process, [`MemHub`]), `shm` (iceoryx2) or `zenoh`.
 
-pub mod conformance;
+mod deliver;
 mod mem;
 mod metrics;
-mod shm;
 pub mod wire;
-mod zenoh;
-mod zenoh_queue;
-mod zenoh_security;
 
+pub use deliver::{check_size, deliver_control, deliver_incoming, deliver_weights};
 pub use mem::MemHub;
 pub use metrics::{REFUSAL_REASONS, TransportMetrics};
-pub use zenoh_security::{MAX_EVALUATORS, fleet_access_control};
 
 use crate::wire::{
-    Control, Hello, MessageView, Role, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView,
-    WireError,
+    Control, Hello, TrajectoryChunk, TrajectoryView, WeightsBuffer, WeightsView, WireError,
 };
-use pickfleet_config::{TransportBackend, TransportConfig};
 use std::time::{Duration, Instant};
 
 /// Why a transport operation failed.
@@ -59,7 +57,8 @@ pub enum TransportError {
 }
 
 impl TransportError {
-    pub(crate) fn backend(
+    /// A [`TransportError::Backend`]: `backend` refused `operation`, `reason` as it gave it.
+    pub fn backend(
         backend: &'static str,
         operation: impl Into<String>,
         reason: impl std::fmt::Debug,
@@ -190,198 +189,4 @@ pub trait ActorTransport: Send {
         self.recv_weights_with(newer_than, timeout, &mut |view| out = Some(view.to_owned()))?;
         Ok(out)
     }
-}
-
-/// Makes the learner's and the actors' endpoints for the configured backend. For `mem`, every
-/// endpoint made by one factory (or its clones) shares one in-process hub.
-#[derive(Debug, Clone)]
-pub struct TransportFactory {
-    config: TransportConfig,
-    metrics: TransportMetrics,
-    hub: Option<MemHub>,
-}
-
-impl TransportFactory {
-    /// A factory for `config.backend`; endpoints count into `metrics`.
-    pub fn new(config: &TransportConfig, metrics: TransportMetrics) -> Self {
-        let hub = (config.backend == TransportBackend::Mem).then(|| MemHub::new(config));
-        Self { config: config.clone(), metrics, hub }
-    }
-
-    pub fn backend(&self) -> TransportBackend {
-        self.config.backend
-    }
-
-    pub fn metrics(&self) -> &TransportMetrics {
-        &self.metrics
-    }
-
-    /// The learner's endpoint (one per fleet).
-    pub fn learner(&self) -> Result<Box<dyn LearnerTransport>, TransportError> {
-        Ok(match (&self.hub, self.config.backend) {
-            (Some(hub), _) => Box::new(hub.learner(self.metrics.clone())?),
-            (None, TransportBackend::Shm) => {
-                Box::new(shm::ShmLearner::open(&self.config, self.metrics.clone())?)
-            }
-            (None, _) => Box::new(zenoh::ZenohLearner::open(&self.config, self.metrics.clone())?),
-        })
-    }
-
-    /// The endpoint of actor `actor_id`.
-    pub fn actor(&self, actor_id: u32) -> Result<Box<dyn ActorTransport>, TransportError> {
-        Ok(match (&self.hub, self.config.backend) {
-            (Some(hub), _) => Box::new(hub.actor(actor_id, self.metrics.clone())),
-            (None, TransportBackend::Shm) => {
-                Box::new(shm::ShmActor::open(&self.config, actor_id, self.metrics.clone())?)
-            }
-            (None, _) => {
-                Box::new(zenoh::ZenohActor::open(&self.config, actor_id, self.metrics.clone())?)
-            }
-        })
-    }
-}
-
-impl TransportFactory {
-    /// The endpoint of evaluator `id` (`pickfleet evaluator`): it receives the newest weights
-    /// like an actor, and the learner does not count it among the actors (its trajectory stream
-    /// is never used). shm and zenoh only: evaluators are processes of their own.
-    pub fn evaluator(&self, id: u32) -> Result<Box<dyn ActorTransport>, TransportError> {
-        Ok(match (&self.hub, self.config.backend) {
-            (Some(_), _) => {
-                return Err(TransportError::Backend {
-                    backend: "mem",
-                    operation: "opening an evaluator endpoint".into(),
-                    reason: "evaluators run as processes of their own: use shm or zenoh".into(),
-                });
-            }
-            (None, TransportBackend::Shm) => {
-                Box::new(shm::ShmActor::open_evaluator(&self.config, id, self.metrics.clone())?)
-            }
-            (None, _) => {
-                Box::new(zenoh::ZenohActor::open_evaluator(&self.config, id, self.metrics.clone())?)
-            }
-        })
-    }
-}
-
-/// Decodes a frame from the trajectory stream (a chunk or a Hello) and hands it to `f`;
-/// refusals are counted and logged at debug level. A Hello of another format version is refused
-/// and counted, and still handed over as [`Incoming::OtherVersion`]. True when `f` was called.
-pub(crate) fn deliver_incoming(
-    frame: &[u8],
-    metrics: &TransportMetrics,
-    f: &mut dyn FnMut(Incoming<'_>),
-) -> bool {
-    match wire::decode(frame) {
-        Ok(MessageView::Trajectory(view)) => {
-            metrics.received(wire::Kind::Trajectory, frame.len());
-            f(Incoming::Chunk(view));
-            true
-        }
-        Ok(MessageView::Hello(hello)) => {
-            metrics.received(wire::Kind::Hello, frame.len());
-            f(Incoming::Hello(hello));
-            true
-        }
-        Ok(other) => {
-            refuse(unexpected("trajectory stream", &other), metrics);
-            false
-        }
-        Err(error) => {
-            let sender = match error {
-                WireError::UnsupportedVersion { .. } => wire::hello_sender(frame),
-                _ => None,
-            };
-            refuse(error, metrics);
-            match sender {
-                Some((version, Role::Actor, actor)) => {
-                    f(Incoming::OtherVersion { actor, version });
-                    true
-                }
-                _ => false,
-            }
-        }
-    }
-}
-
-/// Decodes a frame from the control stream: the control message if it is addressed to `actor`
-/// (messages for other actors, where a backend shows every actor every message, are skipped
-/// silently); anything else is refused and counted.
-pub(crate) fn deliver_control(
-    frame: &[u8],
-    actor: u32,
-    metrics: &TransportMetrics,
-) -> Option<Control> {
-    match wire::decode(frame) {
-        Ok(MessageView::Control(control)) => (control.to == actor).then(|| {
-            metrics.received(wire::Kind::Control, frame.len());
-            control
-        }),
-        Ok(other) => {
-            refuse(unexpected("control stream", &other), metrics);
-            None
-        }
-        Err(error) => {
-            refuse(error, metrics);
-            None
-        }
-    }
-}
-
-/// Decodes a frame from the weights stream; hands it to `f` when its version is above
-/// `newer_than`. Returns the version handed over.
-pub(crate) fn deliver_weights(
-    frame: &[u8],
-    newer_than: Option<u64>,
-    metrics: &TransportMetrics,
-    f: &mut dyn FnMut(&WeightsView<'_>),
-) -> Option<u64> {
-    match wire::decode(frame) {
-        Ok(MessageView::Weights(view)) => {
-            metrics.received(wire::Kind::Weights, frame.len());
-            if newer_than.is_some_and(|v| view.version <= v) {
-                return None;
-            }
-            f(&view);
-            Some(view.version)
-        }
-        Ok(other) => {
-            refuse(unexpected("weights stream", &other), metrics);
-            None
-        }
-        Err(error) => {
-            refuse(error, metrics);
-            None
-        }
-    }
-}
-
-/// A well-formed frame of a kind that does not belong on `stream`.
-fn unexpected(stream: &'static str, message: &MessageView<'_>) -> WireError {
-    WireError::Malformed {
-        kind: stream,
-        reason: format!("unexpected {} frame", message.kind().name()),
-    }
-}
-
-/// Counts a refused frame and logs it at debug level (the count is what reports it).
-fn refuse(error: WireError, metrics: &TransportMetrics) {
-    tracing::debug!("refused frame: {error}");
-    metrics.refused(&error);
-}
-
-/// Refuses frames over the configured maximum before they are sent.
-pub(crate) fn check_size(
-    kind: wire::Kind,
-    size: usize,
-    config: &TransportConfig,
-) -> Result<(), TransportError> {
-    let (max, key) = match kind {
-        wire::Kind::Weights => (config.max_weights_bytes, "max_weights_bytes"),
-        _ => (config.max_trajectory_bytes, "max_trajectory_bytes"),
-    };
-    if size > max {
-        return Err(TransportError::TooLarge { kind: kind.name(), size, max, key });
-    }
-    Ok(())
 }

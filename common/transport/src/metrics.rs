@@ -91,11 +91,13 @@ impl TransportMetrics {
         Self::default()
     }
 
-    pub(crate) fn sent(&self, kind: Kind, bytes: usize) {
+    /// Counts one frame of `kind`, `bytes` long, sent.
+    pub fn sent(&self, kind: Kind, bytes: usize) {
         self.flow("sent", kind, bytes);
     }
 
-    pub(crate) fn received(&self, kind: Kind, bytes: usize) {
+    /// Counts one frame of `kind`, `bytes` long, received.
+    pub fn received(&self, kind: Kind, bytes: usize) {
         self.flow("received", kind, bytes);
     }
 
@@ -105,7 +107,8 @@ impl TransportMetrics {
         self.messages.get_or_create(&labels).inc();
     }
 
-    pub(crate) fn refused(&self, error: &WireError) {
+    /// Counts one received frame refused by the decoder, by the error's reason.
+    pub fn refused(&self, error: &WireError) {
         self.decode_errors.get_or_create(&ReasonLabels { reason: error.reason() }).inc();
     }
 
@@ -130,7 +133,7 @@ impl TransportMetrics {
     }
 
     /// Whether the session has found no peer past its grace (`pickfleet_transport_no_peer`).
-    pub(crate) fn set_no_peer(&self, alone: bool) {
+    pub fn set_no_peer(&self, alone: bool) {
         self.no_peer.set(i64::from(alone));
     }
 

@@ -199,7 +199,7 @@ fn router_config(dir: &Path, actors: u32, key_prefix: &str, listen: &str) -> Res
             },
         } },
         "access_control":
-            pickfleet_transport::fleet_access_control(key_prefix, actors, &["learner"]),
+            pickfleet_transport_zenoh::fleet_access_control(key_prefix, actors, &["learner"]),
     });
     Ok(serde_json::to_string_pretty(&config)?)
 }

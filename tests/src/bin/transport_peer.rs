@@ -12,7 +12,8 @@
 
 use anyhow::{Context, Result, bail, ensure};
 use pickfleet_transport::wire::{Command, synthetic};
-use pickfleet_transport::{PeerEvent, TransportFactory, TransportMetrics};
+use pickfleet_transport::{PeerEvent, TransportMetrics};
+use pickfleet_transport_all::TransportFactory;
 use std::io::Write;
 use std::time::{Duration, Instant};
 

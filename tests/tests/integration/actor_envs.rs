@@ -4,8 +4,9 @@
 use pickfleet_config::{Config, TransportBackend};
 use pickfleet_learner::admission::{Admission, Admitted, learner_spec};
 use pickfleet_tests::repo_root;
+use pickfleet_transport::TransportMetrics;
 use pickfleet_transport::wire::TrajectoryChunk;
-use pickfleet_transport::{TransportFactory, TransportMetrics};
+use pickfleet_transport_all::TransportFactory;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;

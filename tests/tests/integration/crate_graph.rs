@@ -2,7 +2,8 @@
 //! `cargo metadata`: every edge between pickfleet crates must be one the table allows, torch
 //! (`tch`, `torch-sys`) may not reach config, stats, dataset, transport, metrics or sim, rapier
 //! (`rapier3d`, `parry3d`) may not reach config, stats, dataset, transport or the learner's side
-//! (learner, cods), and the learner's side reaches neither the simulator nor the actor —
+//! (learner, cods), the backends' libraries (`iceoryx2`, `zenoh`) may not reach the transport core
+//! or its conformance suite, and the learner's side reaches neither the simulator nor the actor —
 //! directly or through another pickfleet crate. Every kind of dependency counts (normal, build,
 //! dev). Other external crates are free. Every crate that links libtorch gets its rpath from the
 //! build-support crate `pickfleet-torch-rpath`, a build dependency that `cargo metadata` shows.
@@ -19,6 +20,18 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("pickfleet-torch-rpath", &[]),
     ("pickfleet-metrics", &["pickfleet-config"]),
     ("pickfleet-transport", &["pickfleet-config"]),
+    ("pickfleet-transport-conformance", &["pickfleet-transport"]),
+    ("pickfleet-transport-shm", &["pickfleet-config", "pickfleet-transport"]),
+    ("pickfleet-transport-zenoh", &["pickfleet-config", "pickfleet-transport"]),
+    (
+        "pickfleet-transport-all",
+        &[
+            "pickfleet-config",
+            "pickfleet-transport",
+            "pickfleet-transport-shm",
+            "pickfleet-transport-zenoh",
+        ],
+    ),
     ("pickfleet-nets", &["pickfleet-config", "pickfleet-torch-rpath"]),
     ("pickfleet-sim", &["pickfleet-config", "pickfleet-dataset", "pickfleet-stats"]),
     ("pickfleet-sim-python", &["pickfleet-config", "pickfleet-sim"]),
@@ -28,6 +41,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "pickfleet-config",
             "pickfleet-sim",
             "pickfleet-transport",
+            "pickfleet-transport-all",
             "pickfleet-nets",
             "pickfleet-metrics",
             "pickfleet-torch-rpath",
@@ -37,6 +51,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         "pickfleet-learner",
         &[
             "pickfleet-transport",
+            "pickfleet-transport-all",
             "pickfleet-nets",
             "pickfleet-metrics",
             "pickfleet-config",
@@ -65,6 +80,10 @@ const TORCH_FREE: &[&str] = &[
     "pickfleet-stats",
     "pickfleet-dataset",
     "pickfleet-transport",
+    "pickfleet-transport-conformance",
+    "pickfleet-transport-shm",
+    "pickfleet-transport-zenoh",
+    "pickfleet-transport-all",
     "pickfleet-metrics",
     "pickfleet-sim",
     "pickfleet-sim-python",
@@ -76,12 +95,22 @@ const PHYSICS_FREE: &[&str] = &[
     "pickfleet-stats",
     "pickfleet-dataset",
     "pickfleet-transport",
+    "pickfleet-transport-conformance",
+    "pickfleet-transport-shm",
+    "pickfleet-transport-zenoh",
+    "pickfleet-transport-all",
     "pickfleet-learner",
     "pickfleet-cods",
 ];
 
+/// The transport core and its conformance suite use no backend's library: each backend is a
+/// crate of its own.
+const BACKEND_FREE: &[&str] = &["pickfleet-transport", "pickfleet-transport-conformance"];
+
 /// Crates that may not reach a pickfleet crate, and the crates they are kept from.
 const KEPT_OUT: &[(&str, &[&str])] = &[
+    ("iceoryx2", BACKEND_FREE),
+    ("zenoh", BACKEND_FREE),
     ("tch", TORCH_FREE),
     ("torch-sys", TORCH_FREE),
     ("rapier3d", PHYSICS_FREE),
@@ -185,6 +214,7 @@ fn a_forbidden_edge_is_caught() {
     graph.get_mut("pickfleet-learner").expect("learner").insert("pickfleet-sim".into());
     graph.get_mut("pickfleet-transport").expect("transport").insert("pickfleet-nets".into());
     graph.get_mut("pickfleet-nets").expect("nets").insert("pickfleet-sim".into());
+    graph.get_mut("pickfleet-transport-conformance").expect("suite").insert("zenoh".into());
     let found = violations(&graph);
     assert!(
         found.iter().any(|f| f == "pickfleet-learner → pickfleet-sim is not allowed"),
@@ -193,6 +223,12 @@ fn a_forbidden_edge_is_caught() {
     assert!(
         found.iter().any(|f| f
             .starts_with("tch reaches pickfleet-transport: pickfleet-transport → pickfleet-nets")),
+        "{found:?}"
+    );
+    assert!(
+        found.iter().any(|f| f
+            == "zenoh reaches pickfleet-transport-conformance: \
+                                   pickfleet-transport-conformance → zenoh"),
         "{found:?}"
     );
     for kept_out in ["pickfleet-sim", "rapier3d"] {

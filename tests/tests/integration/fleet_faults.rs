@@ -129,7 +129,8 @@ fn a_damaged_checkpoint_is_detected_and_the_previous_one_used() {
 
 #[test]
 fn garbage_on_the_transport_is_dropped_and_counted_and_nothing_crashes() {
-    use pickfleet_transport::{TransportFactory, TransportMetrics};
+    use pickfleet_transport::TransportMetrics;
+    use pickfleet_transport_all::TransportFactory;
     let dir = tempfile::tempdir().expect("tempdir");
     let args = launch_args(dir.path(), "shm", 1, &["learner.total_env_steps=0".to_string()]);
     let fleet = Fleet::start(&args);

@@ -7,7 +7,8 @@
 use crate::fleet_support::{launch_args, toml_str};
 use pickfleet_tests::{ChildGuard, Fleet, pickfleet_command, scrape};
 use pickfleet_transport::wire::{Command, Message, synthetic};
-use pickfleet_transport::{ActorTransport, TransportError, TransportFactory, TransportMetrics};
+use pickfleet_transport::{ActorTransport, TransportError, TransportMetrics};
+use pickfleet_transport_all::TransportFactory;
 use std::path::Path;
 use std::process::{Command as Process, Stdio};
 use std::time::{Duration, Instant};

@@ -1,12 +1,13 @@
-//! The transport conformance suite (`pickfleet_transport::conformance`) run against the `mem`,
+//! The transport conformance suite (`pickfleet_transport_conformance`) run against the `mem`,
 //! `shm` (iceoryx2) and `zenoh` backends. Each check gets a fresh, unique namespace (service
 //! prefix, key prefix, TCP port) so the checks run in parallel; publishers that must die as a
 //! process does are `transport-peer` child processes.
 
 use pickfleet_tests::{ChildGuard, unique_name};
-use pickfleet_transport::conformance::{self, Namespace, Publisher, SUITE_SETTINGS};
 use pickfleet_transport::wire::synthetic;
-use pickfleet_transport::{ActorTransport, LearnerTransport, TransportFactory, TransportMetrics};
+use pickfleet_transport::{ActorTransport, LearnerTransport, TransportMetrics};
+use pickfleet_transport_all::TransportFactory;
+use pickfleet_transport_conformance::{self as conformance, Namespace, Publisher, SUITE_SETTINGS};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 
@@ -124,6 +125,6 @@ impl Publisher for ProcessPublisher {
     }
 }
 
-pickfleet_transport::conformance_tests!(mem, &super::Backend::Mem);
-pickfleet_transport::conformance_tests!(shm, &super::Backend::Shm);
-pickfleet_transport::conformance_tests!(zenoh, &super::Backend::Zenoh);
+pickfleet_transport_conformance::conformance_tests!(mem, &super::Backend::Mem);
+pickfleet_transport_conformance::conformance_tests!(shm, &super::Backend::Shm);
+pickfleet_transport_conformance::conformance_tests!(zenoh, &super::Backend::Zenoh);

@@ -26,8 +26,9 @@ use pickfleet_config::Config;
 use pickfleet_learner::admission::{Admission, Admitted};
 use pickfleet_transport::wire::{Control, PeerSpec, synthetic};
 use pickfleet_transport::{
-    Incoming, LearnerTransport, PeerEvent, REFUSAL_REASONS, TransportFactory, TransportMetrics,
+    Incoming, LearnerTransport, PeerEvent, REFUSAL_REASONS, TransportMetrics,
 };
+use pickfleet_transport_all::TransportFactory;
 use serde_json::json;
 use std::io::{BufRead, BufReader};
 use std::process::{Child, ChildStdin, Command, Stdio};

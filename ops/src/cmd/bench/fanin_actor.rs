@@ -17,7 +17,8 @@ use clap::Args;
 use pickfleet_transport::wire::{
     Command, FORMAT_VERSION, Hello, ImageDims, PeerSpec, Role, StepRecord, TrajectoryChunk,
 };
-use pickfleet_transport::{ActorTransport, TransportError, TransportFactory, TransportMetrics};
+use pickfleet_transport::{ActorTransport, TransportError, TransportMetrics};
+use pickfleet_transport_all::TransportFactory;
 use serde::{Deserialize, Serialize};
 use std::io::Read;
 use std::time::{Duration, Instant};

@@ -1,17 +1,20 @@
-//! The transport conformance suite: the checks every backend must pass, public so that a new
-//! backend runs exactly the checks `mem`, `shm` and `zenoh` run. A backend's test harness
+//! pickfleet-transport-conformance: the transport conformance suite, the checks every backend
+//! must pass — a test-support crate (a dev-dependency), so that a new backend runs exactly the
+//! checks `mem`, `shm` and `zenoh` run. A backend's test harness
 //! implements [`Backend`] (a fresh, isolated namespace per check: service prefix, key prefix,
 //! port) and calls [`conformance_tests!`](crate::conformance_tests), which makes one `#[test]`
 //! per check. The checks panic on failure, as tests do.
 //!
 //! ```ignore
 //! struct MyBackend;
-//! impl pickfleet_transport::conformance::Backend for MyBackend { /* … */ }
-//! pickfleet_transport::conformance_tests!(my_backend, &MyBackend);
+//! impl pickfleet_transport_conformance::Backend for MyBackend { /* … */ }
+//! pickfleet_transport_conformance::conformance_tests!(my_backend, &MyBackend);
 //! ```
 
-use crate::wire::{Command, Control, Message, synthetic};
-use crate::{ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportMetrics};
+use pickfleet_transport::wire::{Command, Control, Message, synthetic};
+use pickfleet_transport::{
+    ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportMetrics,
+};
 use std::time::{Duration, Instant};
 
 /// Side of the synthetic images (pixels).
@@ -338,7 +341,7 @@ pub fn hellos_and_answers_reach_their_peer(backend: &dyn Backend) {
 macro_rules! conformance_tests {
     ($module:ident, $backend:expr) => {
         mod $module {
-            use $crate::conformance as suite;
+            use $crate as suite;
             #[test]
             fn per_publisher_order_is_kept() {
                 suite::per_publisher_order_is_kept($backend);

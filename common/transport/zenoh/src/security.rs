@@ -16,8 +16,8 @@
 //! The list is the learner's in peer-to-peer fleets; through a `zenohd` router the router is
 //! the one to enforce it (`pickfleet certs router-config` writes the router's, with the learner trusted).
 
-use crate::TransportError;
 use pickfleet_config::TransportConfig;
+use pickfleet_transport::TransportError;
 use serde_json::{Value, json};
 
 /// Evaluator ids the learner's list admits (`fleet.evaluators` is at most 4).

@@ -1,0 +1,188 @@
+//! The learner's end of the `zenoh` backend: the trajectory subscriber, the weights publisher
+//! and its queryable, the actors' liveliness.
+
+use super::*;
+
+/// The learner's end.
+pub struct ZenohLearner {
+    config: TransportConfig,
+    session: zenoh::Session,
+    trajectories: Arc<KeyedQueue<Sample>>,
+    _trajectory_subscriber: Subscriber<()>,
+    weights: Publisher<'static>,
+    latest_weights: Arc<Mutex<Option<ZBytes>>>,
+    _weights_queryable: Queryable<()>,
+    actors: Subscriber<FifoChannelHandler<Sample>>,
+    peer_watch: PeerWatch,
+    metrics: TransportMetrics,
+}
+
+impl Drop for ZenohLearner {
+    /// A receive thread blocked in a full queue must not keep the session from closing.
+    fn drop(&mut self) {
+        self.trajectories.close();
+    }
+}
+
+impl std::fmt::Debug for ZenohLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohLearner").field("zid", &self.session.zid()).finish()
+    }
+}
+
+impl ZenohLearner {
+    pub fn open(
+        config: &TransportConfig,
+        metrics: TransportMetrics,
+    ) -> Result<Self, TransportError> {
+        let z = &config.zenoh;
+        let connect: Vec<String> =
+            z.connect.iter().filter(|e| !z.listen.contains(e)).cloned().collect();
+        // Peer to peer, the actors' links end here and the learner enforces the access list;
+        // through a router, the router does (its peers are the router, not the actors).
+        let access_control = (z.tls.enabled() && z.tls.access_control && z.mode == ZenohMode::Peer)
+            .then(|| security::fleet_access_control(&z.key_prefix, config.max_actors as u32, &[]));
+        let session = open_session(config, "learner", &z.listen, &connect, access_control)?;
+        let peer_watch = PeerWatch::new(config, "the learner", Some(&z.listen), &connect);
+        // `trajectory_queue` chunks per actor, as on shm; the total bounds what many keys hold.
+        let queue = Arc::new(KeyedQueue::new(
+            config.trajectory_queue,
+            config.trajectory_queue * config.max_actors,
+        ));
+        let pushed = Arc::clone(&queue);
+        let trajectory_subscriber = session
+            .declare_subscriber(key(config, "traj/*"))
+            .callback(move |sample| {
+                pushed.push(sample.key_expr().as_str().to_string(), sample);
+            })
+            .wait()
+            .map_err(|e| err("declaring the trajectory subscriber", e))?;
+        let weights = session
+            .declare_publisher(key(config, "weights"))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| err("declaring the weights publisher", e))?;
+        let latest_weights: Arc<Mutex<Option<ZBytes>>> = Arc::new(Mutex::new(None));
+        let (query_tx, query_rx) = mpsc::channel::<Query>();
+        spawn_weights_replier(
+            query_rx,
+            Arc::clone(&latest_weights),
+            key(config, "weights"),
+            metrics.clone(),
+        )?;
+        let weights_queryable = session
+            .declare_queryable(key(config, "weights"))
+            .callback(move |query| {
+                // Never blocks: the replier thread answers.
+                let _ = query_tx.send(query);
+            })
+            .wait()
+            .map_err(|e| err("declaring the weights queryable", e))?;
+        let actors = session
+            .liveliness()
+            .declare_subscriber(key(config, "alive/actor/*"))
+            .history(true)
+            .with(FifoChannel::new(1024))
+            .wait()
+            .map_err(|e| err("declaring the liveliness subscriber", e))?;
+        Ok(Self {
+            config: config.clone(),
+            session,
+            trajectories: queue,
+            _trajectory_subscriber: trajectory_subscriber,
+            weights,
+            latest_weights,
+            _weights_queryable: weights_queryable,
+            actors,
+            peer_watch,
+            metrics,
+        })
+    }
+}
+
+/// Answers weights queries with the newest frame, on a thread of its own (a reply blocks while
+/// the querier's link is congested). Ends when the queryable, and with it the sender, is gone.
+fn spawn_weights_replier(
+    queries: mpsc::Receiver<Query>,
+    latest: Arc<Mutex<Option<ZBytes>>>,
+    weights_key: String,
+    metrics: TransportMetrics,
+) -> Result<(), TransportError> {
+    std::thread::Builder::new()
+        .name("zenoh-weights-replier".into())
+        .spawn(move || {
+            for query in queries {
+                let newest = latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                // No weights yet: dropping the query answers it with no replies.
+                if let Some(bytes) = newest {
+                    let len = bytes.len();
+                    match query.reply(&weights_key, bytes).wait() {
+                        Ok(()) => metrics.sent(Kind::Weights, len),
+                        Err(e) => tracing::warn!("zenoh: answering a weights query failed: {e}"),
+                    }
+                }
+            }
+        })
+        .map(|_| ())
+        .map_err(|e| err("starting the weights replier thread", e))
+}
+
+impl LearnerTransport for ZenohLearner {
+    fn recv_with(
+        &mut self,
+        timeout: Duration,
+        f: &mut dyn FnMut(Incoming<'_>),
+    ) -> Result<bool, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Some(sample) = self.trajectories.pop_timeout(left) else {
+                return Ok(false);
+            };
+            let bytes = sample.payload().to_bytes();
+            if pickfleet_transport::deliver_incoming(&bytes, &self.metrics, f) {
+                return Ok(true);
+            }
+        }
+    }
+
+    fn publish_weights(&mut self, weights: &WeightsBuffer) -> Result<(), TransportError> {
+        let frame = Message::Weights(weights).encode()?;
+        check_size(Kind::Weights, frame.len(), &self.config)?;
+        let len = frame.len();
+        let bytes = ZBytes::from(frame);
+        *self.latest_weights.lock().unwrap_or_else(|p| p.into_inner()) = Some(bytes.clone());
+        self.weights.put(bytes).wait().map_err(|e| err("publishing weights", e))?;
+        self.metrics.sent(Kind::Weights, len);
+        Ok(())
+    }
+
+    fn poll_peers(&mut self) -> Result<Vec<PeerEvent>, TransportError> {
+        self.peer_watch.look(&self.session, &self.metrics);
+        let mut events = Vec::new();
+        while let Some(sample) = self.actors.try_recv().map_err(|e| err("reading liveliness", e))? {
+            let Some(id) =
+                sample.key_expr().as_str().rsplit('/').next().and_then(|s| s.parse().ok())
+            else {
+                continue;
+            };
+            events.push(match sample.kind() {
+                SampleKind::Put => PeerEvent::Joined(id),
+                SampleKind::Delete => PeerEvent::Left(id),
+            });
+        }
+        Ok(events)
+    }
+
+    fn send_control(&mut self, control: &Control) -> Result<(), TransportError> {
+        let frame = Message::Control(control).encode()?;
+        let len = frame.len();
+        self.session
+            .put(key(&self.config, &format!("control/{}", control.to)), frame)
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| err("sending a control message", e))?;
+        self.metrics.sent(Kind::Control, len);
+        Ok(())
+    }
+}
