@@ -70,7 +70,7 @@ fn rasterized_depth_matches_physics_ray_casts() {
     for y in 0..k.height {
         for x in 0..k.width {
             let d = depth[y * k.width + x];
-            let ray_cam = unproject(&k, x, y, 1.0);
+            let ray_cam = unproject(k, x, y, 1.0);
             let dir = (camera.matrix() * ray_cam).normalize();
             let hit = env.scene().cast_ray(camera.centre(), dir, 5.0);
             if d <= 0.0 && hit.is_none() {

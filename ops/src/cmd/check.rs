@@ -166,7 +166,7 @@ fn check_variant(
         let last = projection_gradient(p.conv, &xs, true);
         let scale = first.abs().max().double_value(&[]).max(f64::MIN_POSITIVE);
         let relative = (&last - &first).abs().max().double_value(&[]) / scale;
-        if !(relative <= GRADIENT_TOLERANCE) {
+        if relative.is_nan() || relative > GRADIENT_TOLERANCE {
             failures.push(format!(
                 "the weight gradient of {} differs between layouts by {relative:.3e} of its \
                  largest value (tolerance {GRADIENT_TOLERANCE:e})",
