@@ -149,10 +149,7 @@ struct Fold {
 pub struct ConvBn {
     conv: nn::Conv2D,
     norm: NormLayer,
-    kernel: i64,
-    stride: i64,
-    padding: i64,
-    dilation: i64,
+    shape: ConvShape,
     last: RefCell<Option<Fold>>,
 }
 
@@ -181,20 +178,12 @@ impl ConvBn {
             nn::ConvConfig { stride, padding, dilation, bias: false, ..Default::default() };
         let conv = nn::conv2d(conv_path, c_in, c_out, kernel, config);
         let norm = NormLayer::new(bn_path, c_out, norm);
-        Self { conv, norm, kernel, stride, padding, dilation, last: RefCell::new(None) }
+        Self { conv, norm, shape, last: RefCell::new(None) }
     }
 
     /// The conv's shape.
     pub fn shape(&self) -> ConvShape {
-        let size = self.conv.ws.size();
-        ConvShape {
-            c_in: size[1],
-            c_out: size[0],
-            kernel: self.kernel,
-            stride: self.stride,
-            padding: self.padding,
-            dilation: self.dilation,
-        }
+        self.shape
     }
 
     /// The conv's weight (`[c_out, c_in, k, k]`, the parameter the optimizer updates).
@@ -205,8 +194,8 @@ impl ConvBn {
     /// The conv of `xs` with `weight` (and `bias`): this pair's stride, padding and dilation,
     /// a strided 1×1 conv as a subsample then a stride-1 conv ([`ConvBn`]).
     fn conv(&self, xs: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Tensor {
-        let (s, p, d) = (self.stride, self.padding, self.dilation);
-        if self.kernel == 1 && p == 0 && s > 1 {
+        let ConvShape { kernel, stride: s, padding: p, dilation: d, .. } = self.shape;
+        if kernel == 1 && p == 0 && s > 1 {
             let sampled = xs.slice(2, 0, None, s).slice(3, 0, None, s);
             return sampled.conv2d(weight, bias, [1, 1], [0, 0], [1, 1], 1);
         }
