@@ -21,7 +21,7 @@
 //!   report, without moving anything), `observation()`, `action_size()`, `skipped_objects()`.
 //! - [`Split`], [`Pixel`], [`Obs`], [`Step`], [`StepInfo`], [`Prediction`],
 //!   [`metrics::EpisodeStats`], [`metrics::Metrics`], [`metrics::EndCause`].
-//! - [`Policy`] and [`evaluate`]; [`Oracle`], [`OracleConfig`], [`OracleDiagnostics`] and
+//! - [`Policy`], [`evaluate`] and [`evaluate_observed`] (the same loop with an [`EvalObserver`]); [`Oracle`], [`OracleConfig`], [`OracleDiagnostics`] and
 //!   [`evaluate_oracle`] (metrics and diagnostics of one oracle evaluation).
 //! - [`heuristics`]: `random_valid`, `highest_point`, `flattest_patch`.
 //! - [`capture`]: `Intrinsics`, `CameraPose`, `Frame`, `StaticScene`.
@@ -54,7 +54,7 @@ pub mod suction;
 pub use config::SimConfig;
 pub use env::{Env, Obs, Pixel, Prediction, Step, StepInfo};
 pub use oracle::{Oracle, OracleConfig, OracleDiagnostics, evaluate_oracle};
-pub use policy::{Decision, EvalSpec, Policy, evaluate};
+pub use policy::{Decision, EvalObserver, EvalSpec, Policy, evaluate, evaluate_observed};
 pub use rng::SimRng;
 
 use std::path::PathBuf;

@@ -9,10 +9,11 @@
 //! the periodic evaluation during training and the fleet's evaluator all call it, so a number
 //! means the same thing wherever it was measured. Episode `i` is reset with seed `spec.seed + i`
 //! and the policy's random draws come from [`stream::EVAL_POLICY`] of that seed, so every policy
-//! meets the same bins.
+//! meets the same bins. [`evaluate_observed`] is the same loop with an [`EvalObserver`] shown
+//! every decision and step (what `pickfleet replay` and `eval --gallery` draw).
 
 use crate::config::SimConfig;
-use crate::env::{Env, Obs, Pixel};
+use crate::env::{Env, Obs, Pixel, Step};
 use crate::heuristics;
 use crate::metrics::{EpisodeStats, Metrics};
 use crate::rng::SimRng;
@@ -160,12 +161,44 @@ pub enum EvalError {
     },
 }
 
+/// What [`evaluate_observed`] shows around every step of its episodes: replays, galleries of
+/// failures. The loop calls it; it cannot change what the loop does. Every method does nothing
+/// by default.
+pub trait EvalObserver {
+    /// Episode `episode` was reset with `seed`; `env` shows its first observation.
+    fn episode_started(&mut self, episode: usize, seed: u64, env: &Env) {
+        let _ = (episode, seed, env);
+    }
+    /// The policy chose `decision` on `env`'s current observation (before the step).
+    fn decided(&mut self, env: &Env, decision: &Decision) {
+        let _ = (env, decision);
+    }
+    /// `env` took the step and reported `step` (`env` is after the step).
+    fn stepped(&mut self, env: &Env, step: &Step) {
+        let _ = (env, step);
+    }
+}
+
+/// Observes nothing.
+impl EvalObserver for () {}
+
 /// Plays `spec.episodes` episodes with `policy` and aggregates the paper's metrics.
 /// `on_episode(i, stats)` is called after each episode (progress bars, logs).
 pub fn evaluate(
     policy: &mut dyn Policy,
     sim: &SimConfig,
     spec: &EvalSpec,
+    on_episode: impl FnMut(usize, &EpisodeStats),
+) -> Result<Metrics, EvalError> {
+    evaluate_observed(policy, sim, spec, &mut (), on_episode)
+}
+
+/// [`evaluate`], with `observer` shown every reset, decision and step.
+pub fn evaluate_observed(
+    policy: &mut dyn Policy,
+    sim: &SimConfig,
+    spec: &EvalSpec,
+    observer: &mut dyn EvalObserver,
     mut on_episode: impl FnMut(usize, &EpisodeStats),
 ) -> Result<Metrics, EvalError> {
     let mut env = Env::new(sim, spec.split)?;
@@ -173,12 +206,15 @@ pub fn evaluate(
     for e in 0..spec.episodes {
         let seed = spec.seed.wrapping_add(e as u64);
         env.reset_with(seed, spec.objects);
+        observer.episode_started(e, seed, &env);
         let mut rng = SimRng::derive(seed, stream::EVAL_POLICY);
         while !env.is_done() {
             let decision = policy
                 .act(env.observation(), &env, &mut rng)
                 .map_err(|source| EvalError::Policy { policy: policy.name(), source })?;
-            env.step(decision.pixel)?;
+            observer.decided(&env, &decision);
+            let step = env.step(decision.pixel)?;
+            observer.stepped(&env, &step);
         }
         policy.end_episode(&env);
         on_episode(e, env.episode_stats());
