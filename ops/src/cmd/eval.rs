@@ -8,8 +8,11 @@
 //! rebuilt from the config stored with it (shape, CODs file); the simulator comes from this
 //! command's config. `--matrix` runs the paper's table: train/test/novel × 20 and 30 objects
 //! (× sampled and greedy for a checkpoint, greedy only with `--greedy`). [`checkpoint_table`]
-//! is the same rows on `eval.cells`, for `pickfleet pipeline`.
+//! is the same rows on `eval.cells`, for `pickfleet pipeline`. `--gallery DIR` writes the
+//! picture of the step that ended every episode that did not complete, with an `index.md`
+//! ([`gallery`]).
 
+mod gallery;
 mod table;
 
 pub use table::markdown_table;
@@ -21,34 +24,50 @@ use clap::{Args, ValueEnum};
 use pickfleet_actor::policy::NetworkPolicy;
 use pickfleet_config::{Config, EvalBins, EvalCell, SimConfig};
 use pickfleet_nets::checkpoint::{LoadedPolicy, load_policy};
-use pickfleet_sim::oracle::{OracleConfig, evaluate_oracle};
+use pickfleet_sim::oracle::{Oracle, OracleConfig};
 use pickfleet_sim::policy::{Heuristic, RandomPolicy, stream};
-use pickfleet_sim::{Env, EvalSpec, Policy, SimRng, Split, evaluate};
+use pickfleet_sim::{Env, EvalObserver, EvalSpec, Policy, SimRng, Split, evaluate_observed};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
-enum HeuristicKind {
+pub enum HeuristicKind {
     /// Lowest depth variance in a cup-sized window.
     Flattest,
     /// Nearest the camera.
     Highest,
 }
 
+/// The policy and the bins of an evaluation (`pickfleet eval`, `pickfleet replay`).
 #[derive(Debug, Args)]
-pub struct EvalCmd {
+pub struct PolicyArgs {
     /// `random` (random valid pixel), `heuristic`, `oracle` (privileged: it queries the
     /// simulator, not the observation alone — the upper bound), or a checkpoint directory.
     #[arg(long)]
-    policy: String,
+    pub policy: String,
     /// Which heuristic `--policy heuristic` runs.
     #[arg(long, value_enum, default_value = "flattest")]
-    heuristic: HeuristicKind,
+    pub heuristic: HeuristicKind,
     /// Object split.
     #[arg(long, default_value = "test")]
-    split: String,
+    pub split: String,
     /// Objects per episode (default: sim.num_objects).
     #[arg(long)]
-    objects: Option<usize>,
+    pub objects: Option<usize>,
+}
+
+impl PolicyArgs {
+    /// The split, the object count and the policy these arguments name, on `bins`.
+    pub fn resolve(&self, config: &Config, bins: &EvalBins) -> Result<(Split, usize, Chosen)> {
+        let split: Split = self.split.parse()?;
+        let objects = self.objects.unwrap_or(config.sim.num_objects);
+        Ok((split, objects, choose(&self.policy, self.heuristic, config, bins)?))
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct EvalCmd {
+    #[command(flatten)]
+    what: PolicyArgs,
     /// Episodes (default: eval.episodes).
     #[arg(long)]
     episodes: Option<usize>,
@@ -63,6 +82,11 @@ pub struct EvalCmd {
     /// with --greedy).
     #[arg(long)]
     matrix: bool,
+    /// Write the picture of the step that ended every episode that did not complete (the
+    /// chosen cell marked, the cause written on it) and an index.md of them with their seeds to
+    /// DIR; with --matrix, one folder per row.
+    #[arg(long, value_name = "DIR")]
+    gallery: Option<PathBuf>,
     #[command(flatten)]
     common: CommonArgs,
 }
@@ -71,27 +95,95 @@ pub struct EvalCmd {
 type MakePolicy = Box<dyn Fn(bool) -> Result<Box<dyn Policy>>>;
 
 /// The policy `--policy` names, and what the report says about it.
-struct Chosen {
+pub struct Chosen {
     /// Builds the policy for one row (`greedy` matters to checkpoints only); `None` for the
     /// oracle, whose rows also carry its diagnostics.
     make: Option<MakePolicy>,
     /// Fields added to every row.
     about: serde_json::Value,
     /// Whether greedy and sampled differ (a checkpoint).
-    stochastic: bool,
+    pub stochastic: bool,
+    /// The checkpoint directory of a network policy (its probability maps are drawn).
+    pub checkpoint: Option<PathBuf>,
+    /// The name pictures give the policy.
+    pub label: String,
+}
+
+impl Chosen {
+    /// The policy of one row: `greedy` (checkpoints) takes the most likely cell.
+    pub fn policy(&self, greedy: bool) -> Result<Box<dyn Policy>> {
+        match &self.make {
+            Some(make) => make(greedy),
+            None => Ok(Box::new(Oracle::new(OracleConfig::default()))),
+        }
+    }
+
+    /// The checkpoint's network again, to draw its probability maps (`None` for other policies).
+    pub fn probability_net(&self) -> Result<Option<pickfleet_nets::PolicyNet>> {
+        self.checkpoint.as_deref().map(|dir| Ok(load_checkpoint(dir)?.policy)).transpose()
+    }
+}
+
+/// The policy `--policy NAME` (and `--heuristic`) names, for evaluations on `bins`.
+pub fn choose(
+    name: &str,
+    heuristic: HeuristicKind,
+    config: &Config,
+    bins: &EvalBins,
+) -> Result<Chosen> {
+    fn fixed<P: Policy + Copy + 'static>(policy: P) -> Chosen {
+        Chosen {
+            make: Some(Box::new(move |_| Ok(Box::new(policy)))),
+            about: serde_json::json!({ "policy": policy.name() }),
+            stochastic: false,
+            checkpoint: None,
+            label: policy.name(),
+        }
+    }
+    Ok(match name {
+        "random" => fixed(RandomPolicy),
+        "oracle" => Chosen {
+            make: None,
+            about: serde_json::json!({ "policy": "oracle" }),
+            stochastic: false,
+            checkpoint: None,
+            label: "oracle".into(),
+        },
+        "heuristic" => fixed(match heuristic {
+            HeuristicKind::Flattest => Heuristic::Flattest,
+            HeuristicKind::Highest => Heuristic::Highest,
+        }),
+        dir if Path::new(dir).is_dir() => {
+            tch::set_num_threads(config.learner.threads as i32);
+            let loaded = load_checkpoint(Path::new(dir))?;
+            check_fits(&bins.sim, &loaded)?;
+            tracing::info!(
+                "checkpoint {} (version {}, {} env steps): {}",
+                loaded.path.display(),
+                loaded.state.version,
+                loaded.state.env_steps,
+                loaded.policy.describe()
+            );
+            checkpoint_chosen(&loaded)
+        }
+        other => {
+            bail!("--policy `{other}`: not random, heuristic, oracle or a checkpoint directory")
+        }
+    })
 }
 
 impl EvalCmd {
     pub fn run(self) -> Result<()> {
         let config = self.common.load_config()?;
-        let split: Split = self.split.parse()?;
-        let objects = self.objects.unwrap_or(config.sim.num_objects);
         let episodes = self.episodes.unwrap_or(config.eval.episodes);
         let bins = config.eval_bins(episodes)?;
         tracing::info!("{}", describe_bins(&bins, episodes));
-        let chosen = self.choose(&config, &bins, split, objects)?;
+        let (split, objects, chosen) = self.what.resolve(&config, &bins)?;
+        if let Some(path) = &self.heatmap {
+            self.write_heatmap(&chosen, &bins, split, objects, path)?;
+        }
         let spec = |split, objects| EvalSpec { split, objects, episodes, seed: bins.first_seed };
-        let mut rows = Vec::new();
+        let mut cells = Vec::new();
         if self.matrix {
             let modes: &[bool] = match (self.greedy, chosen.stochastic) {
                 (true, _) => &[true],
@@ -101,12 +193,30 @@ impl EvalCmd {
             for split in Split::ALL {
                 for objects in [20, 30] {
                     for &greedy in modes {
-                        rows.push(row(&chosen, &bins, spec(split, objects), greedy, &mut || {})?);
+                        cells.push((spec(split, objects), greedy));
                     }
                 }
             }
         } else {
-            rows.push(row(&chosen, &bins, spec(split, objects), self.greedy, &mut || {})?);
+            cells.push((spec(split, objects), self.greedy));
+        }
+        let mut rows = Vec::new();
+        let mut galleries = Vec::new();
+        for (spec, greedy) in cells {
+            let mut recorder = self.gallery.as_ref().map(|_| gallery::recorder());
+            let observer: &mut dyn EvalObserver = match recorder.as_mut() {
+                Some(r) => r,
+                None => &mut (),
+            };
+            rows.push(row(&chosen, &bins, spec, greedy, observer, &mut || {})?);
+            if let (Some(dir), Some(recorder)) = (&self.gallery, recorder) {
+                let cell = gallery::Cell { bins: &bins, spec, greedy, chosen: &chosen };
+                let folder = if self.matrix { dir.join(cell.name()) } else { dir.clone() };
+                galleries.push(gallery::write(&cell, recorder.finished, &folder)?);
+            }
+        }
+        if let (Some(dir), true) = (&self.gallery, self.matrix) {
+            gallery::write_matrix_index(dir, &galleries)?;
         }
         if self.common.json {
             let report = if self.matrix {
@@ -123,73 +233,27 @@ impl EvalCmd {
         Ok(())
     }
 
-    fn choose(
+    /// `--heatmap FILE`: the picture of a checkpoint's first decision on the first bin.
+    fn write_heatmap(
         &self,
-        config: &Config,
+        chosen: &Chosen,
         bins: &EvalBins,
         split: Split,
         objects: usize,
-    ) -> Result<Chosen> {
-        fn fixed<P: Policy + Copy + 'static>(policy: P) -> Chosen {
-            Chosen {
-                make: Some(Box::new(move |_| Ok(Box::new(policy)))),
-                about: serde_json::json!({ "policy": policy.name() }),
-                stochastic: false,
-            }
-        }
-        Ok(match self.policy.as_str() {
-            "random" => fixed(RandomPolicy),
-            "oracle" => Chosen {
-                make: None,
-                about: serde_json::json!({ "policy": "oracle" }),
-                stochastic: false,
-            },
-            "heuristic" => fixed(match self.heuristic {
-                HeuristicKind::Flattest => Heuristic::Flattest,
-                HeuristicKind::Highest => Heuristic::Highest,
-            }),
-            dir if Path::new(dir).is_dir() => {
-                self.checkpoint(config, bins, Path::new(dir), split, objects)?
-            }
-            other => {
-                bail!("--policy `{other}`: not random, heuristic, oracle or a checkpoint directory")
-            }
-        })
-    }
-
-    /// A checkpoint policy: loaded once per row (so greedy and sampled rows are independent),
-    /// with the heatmap of its first decision written first when asked.
-    fn checkpoint(
-        &self,
-        config: &Config,
-        bins: &EvalBins,
-        dir: &Path,
-        split: Split,
-        objects: usize,
-    ) -> Result<Chosen> {
-        tch::set_num_threads(config.learner.threads as i32);
-        let loaded = load_checkpoint(dir)?;
-        check_fits(&bins.sim, &loaded)?;
-        tracing::info!(
-            "checkpoint {} (version {}, {} env steps): {}",
-            loaded.path.display(),
-            loaded.state.version,
-            loaded.state.env_steps,
-            loaded.policy.describe()
-        );
-        if let Some(path) = &self.heatmap {
-            let mut env = Env::new(&bins.sim, split)?;
-            let obs = env.reset_with(bins.first_seed, objects);
-            let u = f64::from(SimRng::derive(bins.first_seed, stream::EVAL_POLICY).unit());
-            let d = heatmap::write(&loaded.policy, &obs, self.greedy, u, path)?;
-            tracing::info!(
-                "heatmap of the pick at ({}, {}) written to {}",
-                d.x,
-                d.y,
-                path.display()
+        path: &Path,
+    ) -> Result<()> {
+        let Some(net) = chosen.probability_net()? else {
+            bail!(
+                "--heatmap draws a network policy's probabilities: --policy must be a checkpoint"
             );
-        }
-        Ok(checkpoint_chosen(&loaded))
+        };
+        let mut env = Env::new(&bins.sim, split)?;
+        let obs = env.reset_with(bins.first_seed, objects);
+        let u = f64::from(SimRng::derive(bins.first_seed, stream::EVAL_POLICY).unit());
+        let bin = format!("{split}-{objects} · eval.set {} seed {}", bins.set, bins.first_seed);
+        let d = heatmap::write(&net, &obs, self.greedy, u, (&chosen.label, &bin), path)?;
+        tracing::info!("heatmap of the pick at ({}, {}) written to {}", d.x, d.y, path.display());
+        Ok(())
     }
 }
 
@@ -228,6 +292,7 @@ fn checkpoint_chosen(loaded: &LoadedPolicy) -> Chosen {
         "env_steps": loaded.state.env_steps,
     });
     let path = loaded.path.clone();
+    let label = path.display().to_string();
     Chosen {
         make: Some(Box::new(move |greedy| {
             let net = load_checkpoint(&path)?.policy;
@@ -235,6 +300,8 @@ fn checkpoint_chosen(loaded: &LoadedPolicy) -> Chosen {
         })),
         about,
         stochastic: true,
+        checkpoint: Some(loaded.path.clone()),
+        label,
     }
 }
 
@@ -263,7 +330,7 @@ pub fn checkpoint_table(
                 episodes,
                 seed: bins.first_seed,
             };
-            row(&chosen, &bins, spec, config.eval.greedy, &mut *on_episode)
+            row(&chosen, &bins, spec, config.eval.greedy, &mut (), &mut *on_episode)
         })
         .collect()
 }
@@ -289,26 +356,29 @@ fn describe_bins(bins: &EvalBins, episodes: usize) -> String {
 }
 
 /// One evaluation as a JSON row: the metrics, the split, the object count (and greedy, for a
-/// checkpoint), the bins ([`bins_json`]) and what `chosen` says about the policy.
+/// checkpoint), the bins ([`bins_json`]) and what `chosen` says about the policy. `observer`
+/// sees every step of the loop.
 fn row(
     chosen: &Chosen,
     bins: &EvalBins,
     spec: EvalSpec,
     greedy: bool,
+    observer: &mut dyn EvalObserver,
     on_episode: &mut dyn FnMut(),
 ) -> Result<serde_json::Value> {
     let context = || format!("evaluating on {} with {} objects", spec.split, spec.objects);
     let (m, diagnostics) = match &chosen.make {
         Some(make) => {
             let mut policy = make(greedy)?;
-            let m = evaluate(policy.as_mut(), &bins.sim, &spec, |_, _| on_episode());
+            let m =
+                evaluate_observed(policy.as_mut(), &bins.sim, &spec, observer, |_, _| on_episode());
             (m.with_context(context)?, None)
         }
         None => {
-            let oracle = OracleConfig::default();
-            let (m, d) = evaluate_oracle(&bins.sim, &spec, oracle, |_, _| on_episode())
+            let mut oracle = Oracle::new(OracleConfig::default());
+            let m = evaluate_observed(&mut oracle, &bins.sim, &spec, observer, |_, _| on_episode())
                 .with_context(context)?;
-            (m, Some(serde_json::to_value(d)?))
+            (m, Some(serde_json::to_value(oracle.diagnostics())?))
         }
     };
     tracing::info!(

@@ -11,6 +11,7 @@ mod pipeline;
 mod plot;
 mod processes;
 mod progress;
+mod replay;
 mod sim;
 mod train;
 
@@ -25,6 +26,9 @@ pub enum Command {
     Sim(sim::SimCmd),
     /// Evaluate a policy (random, heuristic) on a split: completion, avg_picked, success_rate.
     Eval(eval::EvalCmd),
+    /// One episode step by step, as eval plays it: `--out F.gif` (a labelled frame per action)
+    /// or `--out F.rrd` (a rerun recording: images, point cloud, approach, scalars).
+    Replay(replay::ReplayCmd),
     /// Write the CODs multi-view dataset (exact correspondences) for `cods train`/`cods eval`.
     Dataset(dataset::DatasetCmd),
     /// CODs descriptors: `cods train`, `cods eval` (matching error, accuracy), `cods bench`.
@@ -61,6 +65,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Config(cmd) => cmd.run(),
         Command::Sim(cmd) => cmd.run(),
         Command::Eval(cmd) => cmd.run(),
+        Command::Replay(cmd) => cmd.run(),
         Command::Dataset(cmd) => cmd.run(),
         Command::Cods(cmd) => cmd.run(),
         Command::Train(cmd) => cmd.run(),

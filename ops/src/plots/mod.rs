@@ -1,9 +1,12 @@
-//! Pictures the commands write: the learning curve of `pickfleet train` ([`curve`]) and the
-//! action heatmap of one decision ([`heatmap`]). Charts are drawn with `plotters` and the
-//! embedded font of [`fonts`].
+//! Pictures the commands write: the learning curve of `pickfleet train` ([`curve`]), the labelled
+//! picture of one decision ([`frame`], on the [`colormap`]) that replays, galleries and the
+//! action heatmap ([`heatmap`]) are made of. Text is drawn with `plotters` and the embedded font
+//! of [`fonts`].
 
+pub mod colormap;
 pub mod curve;
 pub mod fonts;
+pub mod frame;
 pub mod heatmap;
 
 use std::path::PathBuf;

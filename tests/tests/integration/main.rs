@@ -27,6 +27,7 @@ mod proof_iceoryx2;
 mod proof_metrics;
 mod proof_torch;
 mod proof_zenoh;
+mod replay_cli;
 mod sim_cli;
 mod train_smoke;
 mod transport_conformance;
