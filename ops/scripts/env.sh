@@ -16,13 +16,6 @@ unset LIBTORCH LIBTORCH_LIB LIBTORCH_INCLUDE
 # `test.sh` (or the other way round, or either twice) finds everything built with the same
 # features and compiles nothing. (Building only `-p pickfleet --bins` unified features
 # differently and rebuilt the torch crates.)
-# `PICKFLEET_RERUN=1` adds the `rerun` feature (`pickfleet replay --out F.rrd`) to this build and
-# to the test command's: the rerun SDK adds more to a clean build than CI allows, so it is off
-# by default (docs/replay.md).
-pickfleet_features=()
-if [ "${PICKFLEET_RERUN:-0}" = 1 ]; then
-  pickfleet_features=(--features pickfleet/rerun)
-fi
 pickfleet_build() {
-  (cd "$pickfleet_root" && cargo build --release --locked --workspace --all-targets "${pickfleet_features[@]}" "$@")
+  (cd "$pickfleet_root" && cargo build --release --locked --workspace --all-targets "$@")
 }

@@ -65,9 +65,9 @@ print(passed, failed)
 PY
 }
 if [ "$#" -gt 0 ]; then
-  run_part cargo cargo test --release --locked --no-fail-fast "${pickfleet_features[@]}" "$@"
+  run_part cargo cargo test --release --locked --no-fail-fast "$@"
 else
-  run_part cargo cargo test --release --locked --workspace --no-fail-fast "${pickfleet_features[@]}"
+  run_part cargo cargo test --release --locked --workspace --no-fail-fast
   # The Python side: the Gymnasium env pickfleet_sim and the PyTorch policy pickfleet_torch,
   # against the binaries just built.
   run_part python bash ops/scripts/test-python.sh

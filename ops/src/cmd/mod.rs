@@ -26,8 +26,7 @@ pub enum Command {
     Sim(sim::SimCmd),
     /// Evaluate a policy (random, heuristic) on a split: completion, avg_picked, success_rate.
     Eval(eval::EvalCmd),
-    /// One episode step by step, as eval plays it: `--out F.gif` (a labelled frame per action)
-    /// or `--out F.rrd` (a rerun recording: images, point cloud, approach, scalars).
+    /// One episode step by step, as eval plays it: `--out F.gif` (a labelled frame per action).
     Replay(replay::ReplayCmd),
     /// Write the CODs multi-view dataset (exact correspondences) for `cods train`/`cods eval`.
     Dataset(dataset::DatasetCmd),

@@ -64,5 +64,5 @@ fn replay_writes_a_gif_and_refuses_a_seed_outside_its_set() {
     let stderr = String::from_utf8_lossy(&bad.stderr);
     assert!(stderr.contains("--seed 7 is not a bin of eval.set = validation"), "{stderr}");
     let bad = pickfleet(&[&args[..], &["--out", "replay.mp4"]].concat());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected a .gif or .rrd file"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected a .gif file"));
 }

@@ -3,13 +3,11 @@
 //! its object instances; seed K is eval's episode K − first seed), the same policy draws and
 //! `--greedy` as eval's, through the same loop (`pickfleet_sim::evaluate_observed` with a
 //! [`record::Recorder`]). Each `--out` is written by its extension: `.gif`, an animated GIF
-//! with a labelled frame per action ([`gif`]); `.rrd`, a rerun recording ([`rrd`], in builds
-//! with the `rerun` feature, the default).
+//! with a labelled frame per action ([`gif`]). A rerun recording (`.rrd`) is refused with the
+//! reason: the rerun SDK is not a dependency (its build cost, docs/replay.md).
 
 pub mod gif;
 pub mod record;
-#[cfg(feature = "rerun")]
-pub mod rrd;
 
 use super::eval::PolicyArgs;
 use crate::common_args::CommonArgs;
@@ -32,8 +30,8 @@ pub struct ReplayCmd {
     /// Checkpoint policies: take the most likely valid cell instead of sampling (as eval's).
     #[arg(long)]
     greedy: bool,
-    /// Where to write the replay: `.gif` (animated, a frame per action) or `.rrd` (a rerun
-    /// recording); repeat for both from one run.
+    /// Where to write the replay: `.gif` (animated, a frame per action); repeat for several
+    /// files from one run.
     #[arg(long, value_name = "FILE", required = true)]
     out: Vec<PathBuf>,
     #[command(flatten)]
@@ -44,17 +42,17 @@ pub struct ReplayCmd {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Output {
     Gif,
-    Rrd,
 }
 
 fn output_of(path: &Path) -> Result<Output> {
     match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
         Some("gif") => Ok(Output::Gif),
-        Some("rrd") if cfg!(feature = "rerun") => Ok(Output::Rrd),
-        Some("rrd") => {
-            bail!("--out {}: this pickfleet was built without the `rerun` feature", path.display())
-        }
-        _ => bail!("--out {}: expected a .gif or .rrd file", path.display()),
+        Some("rrd") => bail!(
+            "--out {}: rerun recordings are not built into pickfleet (the rerun SDK's build cost, \
+             docs/replay.md); write a .gif",
+            path.display()
+        ),
+        _ => bail!("--out {}: expected a .gif file", path.display()),
     }
 }
 
@@ -114,10 +112,6 @@ impl ReplayCmd {
                 Output::Gif => {
                     gif::write(&episode, &title, path)?;
                 }
-                #[cfg(feature = "rerun")]
-                Output::Rrd => rrd::write(&episode, &title, path)?,
-                #[cfg(not(feature = "rerun"))]
-                Output::Rrd => unreachable!("refused by output_of"),
             }
             let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
             tracing::info!("wrote {} ({bytes} bytes)", path.display());

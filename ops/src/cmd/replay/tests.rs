@@ -1,5 +1,4 @@
-//! A replay is eval's episode of its seed, step for step; its GIF has a frame per action and
-//! its rerun recording reads back.
+//! A replay is eval's episode of its seed, step for step; its GIF has a frame per action.
 
 use super::*;
 use crate::cmd::eval::{Chosen, HeuristicKind, choose};
@@ -98,27 +97,4 @@ fn the_gif_has_a_frame_per_action_and_one_of_the_end() {
         read += 1;
     }
     assert_eq!(read, frames);
-}
-
-#[cfg(feature = "rerun")]
-#[test]
-fn the_rerun_recording_reads_back_with_every_entity() {
-    let (episode, dir) = smoke_episode();
-    let path = dir.path().join("replay.rrd");
-    rrd::write(&episode, "heuristic · test-4", &path).unwrap();
-    let contents = rrd::read_back(&path).unwrap();
-    for entity in [
-        "/world/camera",
-        "/world/camera/rgb",
-        "/world/camera/depth",
-        "/world/scene",
-        "/world/approach",
-        "/policy/map",
-        "/events",
-        "/metrics/picked",
-        "/metrics/objects_left",
-    ] {
-        assert!(contents.entities.contains(entity), "{entity} missing: {:?}", contents.entities);
-    }
-    assert!(contents.messages > episode.steps.len(), "{contents:?}");
 }
