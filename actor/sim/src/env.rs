@@ -135,7 +135,9 @@ pub struct Step {
     pub info: StepInfo,
 }
 
-/// Wall-clock time of the stages of the last `step` (for `sim bench`).
+/// Wall-clock time of the stages of the last `step` or episode start (for `sim bench` and the
+/// actor's account of where its steps go). A start fills `drop` and `plan_mask` (its first
+/// observation's plan) and leaves the rest zero.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepTimings {
     /// Rendering the new observation.
@@ -146,9 +148,18 @@ pub struct StepTimings {
     pub arm: Duration,
     /// Re-settling after a pick.
     pub settle: Duration,
+    /// Dropping the episode's objects and letting them settle (an episode start).
+    pub drop: Duration,
     /// Planning every valid cell's approach for the valid mask or its labels
     /// (`sim.grasp.plan_mask`, `sim.grasp.plan_labels`; part of `render`).
     pub plan_mask: Duration,
+}
+
+impl StepTimings {
+    /// The rigid-body physics: the re-settle after a pick and the drop of an episode start.
+    pub fn physics(&self) -> Duration {
+        self.settle + self.drop
+    }
 }
 
 /// One simulated bin.
@@ -254,7 +265,10 @@ impl Env {
         }
         self.camera = camera::top_camera(&self.config.camera, Some(&mut rng));
         self.plan_cache.forget();
+        self.timings = StepTimings::default();
+        let drop_start = Instant::now();
         self.scene.drop_objects(&models, &mut rng);
+        self.timings.drop = drop_start.elapsed();
         self.lost_in_drop = self.scene.lost;
         self.stats = EpisodeStats {
             objects_start: self.scene.objects.len(),
@@ -409,7 +423,7 @@ impl Env {
         &self.stats
     }
 
-    /// Stage timings of the last step.
+    /// Stage timings of the last step or episode start.
     pub fn last_timings(&self) -> StepTimings {
         self.timings
     }

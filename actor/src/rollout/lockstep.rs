@@ -9,7 +9,7 @@
 //! was restarted lost it (the learner skips duplicates). The learner checkpoints every update in
 //! lockstep before it publishes, so a restarted one is never behind the actor's version.
 
-use super::slot::Pending;
+use super::slot::{Pending, SimParts};
 use super::{ActorLoop, RolloutCounters, RolloutError};
 use pickfleet_sim::SimRng;
 use pickfleet_sim::policy::Policy;
@@ -74,8 +74,10 @@ impl ActorLoop {
         self.samplers[0] = SimRng::derive(seeds.next_u64(), 0);
         let reset_started = Instant::now();
         let slot = &mut self.slots[0];
+        let mut parts = SimParts::default();
         loop {
             slot.env.reset(seeds.next_u64());
+            parts.add(SimParts::last_of(&slot.env));
             if !slot.env.is_done() {
                 break;
             }
@@ -83,7 +85,7 @@ impl ActorLoop {
         slot.episode_return = 0.0;
         slot.episode_id = version;
         slot.pending = Pending { version, ..Default::default() };
-        self.times.resets += reset_started.elapsed();
+        self.add_env_time(reset_started.elapsed(), true, parts);
         // At least one step: actor.chunk_steps >= 2 in lockstep (config validation).
         for _ in 0..self.config.chunk_steps.max(1) {
             let step_started = Instant::now();
@@ -92,7 +94,7 @@ impl ActorLoop {
                 .policy
                 .act(slot.env.observation(), &slot.env, &mut self.samplers[0])
                 .map_err(RolloutError::Policy)?;
-            self.times.inference += step_started.elapsed();
+            self.add_inference_time(step_started.elapsed());
             let step = self.step(0, decision)?;
             if let Some(m) = &self.metrics {
                 m.step_seconds.observe(step_started.elapsed().as_secs_f64());

@@ -32,7 +32,7 @@ use pickfleet_sim::policy::{Decision, Policy, PolicyFailure, stream};
 use pickfleet_sim::{Env, SimError, SimRng};
 use pickfleet_transport::wire::{TrajectoryChunk, WireError};
 use pickfleet_transport::{ActorTransport, TransportError};
-use slot::{EnvSlot, Stepped};
+use slot::{EnvSlot, SimParts, Stepped};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -88,6 +88,11 @@ pub struct LoopTimes {
     pub env_steps: Duration,
     /// Episode starts (the drop, the first observation and its labels).
     pub resets: Duration,
+    /// Of `env_steps` and `resets`: the rigid-body physics (the re-settle after a pick, the drop).
+    pub physics: Duration,
+    /// Of `env_steps` and `resets`: the planner's labels of every observation
+    /// (`sim.grasp.plan_labels`, or its mask).
+    pub labels: Duration,
     /// Sending chunks, taking weights, answering the learner.
     pub transport: Duration,
 }
@@ -167,9 +172,34 @@ impl ActorLoop {
     /// end at once (every object fell out of the basket).
     fn reset(&mut self, k: usize) {
         let started = Instant::now();
-        self.slots[k].restart(self.seed, self.actor_id);
-        self.times.resets += started.elapsed();
+        let parts = self.slots[k].restart(self.seed, self.actor_id);
+        self.add_env_time(started.elapsed(), true, parts);
         self.number_episode(k);
+    }
+
+    /// Counts one environment's step, or episode start (`start`), that took `time`, with the
+    /// simulator's account of it, into the loop's times and the metrics.
+    fn add_env_time(&mut self, time: Duration, start: bool, parts: SimParts) {
+        if start {
+            self.times.resets += time;
+        } else {
+            self.times.env_steps += time;
+        }
+        self.times.physics += parts.physics;
+        self.times.labels += parts.labels;
+        if let Some(m) = &self.metrics {
+            m.env_seconds.inc_by(time.as_secs_f64());
+            m.physics_seconds.inc_by(parts.physics.as_secs_f64());
+            m.labels_seconds.inc_by(parts.labels.as_secs_f64());
+        }
+    }
+
+    /// Counts a policy inference that took `time`.
+    fn add_inference_time(&mut self, time: Duration) {
+        self.times.inference += time;
+        if let Some(m) = &self.metrics {
+            m.inference_seconds.inc_by(time.as_secs_f64());
+        }
     }
 
     /// Gives environment `k`'s new episode the actor's next episode id.
@@ -252,7 +282,7 @@ impl ActorLoop {
     fn step(&mut self, k: usize, decision: Decision) -> Result<pickfleet_sim::Step, RolloutError> {
         let started = Instant::now();
         let step = self.slots[k].step(decision)?;
-        self.times.env_steps += started.elapsed();
+        self.add_env_time(started.elapsed(), false, SimParts::last_of(&self.slots[k].env));
         let finished = step
             .done
             .then(|| (self.slots[k].episode_return, self.slots[k].env.episode_stats().clone()));
@@ -272,8 +302,10 @@ impl ActorLoop {
         })?;
         let stepped: Vec<Stepped> = work.into_iter().filter_map(|(_, _, out)| out).collect();
         for s in &stepped {
-            self.times.env_steps += s.step_time;
-            self.times.resets += s.restart_time;
+            self.add_env_time(s.step_time, false, s.step_parts);
+            if s.step.done {
+                self.add_env_time(s.restart_time, true, s.restart_parts);
+            }
         }
         Ok(stepped)
     }
@@ -357,7 +389,7 @@ impl ActorLoop {
             let envs: Vec<&Env> = self.slots.iter().map(|s| &s.env).collect();
             let decisions =
                 self.policy.act_batch(&envs, &mut self.samplers).map_err(RolloutError::Policy)?;
-            self.times.inference += inference_started.elapsed();
+            self.add_inference_time(inference_started.elapsed());
             let stepped = self.step_all(decisions)?;
             for (k, s) in stepped.iter().enumerate() {
                 self.count(&s.step, s.finished.as_ref());

@@ -2,6 +2,7 @@
 //! steps of its next trajectory chunk.
 
 use super::RolloutError;
+use pickfleet_sim::env::StepTimings;
 use pickfleet_sim::metrics::EpisodeStats;
 use pickfleet_sim::policy::{Decision, stream};
 use pickfleet_sim::{Env, SimRng, Step};
@@ -18,6 +19,27 @@ pub(super) struct Pending {
     pub valid: Vec<bool>,
     /// The planner's safe-cell labels (empty when the environment makes none).
     pub safe: Vec<bool>,
+}
+
+/// The simulator's own account of some of its work: the rigid-body physics (the drop of an
+/// episode start, the re-settle after a pick) and the planner's labels.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(super) struct SimParts {
+    pub physics: Duration,
+    pub labels: Duration,
+}
+
+impl SimParts {
+    /// The parts of `env`'s last step or episode start.
+    pub fn last_of(env: &Env) -> Self {
+        let t: StepTimings = env.last_timings();
+        Self { physics: t.physics(), labels: t.plan_mask }
+    }
+
+    pub fn add(&mut self, other: Self) {
+        self.physics += other.physics;
+        self.labels += other.labels;
+    }
 }
 
 /// An environment of the actor and what it is in the middle of.
@@ -44,22 +66,29 @@ pub(super) struct Stepped {
     /// Time in the step and in starting the next episode.
     pub step_time: Duration,
     pub restart_time: Duration,
+    /// The simulator's account of the step and of the next episode's start.
+    pub step_parts: SimParts,
+    pub restart_parts: SimParts,
 }
 
 impl EnvSlot {
     /// Starts this environment's next episode, seeded from its own stream (`seed`, actor,
     /// environment, reset number), skipping any that end at once (every object fell out of the
-    /// basket). The episode's id is the actor's to give.
-    pub fn restart(&mut self, seed: u64, actor_id: u32) {
+    /// basket). The episode's id is the actor's to give. Returns the simulator's account of the
+    /// starts.
+    pub fn restart(&mut self, seed: u64, actor_id: u32) -> SimParts {
+        let mut parts = SimParts::default();
         loop {
             let stream = stream::actor_episode(actor_id, self.index, self.resets);
             self.resets += 1;
             self.env.reset(SimRng::derive(seed, stream).next_u64());
+            parts.add(SimParts::last_of(&self.env));
             if !self.env.is_done() {
                 break;
             }
         }
         self.episode_return = 0.0;
+        parts
     }
 
     /// [`Self::step`], and at the episode's end [`Self::restart`]: everything of a batched step
@@ -73,14 +102,16 @@ impl EnvSlot {
         let started = Instant::now();
         let step = self.step(decision)?;
         let step_time = started.elapsed();
+        let step_parts = SimParts::last_of(&self.env);
         let (mut finished, mut restart_time) = (None, Duration::ZERO);
+        let mut restart_parts = SimParts::default();
         if step.done {
             finished = Some((self.episode_return, self.env.episode_stats().clone()));
             let started = Instant::now();
-            self.restart(seed, actor_id);
+            restart_parts = self.restart(seed, actor_id);
             restart_time = started.elapsed();
         }
-        Ok(Stepped { step, finished, step_time, restart_time })
+        Ok(Stepped { step, finished, step_time, restart_time, step_parts, restart_parts })
     }
 
     pub fn new(index: u32, env: Env) -> Self {

@@ -29,6 +29,17 @@ pub struct ActorMetrics {
     pub step_seconds: Histogram,
     /// `pickfleet_actor_transport_seconds_total`: time spent sending chunks and taking weights.
     pub transport_seconds: Counter<f64, AtomicU64>,
+    /// `pickfleet_actor_inference_seconds_total`: time in the batched policy inference.
+    pub inference_seconds: Counter<f64, AtomicU64>,
+    /// `pickfleet_actor_env_seconds_total`: time in the environments' steps and episode starts,
+    /// summed over environments (more than the wall clock on several `actor.env_threads`).
+    pub env_seconds: Counter<f64, AtomicU64>,
+    /// `pickfleet_actor_physics_seconds_total`: of the environments' time, the rigid-body
+    /// physics (the drop of an episode start, the re-settle after a pick).
+    pub physics_seconds: Counter<f64, AtomicU64>,
+    /// `pickfleet_actor_labels_seconds_total`: of the environments' time, the planner's labels
+    /// (or valid mask) of every observation.
+    pub labels_seconds: Counter<f64, AtomicU64>,
     /// `pickfleet_actor_weight_version`: the weights version in use.
     pub weight_version: Gauge,
     /// `pickfleet_actor_chunks_dropped_total`: chunks the learner did not take in time.
@@ -52,6 +63,10 @@ impl ActorMetrics {
             episode_return: Histogram::new([-1.5, -1.0, -0.5, 0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0]),
             step_seconds: Histogram::new(exponential_buckets(0.0005, 2.0, 14)),
             transport_seconds: Counter::default(),
+            inference_seconds: Counter::default(),
+            env_seconds: Counter::default(),
+            physics_seconds: Counter::default(),
+            labels_seconds: Counter::default(),
             weight_version: Gauge::default(),
             chunks_dropped: Counter::default(),
             objects_lost_in_drop: Counter::default(),
@@ -99,6 +114,26 @@ impl ActorMetrics {
             "pickfleet_actor_transport_seconds",
             "Seconds spent in the transport (sending chunks, taking weights)",
             metrics.transport_seconds.clone(),
+        );
+        r.register(
+            "pickfleet_actor_inference_seconds",
+            "Seconds spent in the batched policy inference",
+            metrics.inference_seconds.clone(),
+        );
+        r.register(
+            "pickfleet_actor_env_seconds",
+            "Seconds spent in the environments' steps and episode starts (summed over environments)",
+            metrics.env_seconds.clone(),
+        );
+        r.register(
+            "pickfleet_actor_physics_seconds",
+            "Of the environments' seconds, the rigid-body physics (drop, re-settle)",
+            metrics.physics_seconds.clone(),
+        );
+        r.register(
+            "pickfleet_actor_labels_seconds",
+            "Of the environments' seconds, the arm planner's per-cell labels",
+            metrics.labels_seconds.clone(),
         );
         r.register(
             "pickfleet_actor_weight_version",
@@ -335,6 +370,7 @@ mod tests {
         eval.completion.get_or_create(&EvalMetrics::cell("test", 20)).set(0.25);
         actor.env_steps.inc_by(3);
         actor.step_seconds.observe(0.002);
+        actor.labels_seconds.inc_by(0.5);
         learner.policy_loss.set(-0.25);
         learner.policy_lag.observe(2.0);
         let text = crate::render(&registry);
@@ -345,6 +381,10 @@ mod tests {
             "pickfleet_learner_policy_lag_bucket",
             "pickfleet_learner_updates_total 0",
             "pickfleet_actor_transport_seconds_total",
+            "pickfleet_actor_inference_seconds_total 0",
+            "pickfleet_actor_env_seconds_total 0",
+            "pickfleet_actor_physics_seconds_total 0",
+            "pickfleet_actor_labels_seconds_total 0.5",
             "pickfleet_eval_completion{split=\"test\",objects=\"20\"} 0.25",
             "pickfleet_eval_runs_total 0",
         ] {

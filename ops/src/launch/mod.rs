@@ -7,6 +7,7 @@
 
 mod host;
 mod status;
+pub mod step_shares;
 mod supervisor;
 
 pub use host::{HostPlan, Role, RoleFlags};

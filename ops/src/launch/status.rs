@@ -4,12 +4,14 @@
 //! pick success of the episodes since the last line, mean policy lag, dropped steps and chunks,
 //! actors alive (with `(no peer found)` while the learner or an actor reports that its zenoh
 //! session found no peer past its grace, `pickfleet_transport_no_peer`), and the evaluator's
-//! latest values. On an actor host (`--role actors`, no
+//! latest values, and where the actors' steps went since the last line ([`super::step_shares`]).
+//! On an actor host (`--role actors`, no
 //! learner) the line sums that host's actors instead: their env steps, their newest weights
 //! version, return, pick success, dropped chunks and how many answer. Needs fixed metrics ports
 //! (`metrics.port` ≠ 0) and `metrics.enabled`.
 
 use super::HostPlan;
+use super::step_shares::{ActorSeconds, StepShares};
 use pickfleet_config::Config;
 use pickfleet_metrics::scrape::{http_get, label, labelled_values, metric_value};
 use std::sync::Arc;
@@ -55,6 +57,8 @@ pub struct Status {
     pub actors: usize,
     /// The learner or one of this host's actors has found no zenoh peer past its grace.
     pub no_peer: bool,
+    /// Where the actors' steps went since the last status (None before two reads).
+    pub step_shares: Option<StepShares>,
     /// The weights version the evaluator's values belong to, and the values.
     pub eval_version: Option<u64>,
     pub eval: Vec<EvalCellStatus>,
@@ -78,6 +82,7 @@ impl Status {
             "chunks_dropped": self.chunks_dropped,
             "actors_alive": self.actors_alive,
             "no_peer": self.no_peer,
+            "step_shares": self.step_shares.as_ref().map(StepShares::json),
             "eval_version": self.eval_version,
             "eval": self.eval.iter().map(|c| serde_json::json!({
                 "cell": c.cell, "completion": c.completion, "avg_picked": c.avg_picked,
@@ -93,10 +98,11 @@ impl std::fmt::Display for Status {
             v.filter(|v| v.is_finite()).map_or("-".to_string(), |v| format!("{v:.digits$}"))
         };
         let no_peer = if self.no_peer { " (no peer found)" } else { "" };
+        let shares = self.step_shares.map_or(String::new(), |s| format!(" | {s}"));
         if !self.learner {
             return write!(
                 f,
-                "actor host: {} env steps ({:.1}/s), v{}, return {}, pick success {}, dropped {} chunks, actors {}/{}{no_peer}",
+                "actor host: {} env steps ({:.1}/s), v{}, return {}, pick success {}, dropped {} chunks, actors {}/{}{no_peer}{shares}",
                 self.env_steps,
                 self.steps_per_s,
                 self.version,
@@ -109,7 +115,7 @@ impl std::fmt::Display for Status {
         }
         write!(
             f,
-            "{} env steps ({:.1}/s), {} updates, v{}, return {}, pick success {}, lag {}, dropped {} steps + {} chunks, actors {}/{}{no_peer}",
+            "{} env steps ({:.1}/s), {} updates, v{}, return {}, pick success {}, lag {}, dropped {} steps + {} chunks, actors {}/{}{no_peer}{shares}",
             self.env_steps,
             self.steps_per_s,
             self.updates,
@@ -153,6 +159,7 @@ struct Totals {
     successes: f64,
     lag_sum: f64,
     lag_count: f64,
+    actor_seconds: ActorSeconds,
 }
 
 /// Where this host's endpoints are.
@@ -218,6 +225,7 @@ fn read(endpoints: &Endpoints, previous: &Totals, started: Instant) -> Option<(S
         now.picks += value(&text, "pickfleet_actor_picks_total");
         now.successes += value(&text, "pickfleet_actor_pick_successes_total");
         chunks_dropped += value(&text, "pickfleet_actor_chunks_dropped_total");
+        now.actor_seconds.add_actor(&text);
     }
     if learner.is_none() {
         if answering == 0 {
@@ -253,6 +261,9 @@ fn read(endpoints: &Endpoints, previous: &Totals, started: Instant) -> Option<(S
         },
         actors: endpoints.actors.len(),
         no_peer,
+        step_shares: previous
+            .at
+            .and_then(|_| now.actor_seconds.shares_since(&previous.actor_seconds)),
         ..Default::default()
     };
     // The evaluator that evaluated the newest version speaks for the fleet.
@@ -399,5 +410,14 @@ mod tests {
         assert_eq!(alone.json()["no_peer"], true);
         let alone = Status { learner: true, ..alone };
         assert!(alone.to_string().ends_with(", actors 0/2 (no peer found)"), "{alone}");
+        let shares = StepShares { inference: 0.25, labels: 0.75, ..Default::default() };
+        let busy = Status { step_shares: Some(shares), no_peer: false, ..alone };
+        assert!(
+            busy.to_string().ends_with(
+                ", actors 0/2 | actor step: inference 25%, physics 0%, labels 75%, other env 0%, transport 0%"
+            ),
+            "{busy}"
+        );
+        assert_eq!(busy.json()["step_shares"]["labels"], 0.75);
     }
 }

@@ -71,7 +71,7 @@ impl ActorBenchArgs {
         };
         let mut per_k: Vec<Vec<f64>> = vec![Vec::new(); self.envs.len()];
         // Per K, per round: [inference, env steps, resets, transport] ms per env step.
-        let mut parts_k: Vec<Vec<[f64; 4]>> = vec![Vec::new(); self.envs.len()];
+        let mut parts_k: Vec<Vec<[f64; 6]>> = vec![Vec::new(); self.envs.len()];
         for round in 0..self.rounds.max(1) {
             for (i, &k) in self.envs.iter().enumerate() {
                 let mut config = config.clone();
@@ -103,6 +103,8 @@ impl ActorBenchArgs {
                     per_step(now.env_steps, was.env_steps),
                     per_step(now.resets, was.resets),
                     per_step(now.transport, was.transport),
+                    per_step(now.physics, was.physics),
+                    per_step(now.labels, was.labels),
                 ]);
                 stop.store(true, Ordering::Relaxed);
                 drop(transport);
@@ -113,7 +115,7 @@ impl ActorBenchArgs {
             }
         }
         let medians: Vec<f64> = per_k.iter_mut().map(|v| median(&mut v.clone())).collect();
-        let part_median = |rounds: &[[f64; 4]], p: usize| {
+        let part_median = |rounds: &[[f64; 6]], p: usize| {
             median(&mut rounds.iter().map(|r| r[p]).collect::<Vec<_>>())
         };
         let rows: Vec<serde_json::Value> = self
@@ -133,6 +135,9 @@ impl ActorBenchArgs {
                         "env_steps": part_median(parts, 1),
                         "resets": part_median(parts, 2),
                         "transport": part_median(parts, 3),
+                        // Of env_steps and resets: the physics and the planner's labels.
+                        "physics": part_median(parts, 4),
+                        "labels": part_median(parts, 5),
                     },
                 })
             })

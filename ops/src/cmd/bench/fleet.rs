@@ -1,8 +1,8 @@
 //! `pickfleet bench fleet --actors 1,2,4 --json`: for each actor count, a real fleet (`pickfleet
 //! launch`: the learner and N actor processes on the configured transport) is started, warmed
 //! up, and measured through its own Prometheus endpoints over a window: end-to-end environment
-//! steps per second, the share of the actors' step time spent in the transport, learner updates
-//! per second, and the resident memory of the learner and of every actor (from /proc).
+//! steps per second, the share of the actors' step time spent in the transport (and where the
+//! rest went: inference, physics, labels, other environment work), learner updates per second, and the resident memory of the learner and of every actor (from /proc).
 //!
 //! On a small machine the learner is the bottleneck and the actors wait for it in the
 //! transport's back-pressure (a blocked send counts as transport time). `--no-updates` makes the
@@ -14,6 +14,7 @@
 
 use super::common::free_loopback_endpoint;
 use crate::common_args::CommonArgs;
+use crate::launch::step_shares::{ActorSeconds, StepShares};
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use pickfleet_config::ZenohConfig;
@@ -60,6 +61,8 @@ struct ActorSample {
     env_steps: f64,
     step_seconds: f64,
     transport_seconds: f64,
+    /// Where its steps went (the status line's counters).
+    seconds: ActorSeconds,
 }
 
 /// A fleet started for the bench, with its captured log.
@@ -200,10 +203,13 @@ fn scrape(url: &str) -> Result<String> {
 fn sample_actor(url: &str) -> Result<ActorSample> {
     let text = scrape(url)?;
     let read = |name: &str| metric_value(&text, name).with_context(|| format!("{name} in {url}"));
+    let mut seconds = ActorSeconds::default();
+    seconds.add_actor(&text);
     Ok(ActorSample {
         env_steps: read("pickfleet_actor_env_steps_total")?,
         step_seconds: read("pickfleet_actor_step_seconds_sum")?,
         transport_seconds: read("pickfleet_actor_transport_seconds_total")?,
+        seconds,
     })
 }
 
@@ -318,6 +324,7 @@ impl FleetBenchArgs {
                 "id": id, "env_steps_per_s": d_steps / window,
                 "step_ms_mean": 1e3 * d_step / d_steps.max(1.0),
                 "transport_share": d_transport / d_step.max(f64::EPSILON),
+                "step_shares": a.seconds.shares_since(&b.seconds).as_ref().map(StepShares::json),
                 "memory": mem,
             }));
         }
