@@ -101,11 +101,21 @@ pub fn inverse(t: &Transform, q6_hint: f64) -> Vec<Joints> {
 /// can check only the ones it would take).
 pub fn candidates(t: &Transform, q6_hint: f64) -> Candidates {
     let mut solutions = Candidates::default();
+    for branch in branches(t, q6_hint).as_slice() {
+        for (q, sin_cos) in branch.candidates() {
+            solutions.push(q, sin_cos);
+        }
+    }
+    solutions
+}
+
+/// The two q1 of the closed form with their sines and cosines (None: out of reach).
+fn q1_solutions(t: &Transform) -> Option<[(f64, (f64, f64)); 2]> {
     let a = D6 * t[1][2] - t[1][3];
     let b = D6 * t[0][2] - t[0][3];
     let r = a * a + b * b;
     if r < D4 * D4 {
-        return solutions;
+        return None;
     }
     // Each angle comes with its sine and cosine from the same algebra (an arccos's cosine is
     // its argument, an arctangent's sine and cosine its arguments over their length), so the
@@ -132,6 +142,85 @@ pub fn candidates(t: &Transform, q6_hint: f64) -> Candidates {
             (-arccos + arctan, (-w * cb + u * sb, u * cb + w * sb)),
         ]
     };
+    Some(q1s)
+}
+
+/// One wrist branch of the closed form: q1, q5 and q6 chosen, and what its two candidates'
+/// q2, q3 and q4 are solved from. A solver that wants one solution can bound a branch's distance
+/// to a reference by its three joints before solving the other three ([`Branch::candidates`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Branch {
+    /// (angle, (sine, cosine)) of q1, q5, q6.
+    pub q1: (f64, (f64, f64)),
+    pub q5: (f64, (f64, f64)),
+    pub q6: (f64, (f64, f64)),
+    x04x: f64,
+    x04y: f64,
+    p13x: f64,
+    p13y: f64,
+    c3: f64,
+    /// Position of its first candidate in the closed form's order ([`candidates`]).
+    pub first: usize,
+}
+
+impl Branch {
+    /// Joints 1, 5 and 6 (indices 0, 4, 5) as its candidates have them (in (-π, π]).
+    pub fn fixed_joints(&self) -> [(usize, f64); 3] {
+        [(0, wrap(self.q1.0)), (4, wrap(self.q5.0)), (5, wrap(self.q6.0))]
+    }
+
+    /// The branch's two candidates (each joint in (-π, π]) with their sines and cosines, in the
+    /// closed form's order.
+    pub fn candidates(&self) -> [(Joints, SinCos); 2] {
+        let (q1, (s1, c1)) = self.q1;
+        let (q5, (s5, c5)) = self.q5;
+        let (q6, (s6, c6)) = self.q6;
+        let (x04x, x04y, p13x, p13y, c3) = (self.x04x, self.x04y, self.p13x, self.p13y, self.c3);
+        let cos3 = c3.clamp(-1.0, 1.0);
+        let (arccos, s3) = (cos3.acos(), (1.0 - cos3 * cos3).sqrt());
+        let denom = A2 * A2 + A3 * A3 + 2.0 * A2 * A3 * c3;
+        let (aa, bb) = (A2 + A3 * c3, A3 * s3);
+        let q3s = [(arccos, s3), (std::f64::consts::TAU - arccos, -s3)];
+        let q2s = [
+            ((aa * p13y - bb * p13x) / denom, (aa * p13x + bb * p13y) / denom),
+            ((aa * p13y + bb * p13x) / denom, (aa * p13x - bb * p13y) / denom),
+        ];
+        std::array::from_fn(|k| {
+            let ((y2, x2), (q3, s3)) = (q2s[k], q3s[k]);
+            let (q2, (s2, c2)) = (y2.atan2(x2), unit(y2, x2));
+            let (s23, c23) = (s2 * cos3 + c2 * s3, c2 * cos3 - s2 * s3);
+            let (y4, x4) = (c23 * x04y - s23 * x04x, x04x * c23 + x04y * s23);
+            let (q4, sc4) = (y4.atan2(x4), unit(y4, x4));
+            let sin_cos = [(s1, c1), (s2, c2), (s3, cos3), sc4, (s5, c5), (s6, c6)];
+            ([q1, q2, q3, q4, q5, q6].map(wrap), sin_cos)
+        })
+    }
+}
+
+/// Up to four [`Branch`]es, on the stack.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Branches {
+    branches: [Branch; 4],
+    len: usize,
+}
+
+impl Branches {
+    pub fn as_slice(&self) -> &[Branch] {
+        &self.branches[..self.len]
+    }
+}
+
+/// The closed form's wrist branches for `t` in its order (those whose q5 and q3 exist): each
+/// gives two of [`candidates`]' candidates, from position [`Branch::first`].
+pub fn branches(t: &Transform, q6_hint: f64) -> Branches {
+    match q1_solutions(t) {
+        Some(q1s) => branches_of(t, q1s, q6_hint),
+        None => Branches::default(),
+    }
+}
+
+fn branches_of(t: &Transform, q1s: [(f64, (f64, f64)); 2], q6_hint: f64) -> Branches {
+    let mut out = Branches::default();
     for (q1, (s1, c1)) in q1s {
         let numer = t[0][3] * s1 - t[1][3] * c1 - D4;
         if numer.abs() > D6.abs() + 1e-9 {
@@ -160,27 +249,21 @@ pub fn candidates(t: &Transform, q6_hint: f64) -> Candidates {
             if c3.abs() > 1.0 + 1e-9 {
                 continue;
             }
-            let cos3 = c3.clamp(-1.0, 1.0);
-            let (arccos, s3) = (cos3.acos(), (1.0 - cos3 * cos3).sqrt());
-            let denom = A2 * A2 + A3 * A3 + 2.0 * A2 * A3 * c3;
-            let (aa, bb) = (A2 + A3 * c3, A3 * s3);
-            let q3s = [(arccos, s3), (std::f64::consts::TAU - arccos, -s3)];
-            let q2s = [
-                ((aa * p13y - bb * p13x) / denom, (aa * p13x + bb * p13y) / denom),
-                ((aa * p13y + bb * p13x) / denom, (aa * p13x - bb * p13y) / denom),
-            ];
-            for k in 0..2 {
-                let ((y2, x2), (q3, s3)) = (q2s[k], q3s[k]);
-                let (q2, (s2, c2)) = (y2.atan2(x2), unit(y2, x2));
-                let (s23, c23) = (s2 * cos3 + c2 * s3, c2 * cos3 - s2 * s3);
-                let (y4, x4) = (c23 * x04y - s23 * x04x, x04x * c23 + x04y * s23);
-                let (q4, sc4) = (y4.atan2(x4), unit(y4, x4));
-                let sin_cos = [(s1, c1), (s2, c2), (s3, cos3), sc4, (s5, c5), (s6, c6)];
-                solutions.push([q1, q2, q3, q4, q5, q6].map(wrap), sin_cos);
-            }
+            out.branches[out.len] = Branch {
+                q1: (q1, (s1, c1)),
+                q5: (q5, (s5, c5)),
+                q6: (q6, (s6, c6)),
+                x04x,
+                x04y,
+                p13x,
+                p13y,
+                c3,
+                first: 2 * out.len,
+            };
+            out.len += 1;
         }
     }
-    solutions
+    out
 }
 
 /// (sin, cos) of the angle atan2(y, x): y and x over their length (angle 0 for (0, 0), as
@@ -240,23 +323,26 @@ pub fn within_limits(
 ) -> Option<Joints> {
     let mut out = [0.0; 6];
     for j in 0..6 {
-        let tau = std::f64::consts::TAU;
-        let base = q[j] + ((reference[j] - q[j]) / tau).round() * tau;
-        // Nearer the reference than half a turn: the turns either side are farther than it.
-        if (base - reference[j]).abs() < std::f64::consts::PI - 1e-9
-            && base >= min[j] - 1e-9
-            && base <= max[j] + 1e-9
-        {
-            out[j] = base;
-            continue;
-        }
-        let best = [base - tau, base, base + tau]
-            .into_iter()
-            .filter(|a| *a >= min[j] - 1e-9 && *a <= max[j] + 1e-9)
-            .min_by(|x, y| (x - reference[j]).abs().total_cmp(&(y - reference[j]).abs()))?;
-        out[j] = best;
+        out[j] = joint_within_limits(q[j], reference[j], min[j], max[j])?;
     }
     Some(out)
+}
+
+/// One joint of [`within_limits`]: the turn of angle `q` nearest `reference` within [min, max].
+pub fn joint_within_limits(q: f64, reference: f64, min: f64, max: f64) -> Option<f64> {
+    let tau = std::f64::consts::TAU;
+    let base = q + ((reference - q) / tau).round() * tau;
+    // Nearer the reference than half a turn: the turns either side are farther than it.
+    if (base - reference).abs() < std::f64::consts::PI - 1e-9
+        && base >= min - 1e-9
+        && base <= max + 1e-9
+    {
+        return Some(base);
+    }
+    [base - tau, base, base + tau]
+        .into_iter()
+        .filter(|a| *a >= min - 1e-9 && *a <= max + 1e-9)
+        .min_by(|x, y| (x - reference).abs().total_cmp(&(y - reference).abs()))
 }
 
 #[cfg(test)]

@@ -81,6 +81,13 @@ impl Arm {
 
     /// [`Self::solve`], and the solution's joint frames (those its check computed; what
     /// [`kinematics::frames`] gives for it, from the same sines and cosines).
+    ///
+    /// The answer is the closed form's candidate nearest `reference` (ties: the first in the
+    /// closed form's order) among those within the limits whose forward kinematics reproduce the
+    /// pose. Joints 1, 5 and 6 of a wrist branch bound the distance of both its candidates from
+    /// below, so the branches are solved nearest bound first and a branch whose bound is past a
+    /// reproducing candidate is never solved: the same answer as checking every candidate
+    /// (tested against that), with most of the closed form's arctangents left out.
     fn solve_with_frames(
         &self,
         point: Vec3,
@@ -90,24 +97,59 @@ impl Arm {
         let pose = self.flange_pose(point, normal);
         let min = self.config.joint_min.map(f64::from);
         let max = self.config.joint_max.map(f64::from);
-        // The nearest within the limits among the candidates that reproduce the pose: only the
-        // ones nearer than every verified one are checked (forward kinematics is most of the cost).
-        let candidates = kinematics::candidates(&pose, reference[5]);
-        let mut placed = [(0.0f64, 0usize, [0.0f64; 6]); 8];
+        let branches = kinematics::branches(&pose, reference[5]);
+        let branches = branches.as_slice();
+        // (bound, branch) of the branches whose three joints fit the limits, nearest first.
+        let mut order = [(0.0f64, 0usize); 4];
         let mut len = 0;
-        for (i, q) in candidates.as_slice().iter().enumerate() {
-            if let Some(limited) = kinematics::within_limits(q, reference, &min, &max) {
-                placed[len] = (distance(&limited, reference), i, limited);
-                len += 1;
+        'branches: for (b, branch) in branches.iter().enumerate() {
+            let mut bound = 0.0;
+            for (j, q) in branch.fixed_joints() {
+                match kinematics::joint_within_limits(q, reference[j], min[j], max[j]) {
+                    Some(placed) => bound += (placed - reference[j]).abs(),
+                    None => continue 'branches,
+                }
+            }
+            order[len] = (bound, b);
+            len += 1;
+        }
+        let order = &mut order[..len];
+        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // Candidates solved so far: (distance, position in the closed form, joints, sines and
+        // cosines); `None` once checked and found not to reproduce the pose.
+        let mut solved: [Option<(f64, usize, Joints, kinematics::SinCos)>; 8] = [None; 8];
+        let mut count = 0;
+        let mut next = 0;
+        loop {
+            let nearest = solved[..count]
+                .iter()
+                .enumerate()
+                .filter_map(|(k, c)| c.map(|c| (k, c)))
+                .min_by(|(_, a), (_, b)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            // A margin far above the sums' rounding: a candidate nearer than it is nearer than
+            // every candidate of the branches not yet solved.
+            let unsolved_bound = order.get(next).map(|o| o.0 * (1.0 - 1e-9));
+            if let Some((k, (d, _, limited, sin_cos))) = nearest
+                && unsolved_bound.is_none_or(|bound| d < bound)
+            {
+                let frames = kinematics::frames_of(&sin_cos);
+                if kinematics::matches(&frames[6], &pose) {
+                    return Some((limited, frames));
+                }
+                solved[k] = None;
+                continue;
+            }
+            let &(_, b) = order.get(next)?;
+            next += 1;
+            let branch = &branches[b];
+            for (k, (q, sin_cos)) in branch.candidates().into_iter().enumerate() {
+                if let Some(limited) = kinematics::within_limits(&q, reference, &min, &max) {
+                    solved[count] =
+                        Some((distance(&limited, reference), branch.first + k, limited, sin_cos));
+                    count += 1;
+                }
             }
         }
-        let placed = &mut placed[..len];
-        // Stable, so ties keep the candidates' order (as `min_by` over them would).
-        placed.sort_by(|a, b| a.0.total_cmp(&b.0));
-        placed.iter().find_map(|&(_, i, limited)| {
-            let frames = kinematics::frames_of(candidates.sin_cos(i));
-            kinematics::matches(&frames[6], &pose).then_some((limited, frames))
-        })
     }
 
     /// World-frame capsules of the links and the cup for joints `q`.
@@ -170,6 +212,16 @@ impl Arm {
         point: Vec3,
         normal: Vec3,
     ) -> (Approach, Option<(usize, usize)>) {
+        self.approach_solved_by(point, normal, Self::solve_with_frames)
+    }
+
+    /// [`Self::approach_with_contact`] with `solve` as the IK of every pose.
+    fn approach_solved_by(
+        &self,
+        point: Vec3,
+        normal: Vec3,
+        solve: impl Fn(&Self, Vec3, Vec3, &Joints) -> Option<(Joints, [Transform; 7])>,
+    ) -> (Approach, Option<(usize, usize)>) {
         let c = &self.config;
         let waypoints = [
             point + Vec3::Z * c.pregrasp_height_m,
@@ -182,7 +234,7 @@ impl Arm {
             let steps = if w == 0 { 1 } else { c.interpolation_steps + 1 };
             for s in 1..=steps {
                 let p = previous + (*target - previous) * (s as f32 / steps as f32);
-                let frames = match self.solve_with_frames(p, normal, &joints) {
+                let frames = match solve(self, p, normal, &joints) {
                     Some((q, frames)) => {
                         joints = q;
                         frames
@@ -204,3 +256,6 @@ impl Arm {
 fn distance(a: &Joints, b: &Joints) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum()
 }
+
+#[cfg(test)]
+mod solver_tests;
