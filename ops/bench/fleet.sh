@@ -4,8 +4,9 @@
 # binary's own `fleet.actors` actors, the evaluator) over shm, measured over a short window after
 # a warm-up. Prints the CPU (lscpu's model name, its AVX-512 / BF16 / AMX flags, and whether
 # ONEDNN_MAX_CPU_ISA caps oneDNN), the load average before and after, every round's trained env
-# steps/s (the steps the learner trained on), then one JSON line of the medians and the ratio
-# new / base.
+# steps/s (the steps the learner trained on) and, for a binary that exports them, where its
+# actor's steps went (inference, physics, labels, other environment work, transport), then one
+# JSON line of the medians and the ratio new / base.
 #
 # Usage: ops/bench/fleet.sh [--avx2] [ROUNDS] [-- extra bench-fleet args, e.g. --set actor.envs=2]
 #   --avx2   run both binaries under ONEDNN_MAX_CPU_ISA=AVX2 (a proxy for an AVX2-only CPU: oneDNN
@@ -85,6 +86,9 @@ for r in $(seq 1 "$rounds"); do
       "$r" "$which" "$actors" "$(r2 .learner_env_steps_per_s "$fleet")" \
       "$(r2 .env_steps_per_s "$fleet")" "$(r2 .updates_per_s "$fleet")" \
       "$(r2 .transport_share "$fleet")"
+    # Where the actor's steps went (a binary that exports the time counters).
+    jq -r '.per_actor[0].step_shares // empty
+      | "    actor step: inference \(.inference*100|round)%, physics \(.physics*100|round)%, labels \(.labels*100|round)%, other env \(.other_env*100|round)%, transport \(.transport*100|round)%"' <<<"$fleet"
   done
 done
 load_after="$(cut -d ' ' -f 1-3 /proc/loadavg)"
