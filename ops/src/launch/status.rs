@@ -115,7 +115,7 @@ impl std::fmt::Display for Status {
         }
         write!(
             f,
-            "{} env steps ({:.1}/s), {} updates, v{}, return {}, pick success {}, lag {}, dropped {} steps + {} chunks, actors {}/{}{no_peer}{shares}",
+            "{} env steps ({:.1}/s), {} updates, v{}, return {}, pick success {}, lag {}, dropped {} steps + {} chunks, actors {}/{}{no_peer}",
             self.env_steps,
             self.steps_per_s,
             self.updates,
@@ -128,23 +128,21 @@ impl std::fmt::Display for Status {
             self.actors_alive,
             self.actors
         )?;
-        match self.eval_version {
-            Some(v) => {
-                write!(f, " | eval v{v}")?;
-                for c in &self.eval {
-                    write!(
-                        f,
-                        " {}: completion {:.2} picked {:.1} success {}",
-                        c.cell,
-                        c.completion,
-                        c.avg_picked,
-                        opt(Some(c.success_rate), 2)
-                    )?;
-                }
-                Ok(())
+        if let Some(v) = self.eval_version {
+            write!(f, " | eval v{v}")?;
+            for c in &self.eval {
+                write!(
+                    f,
+                    " {}: completion {:.2} picked {:.1} success {}",
+                    c.cell,
+                    c.completion,
+                    c.avg_picked,
+                    opt(Some(c.success_rate), 2)
+                )?;
             }
-            None => Ok(()),
         }
+        // Last, so the fields before keep their places.
+        write!(f, "{shares}")
     }
 }
 
@@ -398,6 +396,14 @@ mod tests {
                 .to_string()
                 .ends_with(" | eval v15 test-20: completion 0.10 picked 8.2 success -"),
             "{status}"
+        );
+        let shares = StepShares { inference: 0.5, physics: 0.5, ..Default::default() };
+        let with_shares = Status { step_shares: Some(shares), ..status.clone() };
+        assert!(
+            with_shares.to_string().ends_with(
+                " success - | actor step: inference 50%, physics 50%, labels 0%, other env 0%, transport 0%"
+            ),
+            "{with_shares}"
         );
         assert_eq!(status.json()["eval"][0]["success_rate"], serde_json::Value::Null);
         let host = Status { learner: false, eval_version: None, ..status };
