@@ -117,9 +117,13 @@ fn bench_actor_reports_every_k_with_where_its_steps_went() {
         assert_eq!(row["envs"], k);
         assert!(row["env_steps_per_s_median"].as_f64().unwrap() > 0.0, "{row}");
         let parts = &row["ms_per_env_step_median"];
-        for part in ["inference", "env_steps", "resets", "transport"] {
+        for part in ["inference", "env_steps", "resets", "transport", "physics", "labels"] {
             assert!(parts[part].as_f64().unwrap() >= 0.0, "{part}: {row}");
         }
+        // Physics and labels are parts of the environments' steps and episode starts (medians
+        // of one round: the round's own values).
+        let of = |part: &str| parts[part].as_f64().unwrap();
+        assert!(of("physics") + of("labels") <= of("env_steps") + of("resets") + 1e-6, "{row}");
         assert!(
             parts["inference"].as_f64().unwrap() > 0.0
                 && parts["env_steps"].as_f64().unwrap() > 0.0
