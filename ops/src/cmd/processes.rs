@@ -244,6 +244,7 @@ pub fn launch_host(
     let specs = host.children(&config, &shared, resume);
 
     print_where_metrics_are(&config, &host);
+    log_fleet_shape(&config, &host);
     let fleet = &config.fleet;
     let backoff = Backoff {
         initial: Duration::from_millis(fleet.restart_initial_ms),
@@ -281,6 +282,27 @@ fn toml_escape(text: &str) -> String {
     }
     out.push('"');
     out
+}
+
+/// Logs the shape this host's part of the fleet runs in beside the cores it has: what a fleet's
+/// speed depends on most (docs/results/throughput.md, "The fleet, on defaults", chose the
+/// defaults by measurement on two cores).
+fn log_fleet_shape(config: &pickfleet_config::Config, host: &HostPlan) {
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let a = &config.actor;
+    let learner = if host.runs_learner() {
+        format!(", a learner of {} torch thread(s)", config.learner.threads)
+    } else {
+        String::new()
+    };
+    tracing::info!(
+        "fleet shape on {cores} core(s): {} actor(s) of {} env(s) on {} env thread(s) and {} torch thread(s){learner}, {} evaluator(s)",
+        host.actor_ids(config).len(),
+        a.envs,
+        a.env_threads,
+        a.threads,
+        host.evaluator_ids(config).len()
+    );
 }
 
 fn print_where_metrics_are(config: &pickfleet_config::Config, host: &HostPlan) {
