@@ -7,6 +7,11 @@
 //! ([`Retries`]): a failed pick that moves nothing gives the same observation again, and the
 //! most likely cell of the same observation is the same cell, so without this a greedy policy
 //! repeats one failed pick until the action budget ends the episode.
+//!
+//! A network with the safety head leaves out the cells it predicts unsafe
+//! ([`pickfleet_nets::policy_io::safety_mask`], after the greedy policy's tried cells). The mask a
+//! decision was drawn from is kept ([`NetworkPolicy::acted_masks`]): the actor records it in the
+//! trajectory, so the learner's log-probabilities are over the same cells.
 //! [`WeightsSource`] feeds a received weights message to the network.
 
 use pickfleet_nets::{PickObs, PolicyNet, TensorSource};
@@ -37,6 +42,9 @@ pub struct NetworkPolicy<N = PolicyNet> {
     /// Per environment (position in the batch): the greedy policy's cells tried on the
     /// current scene.
     retries: Vec<Retries>,
+    /// Per observation of the last decision batch: the mask the decision was drawn from, where
+    /// it differs from the observation's valid mask.
+    acted_masks: Vec<Option<Vec<bool>>>,
 }
 
 /// The cells a greedy policy chose while an environment's scene did not change (same depth
@@ -76,7 +84,14 @@ fn scene_hash(depth: &[f32]) -> u64 {
 impl<N: Borrow<PolicyNet>> NetworkPolicy<N> {
     /// `net` sampling its actions, or taking the most likely one when `greedy`.
     pub fn new(net: N, greedy: bool, name: impl Into<String>) -> Self {
-        Self { net, greedy, name: name.into(), retries: Vec::new() }
+        Self { net, greedy, name: name.into(), retries: Vec::new(), acted_masks: Vec::new() }
+    }
+
+    /// Per observation of the last decision batch (`act` or `act_batch`), the valid mask its
+    /// action was drawn from where that is not the observation's own: the cells the safety
+    /// head predicted unsafe and (greedy) the cells tried before on the same scene left out.
+    pub fn acted_masks(&self) -> &[Option<Vec<bool>>] {
+        &self.acted_masks
     }
 
     /// The network.
@@ -93,14 +108,23 @@ impl<N: Borrow<PolicyNet>> NetworkPolicy<N> {
                 obs.iter().zip(&mut self.retries).map(|(o, r)| r.mask(o)).collect();
             let masked: Vec<PickObs<'_>> =
                 obs.iter().zip(&masks).map(|(o, m)| PickObs { valid: m, ..*o }).collect();
-            let (decisions, _) = self.net.borrow().act(&masked, true, &uniforms);
+            let acted = self.net.borrow().act_masked(&masked, true, &uniforms);
             let map_w = self.net.borrow().spec().action_size.1 as usize;
-            for (d, r) in decisions.iter().zip(&mut self.retries) {
+            for (d, r) in acted.decisions.iter().zip(&mut self.retries) {
                 r.tried.push(d.y as usize * map_w + d.x as usize);
             }
-            decisions
+            self.acted_masks = acted
+                .masks
+                .into_iter()
+                .zip(masks)
+                .zip(obs)
+                .map(|((head, retry), o)| Some(head.unwrap_or(retry)).filter(|m| m != o.valid))
+                .collect();
+            acted.decisions
         } else {
-            self.net().act(obs, false, &uniforms).0
+            let acted = self.net().act_masked(obs, false, &uniforms);
+            self.acted_masks = acted.masks;
+            acted.decisions
         };
         decisions
             .into_iter()
@@ -163,6 +187,10 @@ mod tests {
     use pickfleet_nets::{CodsNet, CodsNetSpec, InputMode, PolicySpec, weights};
 
     fn tiny_net() -> PolicyNet {
+        tiny_net_with(false, 0.5)
+    }
+
+    fn tiny_net_with(safety_head: bool, safety_threshold: f64) -> PolicyNet {
         let cods = CodsNetSpec { input: InputMode::Rgbd, width: 0.0625, descriptor_dim: 4 };
         let path = std::env::temp_dir()
             .join(format!("pickfleet-network-test-{}.safetensors", std::process::id()));
@@ -176,6 +204,8 @@ mod tests {
             value_hidden: 8,
             action_size: (16, 16),
             norm: PolicyNorm::Batch,
+            safety_head,
+            safety_threshold,
         };
         let net = PolicyNet::new(spec, &path, tch::Device::Cpu, 1).unwrap();
         let _ = std::fs::remove_file(&path);
@@ -207,5 +237,37 @@ mod tests {
         let mut fresh = NetworkPolicy::new(tiny_net(), true, "greedy");
         let obs = PickObs { width: 32, height: 32, rgb: &rgb, depth: &depth, valid: &valid };
         assert_eq!(fresh.decide(&[obs], &mut [&mut SimRng::derive(0, 1)])[0].pixel, again);
+    }
+
+    #[test]
+    fn the_acted_masks_say_what_the_head_and_the_retries_left_out() {
+        let rgb: Vec<u8> = (0..32 * 32 * 3).map(|i| (i * 5 % 256) as u8).collect();
+        let depth: Vec<f32> = (0..32 * 32).map(|i| 0.4 + (i % 11) as f32 * 1e-3).collect();
+        let valid: Vec<bool> = (0..16 * 16).map(|i| i % 5 != 0).collect();
+        let obs = PickObs { width: 32, height: 32, rgb: &rgb, depth: &depth, valid: &valid };
+        // Without the head a sampling policy draws from the observation's own mask.
+        let mut sampling = NetworkPolicy::new(tiny_net(), false, "sampling");
+        sampling.decide(&[obs], &mut [&mut SimRng::derive(0, 1)]);
+        assert_eq!(sampling.acted_masks(), [None]);
+        // A head at threshold 1 leaves every cell in: the greedy policy's first choice is from
+        // the whole mask, its second from the mask without the first.
+        let mut greedy = NetworkPolicy::new(tiny_net_with(true, 1.0), true, "greedy");
+        let first = greedy.decide(&[obs], &mut [&mut SimRng::derive(0, 1)])[0].pixel;
+        assert_eq!(greedy.acted_masks(), [None]);
+        greedy.decide(&[obs], &mut [&mut SimRng::derive(0, 1)]);
+        let mut without_first = valid.clone();
+        without_first[first.y * 16 + first.x] = false;
+        assert_eq!(greedy.acted_masks(), [Some(without_first)]);
+        // At threshold 0.5 the head's mask is the acting rule's, on top of the retries.
+        let net = tiny_net_with(true, 0.5);
+        let input = pickfleet_nets::PolicyInput::from_obs(&[obs], tch::Device::Cpu);
+        let logits = net.forward(&input).unsafe_logits.expect("the head");
+        let p = Vec::<f32>::try_from(logits.sigmoid().flatten(0, -1)).unwrap();
+        let rule = pickfleet_nets::policy_io::safety_mask(&valid, &p, 0.5);
+        let mut head = NetworkPolicy::new(net, false, "head");
+        let d = head.decide(&[obs], &mut [&mut SimRng::derive(0, 2)])[0];
+        let acted = head.acted_masks()[0].clone().unwrap_or_else(|| valid.clone());
+        assert_eq!(acted, rule);
+        assert!(rule[d.pixel.y * 16 + d.pixel.x]);
     }
 }

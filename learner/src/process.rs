@@ -31,13 +31,24 @@ pub enum ProcessError {
     Transport(#[from] pickfleet_transport::TransportError),
     #[error("CODs weights: {0}")]
     Cods(String),
+    #[error("--init-policy {path}")]
+    InitPolicy {
+        path: PathBuf,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 /// Options of one learner process.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct LearnerOptions {
     /// Continue from the newest whole checkpoint in `checkpoint.dir`, if there is one.
     pub resume: bool,
+    /// Warm start (when no checkpoint is resumed): the trainable weights of this policy
+    /// checkpoint (a checkpoint folder, or a store: its newest), a safety head it lacks left at
+    /// its seeded initialization ([`PolicyNet::warm_start`]); the optimizer, counters and
+    /// version start fresh.
+    pub init_policy: Option<PathBuf>,
 }
 
 /// The CODs weights file the fleet's frozen stream loads: `policy.cods_weights` (it must
@@ -150,20 +161,57 @@ pub fn build(
     let mut config = config.clone();
     config.policy.cods_weights = cods;
     let mut learner = LearnerLoop::new(Trainer::new(policy, &config.learner, config.seed), &config);
+    let mut resumed = false;
     if options.resume {
         match learner.resume()? {
-            Some(path) => tracing::info!(
-                "resumed from {} (version {})",
-                path.display(),
-                learner.counters().version
-            ),
+            Some(path) => {
+                resumed = true;
+                tracing::info!(
+                    "resumed from {} (version {})",
+                    path.display(),
+                    learner.counters().version
+                );
+            }
             None => tracing::info!(
                 "no checkpoint in {}: starting fresh",
                 config.checkpoint.dir.display()
             ),
         }
     }
+    if let (false, Some(init)) = (resumed, &options.init_policy) {
+        let kept = warm_start(&mut learner.trainer.policy, init)?;
+        tracing::info!(
+            "warm start from {}; left at their initialization: {}",
+            init.display(),
+            if kept.is_empty() { "nothing".to_string() } else { kept.join(", ") }
+        );
+    }
     Ok((learner, config))
+}
+
+/// Copies the trainable weights of the policy checkpoint `init` into `policy`
+/// ([`PolicyNet::warm_start`]), after checking that the checkpoint's policy used the same CODs
+/// file; returns the names left at their initialization.
+fn warm_start(policy: &mut PolicyNet, init: &Path) -> Result<Vec<String>, ProcessError> {
+    let fail = |source: Box<dyn std::error::Error + Send + Sync>| ProcessError::InitPolicy {
+        path: init.to_path_buf(),
+        source,
+    };
+    let loaded = pickfleet_nets::checkpoint::load_policy(init, tch::Device::Cpu)
+        .map_err(|e| fail(Box::new(e)))?;
+    if loaded.policy.cods_hash() != policy.cods_hash() {
+        return Err(fail(
+            format!(
+                "its policy used CODs weights of SHA-256 {}, this one {}",
+                loaded.policy.cods_hash(),
+                policy.cods_hash()
+            )
+            .into(),
+        ));
+    }
+    let source: std::collections::HashMap<String, tch::Tensor> =
+        weights::named_variables(loaded.policy.trainable()).into_iter().collect();
+    policy.warm_start(&loaded.path, &source).map_err(|e| fail(Box::new(e)))
 }
 
 impl LearnerTelemetry {
@@ -180,6 +228,9 @@ impl LearnerTelemetry {
         m.entropy.set(report.stats.entropy);
         m.unsafe_mass.set(report.stats.unsafe_mass);
         m.safety_margin_inside.set(report.stats.margin_inside);
+        m.safety_head_loss.set(report.stats.safety_head_loss);
+        m.safety_head_precision.set(report.stats.safety_head_precision);
+        m.safety_head_recall.set(report.stats.safety_head_recall);
         m.update_seconds.observe(report.update_secs);
         if let Some(secs) = report.broadcast_secs {
             m.broadcast_seconds.observe(secs);

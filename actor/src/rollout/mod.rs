@@ -248,10 +248,12 @@ impl ActorLoop {
         out
     }
 
-    /// Steps environment `k` with `decision`, records the step into its chunk and counts it.
+    /// Steps environment `k` with `decision` (drawn from the policy's first acted mask, see
+    /// [`NetworkPolicy::acted_masks`]), records the step into its chunk and counts it.
     fn step(&mut self, k: usize, decision: Decision) -> Result<pickfleet_sim::Step, RolloutError> {
         let started = Instant::now();
-        let step = self.slots[k].step(decision)?;
+        let mask = self.policy.acted_masks().first().cloned().flatten();
+        let step = self.slots[k].step(decision, mask.as_deref())?;
         self.times.env_steps += started.elapsed();
         let finished = step
             .done
@@ -264,13 +266,24 @@ impl ActorLoop {
     /// next episode of each that ended; nothing else is touched until all are done.
     fn step_all(&mut self, decisions: Vec<Decision>) -> Result<Vec<Stepped>, RolloutError> {
         let (seed, actor_id) = (self.seed, self.actor_id);
-        let mut work: Vec<_> =
-            self.slots.iter_mut().zip(decisions).map(|(s, d)| (s, d, None)).collect();
-        for_each_on_threads(&mut work, self.config.env_threads, |_, (slot, decision, out)| {
-            *out = Some(slot.step_and_restart(*decision, seed, actor_id)?);
-            Ok::<(), RolloutError>(())
-        })?;
-        let stepped: Vec<Stepped> = work.into_iter().filter_map(|(_, _, out)| out).collect();
+        let mut masks = self.policy.acted_masks().to_vec();
+        masks.resize(decisions.len(), None);
+        let mut work: Vec<_> = self
+            .slots
+            .iter_mut()
+            .zip(decisions)
+            .zip(masks)
+            .map(|((s, d), m)| (s, d, m, None))
+            .collect();
+        for_each_on_threads(
+            &mut work,
+            self.config.env_threads,
+            |_, (slot, decision, mask, out)| {
+                *out = Some(slot.step_and_restart(*decision, mask.as_deref(), seed, actor_id)?);
+                Ok::<(), RolloutError>(())
+            },
+        )?;
+        let stepped: Vec<Stepped> = work.into_iter().filter_map(|(_, _, _, out)| out).collect();
         for s in &stepped {
             self.times.env_steps += s.step_time;
             self.times.resets += s.restart_time;

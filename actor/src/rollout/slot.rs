@@ -18,6 +18,9 @@ pub(super) struct Pending {
     pub valid: Vec<bool>,
     /// The planner's safe-cell labels (empty when the environment makes none).
     pub safe: Vec<bool>,
+    /// The height-valid cells the policy left out before choosing, every step (all false where
+    /// it left out none); the chunk carries them only when some is set.
+    pub masked_out: Vec<bool>,
 }
 
 /// An environment of the actor and what it is in the middle of.
@@ -67,11 +70,12 @@ impl EnvSlot {
     pub fn step_and_restart(
         &mut self,
         decision: Decision,
+        acted_mask: Option<&[bool]>,
         seed: u64,
         actor_id: u32,
     ) -> Result<Stepped, RolloutError> {
         let started = Instant::now();
-        let step = self.step(decision)?;
+        let step = self.step(decision, acted_mask)?;
         let step_time = started.elapsed();
         let (mut finished, mut restart_time) = (None, Duration::ZERO);
         if step.done {
@@ -96,13 +100,31 @@ impl EnvSlot {
 
     /// Steps the environment at `decision` from its current observation and records the step
     /// (observation and its safe-cell labels if any, action, behaviour log-probability, value,
-    /// reward) into the pending chunk.
-    pub fn step(&mut self, decision: Decision) -> Result<Step, RolloutError> {
+    /// reward) into the pending chunk. `acted_mask` is the mask the decision was drawn from when
+    /// the policy narrowed the observation's ([`crate::policy::NetworkPolicy::acted_masks`]):
+    /// it is recorded as the step's valid mask, the cells it left out beside it.
+    pub fn step(
+        &mut self,
+        decision: Decision,
+        acted_mask: Option<&[bool]>,
+    ) -> Result<Step, RolloutError> {
         let obs = self.env.observation();
         self.pending.rgb.extend_from_slice(&obs.rgb);
         self.pending.depth.extend_from_slice(&obs.depth);
-        self.pending.valid.extend_from_slice(&obs.valid);
         self.pending.safe.extend_from_slice(&obs.safe);
+        // An observation without a valid cell ends its episode; its mask stays as it is.
+        match acted_mask.filter(|m| m.len() == obs.valid.len() && obs.valid.iter().any(|&v| v)) {
+            Some(mask) => {
+                let kept = obs.valid.iter().zip(mask).map(|(&v, &m)| v && m);
+                self.pending.valid.extend(kept);
+                let left_out = obs.valid.iter().zip(mask).map(|(&v, &m)| v && !m);
+                self.pending.masked_out.extend(left_out);
+            }
+            None => {
+                self.pending.valid.extend_from_slice(&obs.valid);
+                self.pending.masked_out.extend(std::iter::repeat_n(false, obs.valid.len()));
+            }
+        }
         let step = self.env.step(decision.pixel)?;
         self.pending.steps.push(StepRecord {
             episode_id: self.episode_id,
@@ -143,6 +165,11 @@ impl EnvSlot {
             taken.valid,
         )?;
         let chunk = if taken.safe.is_empty() { chunk } else { chunk.with_safe(taken.safe)? };
+        let chunk = if taken.masked_out.iter().any(|&m| m) {
+            chunk.with_masked_out(taken.masked_out)?
+        } else {
+            chunk
+        };
         Ok(Some(chunk))
     }
 }

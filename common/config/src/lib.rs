@@ -86,6 +86,10 @@ impl Config {
         for (key, coef) in [
             ("learner.safety_coef", self.learner.safety_coef),
             ("learner.safety_margin_coef", self.learner.safety_margin_coef),
+            (
+                "learner.safety_head_coef",
+                if self.policy.safety_head { self.learner.safety_head_coef } else { 0.0 },
+            ),
         ] {
             if coef > 0.0 && !self.sim.grasp.plan_labels {
                 return Err(InvalidValue::new(

@@ -175,6 +175,17 @@ pub struct PolicyConfig {
     /// Normalization of the trainable part: `batch` (running statistics, frozen at 0/1) or
     /// `group` (per-sample group norm). Default `batch`.
     pub norm: PolicyNorm,
+    /// A learned safety head: two 1×1 convs (`safety.*`) on the decoder's last features, one
+    /// logit per action-map cell that the arm cannot pick there safely, trained on the planner's
+    /// labels (`learner.safety_head_coef`, needs `sim.grasp.plan_labels`). Acting, the policy
+    /// leaves out the cells it predicts unsafe (`safety_threshold`). Not for `vpg` (no decoder).
+    /// Default false.
+    pub safety_head: bool,
+    /// Acting with the safety head, cells whose predicted p_unsafe is at least this are removed
+    /// from the valid mask before sampling or the greedy choice (all of them predicted unsafe:
+    /// the whole valid mask is used). In (0, 1]; 1 removes only cells predicted surely unsafe.
+    /// Default 0.5.
+    pub safety_threshold: f64,
 }
 
 impl Default for PolicyConfig {
@@ -186,6 +197,8 @@ impl Default for PolicyConfig {
             decoder_width: 0.125,
             value_hidden: 64,
             norm: PolicyNorm::Batch,
+            safety_head: false,
+            safety_threshold: 0.5,
         }
     }
 }
@@ -217,6 +230,11 @@ pub struct LearnerConfig {
     /// The margin of that term, in nats (log-probability). Default 4: the most likely unsafe
     /// cell at most e⁻⁴ ≈ 1.8 % as likely as the most likely safe one.
     pub safety_margin: f64,
+    /// Weight of the safety head's loss (`policy.safety_head`): binary cross-entropy of its
+    /// per-cell logits against the planner's labels (unsafe = height-valid and not labelled
+    /// safe) over the height-valid cells of the labelled steps, the two classes weighing half
+    /// each (unsafe cells are the fewer in most bins). Needs `sim.grasp.plan_labels`. Default 1.
+    pub safety_head_coef: f64,
     /// Discount γ. Default 0.3 (*paper*).
     pub gamma: f64,
     /// GAE λ. Default 1.0 (*code*).
@@ -266,6 +284,7 @@ impl Default for LearnerConfig {
             safety_coef: 10.0,
             safety_margin_coef: 0.0,
             safety_margin: 4.0,
+            safety_head_coef: 1.0,
             gamma: 0.3,
             gae_lambda: 1.0,
             epochs: 3,
@@ -445,6 +464,18 @@ impl PolicyConfig {
                  models/cods-rgbd-128/weights.safetensors) or \"untrained\"",
             ));
         }
+        if !(self.safety_threshold > 0.0 && self.safety_threshold <= 1.0) {
+            return Err(InvalidValue::new(
+                "safety_threshold",
+                format!("must be in (0, 1], got {}", self.safety_threshold),
+            ));
+        }
+        if self.safety_head && self.variant == PolicyVariant::Vpg {
+            return Err(InvalidValue::new(
+                "safety_head",
+                "needs a U-Net variant: vpg has no decoder features to put it on",
+            ));
+        }
         Ok(())
     }
 }
@@ -461,6 +492,7 @@ impl LearnerConfig {
             ("value_coef", self.value_coef),
             ("safety_coef", self.safety_coef),
             ("safety_margin_coef", self.safety_margin_coef),
+            ("safety_head_coef", self.safety_head_coef),
         ] {
             if !(value >= 0.0 && value.is_finite()) {
                 return Err(InvalidValue::new(key, format!("must be >= 0, got {value}")));

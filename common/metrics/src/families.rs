@@ -131,6 +131,14 @@ pub struct LearnerMetrics {
     /// whose most likely unsafe cell is within `learner.safety_margin` of their most likely safe
     /// one (0 without labels).
     pub safety_margin_inside: FloatGauge,
+    /// `pickfleet_learner_safety_head_loss`, `…_precision`, `…_recall`: the safety head's
+    /// cross-entropy over the last update's labelled height-valid cells, and the precision and
+    /// recall of its "unsafe" at `policy.safety_threshold` (0 without the head or labels).
+    pub safety_head_loss: FloatGauge,
+    /// See `safety_head_loss`.
+    pub safety_head_precision: FloatGauge,
+    /// See `safety_head_loss`.
+    pub safety_head_recall: FloatGauge,
     /// `pickfleet_learner_policy_lag`: learner version minus chunk version, per chunk.
     pub policy_lag: Histogram,
     /// `pickfleet_learner_weight_version`: the newest weights version.
@@ -160,6 +168,9 @@ impl LearnerMetrics {
             entropy: FloatGauge::default(),
             unsafe_mass: FloatGauge::default(),
             safety_margin_inside: FloatGauge::default(),
+            safety_head_loss: FloatGauge::default(),
+            safety_head_precision: FloatGauge::default(),
+            safety_head_recall: FloatGauge::default(),
             policy_lag: Histogram::new([0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0]),
             weight_version: Gauge::default(),
             broadcast_seconds: Histogram::new(exponential_buckets(0.0001, 2.0, 16)),
@@ -205,6 +216,23 @@ impl LearnerMetrics {
             "Share of labelled samples whose best unsafe cell is within the safety margin of \
              their best safe one, last update",
             metrics.safety_margin_inside.clone(),
+        );
+        r.register(
+            "pickfleet_learner_safety_head_loss",
+            "Safety head cross-entropy over the labelled height-valid cells, last update",
+            metrics.safety_head_loss.clone(),
+        );
+        r.register(
+            "pickfleet_learner_safety_head_precision",
+            "Share of the cells the safety head predicts unsafe that the planner labels unsafe, \
+             last update",
+            metrics.safety_head_precision.clone(),
+        );
+        r.register(
+            "pickfleet_learner_safety_head_recall",
+            "Share of the cells the planner labels unsafe that the safety head predicts unsafe, \
+             last update",
+            metrics.safety_head_recall.clone(),
         );
         r.register(
             "pickfleet_learner_policy_lag",

@@ -22,9 +22,12 @@ pub mod policy_io;
 #[cfg(test)]
 mod policy_tests;
 pub mod resnet;
+#[cfg(test)]
+mod safety_tests;
 pub mod seed;
 pub mod weights;
 
+pub use act::Acted;
 pub use adam::Adam;
 pub use cods::{CodsFeatures, CodsNet, CodsNetSpec, InputMode, Projection};
 pub use exchange::{NamedF32, TensorSource};

@@ -14,8 +14,11 @@
 //! the trainable part uses group norm instead (per-sample statistics: equal in both too).
 //!
 //! Parameters live in two var stores: `frozen` (the CODs stream, names as in its weights file)
-//! and `trainable` (`depth.*` or the baselines' stream, `merge.N.*`, `decoder.*`, `value.*`, `logits.*`) — only the
-//! latter is optimized, broadcast and checkpointed.
+//! and `trainable` (`depth.*` or the baselines' stream, `merge.N.*`, `decoder.*`, `value.*`, `logits.*`,
+//! and with `policy.safety_head` the safety head's `safety.*`) — only the latter is optimized,
+//! broadcast and checkpointed. The safety head reads the decoder's last features, as the logits
+//! conv does, and gives one "unsafe" logit per cell (trained on the planner's labels by the
+//! learner; acting, the cells it predicts unsafe leave the valid mask: `act.rs`).
 
 use super::cods::{CodsNet, CodsNetSpec, InputMode};
 use super::densenet::VpgNet;
@@ -28,6 +31,9 @@ use sha2::{Digest, Sha256};
 use std::path::Path;
 use tch::nn;
 use tch::{Device, Kind, Tensor};
+
+/// Names of the safety head's parameters start with this.
+pub const SAFETY_HEAD_PREFIX: &str = "safety.";
 
 /// Channels of the five levels at full width (conv1, layer1–4 of ResNet34).
 const LEVEL_BASE: [i64; 5] = [64, 64, 128, 256, 512];
@@ -48,6 +54,11 @@ pub struct PolicySpec {
     pub action_size: (i64, i64),
     /// Normalization of the trainable part.
     pub norm: PolicyNorm,
+    /// The learned safety head (`safety.*`, [`SafetyHead`]): one "unsafe" logit per cell.
+    pub safety_head: bool,
+    /// Acting with the head, the cells predicted unsafe with at least this probability leave
+    /// the valid mask ([`crate::policy_io::safety_mask`]). Not a shape: outside the hash.
+    pub safety_threshold: f64,
 }
 
 impl PolicySpec {
@@ -64,6 +75,8 @@ impl PolicySpec {
             value_hidden: config.policy.value_hidden,
             action_size,
             norm: config.policy.norm,
+            safety_head: config.policy.safety_head,
+            safety_threshold: config.policy.safety_threshold,
         }
     }
 }
@@ -71,9 +84,10 @@ impl PolicySpec {
 impl PolicySpec {
     /// SHA-256 (hex) of a canonical text of every field: two processes whose specs differ in
     /// anything that shapes the parameters have different hashes (the fleet's handshake
-    /// compares them). Floats are written in Rust's shortest round-trip form.
+    /// compares them). Floats are written in Rust's shortest round-trip form. A spec without
+    /// the safety head hashes as before the head existed.
     pub fn sha256(&self) -> String {
-        let text = format!(
+        let mut text = format!(
             "pickfleet-policy-spec/1 variant={} cods.input={:?} cods.width={} \
              cods.descriptor_dim={} depth_width={} decoder_width={} value_hidden={} action={}x{} \
              norm={}",
@@ -88,6 +102,9 @@ impl PolicySpec {
             self.action_size.1,
             self.norm.name(),
         );
+        if self.safety_head {
+            text.push_str(" safety_head=true");
+        }
         Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
     }
 }
@@ -169,6 +186,35 @@ impl ValueHead {
     }
 }
 
+/// The safety head: a 1×1 conv + ReLU and a 1×1 conv to one channel on the decoder's last
+/// features (those the logits conv reads), `safety.0.*` and `safety.1.*`: per cell, the logit
+/// that the arm cannot pick there safely.
+#[derive(Debug)]
+struct SafetyHead {
+    hidden: nn::Conv2D,
+    out: nn::Conv2D,
+}
+
+impl SafetyHead {
+    fn new(path: &nn::Path, c_in: i64) -> Self {
+        Self {
+            hidden: nn::conv2d(path / "0", c_in, c_in, 1, Default::default()),
+            out: nn::conv2d(path / "1", c_in, 1, 1, Default::default()),
+        }
+    }
+
+    fn forward(&self, features: &Tensor, kind: Kind) -> Tensor {
+        let hidden = conv1x1(features, &self.hidden, kind).relu();
+        conv1x1(&hidden, &self.out, kind)
+    }
+}
+
+/// `xs` through the 1×1 conv `conv`, its weights cast to `kind`.
+fn conv1x1(xs: &Tensor, conv: &nn::Conv2D, kind: Kind) -> Tensor {
+    let bias = conv.bs.as_ref().map(|b| to_kind(b, kind));
+    xs.conv2d(&to_kind(&conv.ws, kind), bias.as_ref(), [1, 1], [0, 0], [1, 1], 1)
+}
+
 /// The policy's outputs for a batch.
 #[derive(Debug)]
 pub struct PolicyOutput {
@@ -176,6 +222,9 @@ pub struct PolicyOutput {
     pub logits: Tensor,
     /// `[N]` value estimates.
     pub value: Tensor,
+    /// `[N, h·w]` the safety head's "unsafe" logits, cell by cell as `logits`; `None` without
+    /// the head.
+    pub unsafe_logits: Option<Tensor>,
 }
 
 /// What the frozen CODs network gives a batch, computed without a graph (in the policy's
@@ -231,12 +280,14 @@ struct UNet {
     up: [DoubleConv; 4],
     logits: nn::Conv2D,
     value: ValueHead,
+    safety: Option<SafetyHead>,
 }
 
 impl UNet {
-    /// Logits at the conv1 level's resolution and values, from the five levels of each
-    /// stream (`streams[s][i]`: level i of stream s).
-    fn forward(&self, streams: &[&[Tensor]], exec: Exec) -> (Tensor, Tensor) {
+    /// Logits at the conv1 level's resolution, values and (with the head) unsafe logits at the
+    /// logits' resolution, from the five levels of each stream (`streams[s][i]`: level i of
+    /// stream s).
+    fn forward(&self, streams: &[&[Tensor]], exec: Exec) -> (Tensor, Tensor, Option<Tensor>) {
         let kind = exec.kind();
         let merged: Vec<Tensor> = (0..5)
             .map(|i| {
@@ -253,10 +304,9 @@ impl UNet {
             let up = x.upsample_bilinear2d([size[2], size[3]], false, None, None);
             x = block.forward(&Tensor::cat(&[&up, &merged[i]], 1), exec);
         }
-        let bias = self.logits.bs.as_ref().map(|b| to_kind(b, kind));
-        let logits =
-            x.conv2d(&to_kind(&self.logits.ws, kind), bias.as_ref(), [1, 1], [0, 0], [1, 1], 1);
-        (logits, value)
+        let logits = conv1x1(&x, &self.logits, kind);
+        let unsafe_logits = self.safety.as_ref().map(|head| head.forward(&x, kind));
+        (logits, value, unsafe_logits)
     }
 }
 
@@ -347,6 +397,8 @@ impl PolicyNet {
         ];
         let logits = nn::conv2d(&root / "logits", level[0], 1, 1, Default::default());
         let value = ValueHead::new(&(&root / "value"), level[4], spec.value_hidden, norm);
+        // Built last: the rest of the network draws the same initial weights with or without it.
+        let safety = spec.safety_head.then(|| SafetyHead::new(&(&root / "safety"), level[0]));
         let precision = Precision::F32;
         Ok(Self {
             spec,
@@ -355,7 +407,7 @@ impl PolicyNet {
             cods,
             cods_hash,
             stream,
-            unet: Some(UNet { merges, up, logits, value }),
+            unet: Some(UNet { merges, up, logits, value, safety }),
             vpg: None,
             precision,
             channels_last,
@@ -524,7 +576,7 @@ impl PolicyNet {
             .into_iter()
             .chain(stream.as_ref().map(|l| &l[..]))
             .collect();
-        let (mut logits, value) = match (&self.unet, &self.vpg) {
+        let (logits, value, unsafe_logits) = match (&self.unet, &self.vpg) {
             (Some(unet), _) => unet.forward(&streams, exec),
             (None, Some(vpg)) => {
                 let (logits, value) = vpg.forward(
@@ -532,16 +584,21 @@ impl PolicyNet {
                     self.spec.action_size,
                     exec,
                 );
-                return PolicyOutput { logits, value };
+                return PolicyOutput { logits, value, unsafe_logits: None };
             }
             (None, None) => unreachable!("a policy has a U-Net or a VPG body"),
         };
         let (h, w) = self.spec.action_size;
-        let size = logits.size();
-        if size[2] != h || size[3] != w {
-            logits = logits.upsample_bilinear2d([h, w], false, None, None);
-        }
-        PolicyOutput { logits: to_kind(&logits.flatten(1, -1), Kind::Float), value }
+        let to_cells = |map: Tensor| {
+            let size = map.size();
+            let map = if size[2] != h || size[3] != w {
+                map.upsample_bilinear2d([h, w], false, None, None)
+            } else {
+                map
+            };
+            to_kind(&map.flatten(1, -1), Kind::Float)
+        };
+        PolicyOutput { logits: to_cells(logits), value, unsafe_logits: unsafe_logits.map(to_cells) }
     }
 
     /// The 1×1 projections of the trainable stream (names under the trainable var store, e.g.
@@ -564,6 +621,24 @@ impl PolicyNet {
     /// Loads the trainable part from a safetensors file (names and shapes checked).
     pub fn load_trainable(&mut self, path: &Path) -> Result<(), PolicyError> {
         weights::load_var_store(&mut self.trainable, path).map_err(PolicyError::Weights)
+    }
+
+    /// Warm start: copies the trainable weights `source` (another network's, from `origin`,
+    /// named in errors) into this network, which may have the safety head `source` lacks: its
+    /// `safety.*` tensors keep their seeded initialization. Every other tensor must be in
+    /// `source` with this network's shape, and `source` may hold nothing the network lacks (the
+    /// error names the tensor). Returns the names left at their initialization.
+    pub fn warm_start(
+        &mut self,
+        origin: &Path,
+        source: &std::collections::HashMap<String, Tensor>,
+    ) -> Result<Vec<String>, PolicyError> {
+        let (mut loaded, kept): (Vec<_>, Vec<_>) =
+            weights::named_variables(&self.trainable).into_iter().partition(|(name, _)| {
+                source.contains_key(name) || !name.starts_with(SAFETY_HEAD_PREFIX)
+            });
+        weights::assign_checked(origin, &mut loaded, source).map_err(PolicyError::Weights)?;
+        Ok(kept.into_iter().map(|(name, _)| name).collect())
     }
 }
 

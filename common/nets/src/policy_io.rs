@@ -103,6 +103,17 @@ pub fn masked_entropy(log_probs: &Tensor, valid: &Tensor) -> Tensor {
     -p_log_p.sum_dim_intlist(-1, false, Kind::Float)
 }
 
+/// The acting rule of the safety head: the cells of `valid` whose predicted probability of
+/// being unsafe (`p_unsafe`, one per cell) is below `threshold`; when that leaves none, `valid`
+/// itself (the policy must still choose; the head is then no help). Every network policy acts
+/// on this mask ([`crate::PolicyNet::act_masked`]).
+pub fn safety_mask(valid: &[bool], p_unsafe: &[f32], threshold: f64) -> Vec<bool> {
+    assert_eq!(valid.len(), p_unsafe.len(), "one p_unsafe per cell");
+    let kept: Vec<bool> =
+        valid.iter().zip(p_unsafe).map(|(&v, &p)| v && f64::from(p) < threshold).collect();
+    if kept.iter().any(|&k| k) { kept } else { valid.to_vec() }
+}
+
 /// Index drawn from `probs` (summing to about 1) by inverse CDF at `u` ∈ [0, 1). Zero-probability
 /// entries are never drawn; rounding at the top end falls back to the last positive entry.
 pub fn sample_index(probs: &[f32], u: f64) -> usize {

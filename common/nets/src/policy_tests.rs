@@ -29,6 +29,8 @@ pub(crate) fn spec(variant: PolicyVariant, action: (i64, i64)) -> PolicySpec {
         value_hidden: 8,
         action_size: action,
         norm: pickfleet_config::PolicyNorm::Batch,
+        safety_head: false,
+        safety_threshold: 0.5,
     }
 }
 

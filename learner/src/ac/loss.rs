@@ -1,7 +1,8 @@
 //! The clipped actor-critic loss (PPO-style): the probability ratio against the
 //! behaviour (actor's) log-probability, clipped to [1 − ε, 1 + ε]; a smooth-L1 value loss against
 //! the GAE returns; an entropy bonus. Also the advantage normalization and the global
-//! gradient-norm clip the update applies; and the two safety terms over the planner's labels.
+//! gradient-norm clip the update applies; the two safety terms over the planner's labels; and
+//! the safety head's binary cross-entropy over the same labels.
 
 use tch::{Kind, Reduction, Tensor};
 
@@ -38,6 +39,8 @@ pub struct LossParts {
     /// Share of labelled samples whose best unsafe cell is within `learner.safety_margin` of
     /// their best safe one.
     pub margin_inside: f64,
+    /// The safety head's loss, before its weight (0 without the head or without labels).
+    pub safety_head: f64,
 }
 
 /// The loss for one minibatch. All inputs are `[N]`: log-probabilities of the taken actions
@@ -76,6 +79,7 @@ pub fn clipped_loss(
         safety: 0.0,
         unsafe_mass: 0.0,
         margin_inside: 0.0,
+        safety_head: 0.0,
     }
 }
 
@@ -133,6 +137,78 @@ pub fn safety_margin_loss(
         (hinge.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) / &count).double_value(&[])
     });
     (term, inside)
+}
+
+/// What [`safety_head_loss`] counts at the acting threshold, over the cells it scores.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct HeadCounts {
+    /// Unsafe cells predicted unsafe.
+    pub true_positives: f64,
+    /// Safe cells predicted unsafe.
+    pub false_positives: f64,
+    /// Unsafe cells predicted safe.
+    pub false_negatives: f64,
+}
+
+impl HeadCounts {
+    /// Share of the cells predicted unsafe that are (0 when none is predicted unsafe).
+    pub fn precision(&self) -> f64 {
+        ratio(self.true_positives, self.true_positives + self.false_positives)
+    }
+
+    /// Share of the unsafe cells predicted unsafe (0 when there are none).
+    pub fn recall(&self) -> f64 {
+        ratio(self.true_positives, self.true_positives + self.false_negatives)
+    }
+
+    /// Both counts summed.
+    pub fn add(&mut self, other: HeadCounts) {
+        self.true_positives += other.true_positives;
+        self.false_positives += other.false_positives;
+        self.false_negatives += other.false_negatives;
+    }
+}
+
+fn ratio(part: f64, whole: f64) -> f64 {
+    if whole > 0.0 { part / whole } else { 0.0 }
+}
+
+/// The safety head's loss over one minibatch: binary cross-entropy of `unsafe_logits` (`[N,
+/// cells]`, with graph) against `unsafe_cells` (`[N, cells]` bool, the planner's "unsafe"),
+/// over the `scored` cells only (`[N, cells]` bool: the height-valid cells of labelled steps).
+/// The two classes weigh half each (the mean over the unsafe cells and the mean over the safe
+/// ones, halved; a class without cells adds 0), so the fewer unsafe cells are not drowned out.
+/// Also the counts at `threshold` (p_unsafe ≥ threshold: predicted unsafe), detached.
+pub fn safety_head_loss(
+    unsafe_logits: &Tensor,
+    unsafe_cells: &Tensor,
+    scored: &Tensor,
+    threshold: f64,
+) -> (Tensor, HeadCounts) {
+    let target = unsafe_cells.to_kind(Kind::Float);
+    let bce = unsafe_logits.binary_cross_entropy_with_logits::<Tensor>(
+        &target,
+        None,
+        None,
+        Reduction::None,
+    );
+    let positive = unsafe_cells.logical_and(scored).to_kind(Kind::Float);
+    let negative = unsafe_cells.logical_not().logical_and(scored).to_kind(Kind::Float);
+    let class_mean = |weights: &Tensor| {
+        (&bce * weights).sum(Kind::Float) / weights.sum(Kind::Float).clamp_min(1.0)
+    };
+    let term = (class_mean(&positive) + class_mean(&negative)) * 0.5;
+    let counts = tch::no_grad(|| {
+        let logit_threshold = (threshold / (1.0 - threshold).max(1e-12)).ln();
+        let predicted = unsafe_logits.ge(logit_threshold).to_kind(Kind::Float);
+        let sum = |t: &Tensor| t.sum(Kind::Float).double_value(&[]);
+        HeadCounts {
+            true_positives: sum(&(&predicted * &positive)),
+            false_positives: sum(&(&predicted * &negative)),
+            false_negatives: sum(&((-&predicted + 1.0) * &positive)),
+        }
+    });
+    (term, counts)
 }
 
 /// Advantages shifted to mean 0 and scaled to unit standard deviation; fewer than two samples,
@@ -263,6 +339,30 @@ mod tests {
         // log-softmax's shared part cancels in the difference), nothing elsewhere.
         assert!((g[0] - 1.0 / 3.0).abs() < 1e-5 && (g[1] + 1.0 / 3.0).abs() < 1e-5, "{g:?}");
         assert!(g[2..].iter().all(|x| x.abs() < 1e-6), "{g:?}");
+    }
+
+    #[test]
+    fn the_head_loss_weighs_each_class_half_and_counts_at_the_threshold() {
+        // One sample, four cells: cell 3 not scored. Logits 0 (p 1/2) everywhere but cell 1
+        // (logit 2). Unsafe: cell 0 only. Unsafe-class mean: ln 2; safe class (cells 1, 2):
+        // (softplus(2) + ln 2) / 2. At threshold 0.5 every scored cell is predicted unsafe:
+        // tp 1, fp 2, fn 0.
+        let logits = Tensor::from_slice(&[0.0f32, 2.0, 0.0, 5.0]).reshape([1, 4]);
+        let unsafe_cells = Tensor::from_slice(&[true, false, false, true]).reshape([1, 4]);
+        let scored = Tensor::from_slice(&[true, true, true, false]).reshape([1, 4]);
+        let (term, counts) = safety_head_loss(&logits, &unsafe_cells, &scored, 0.5);
+        let ln2 = 2.0f64.ln();
+        let softplus2 = (1.0 + 2.0f64.exp()).ln();
+        let want = 0.5 * (ln2 + (softplus2 + ln2) / 2.0);
+        assert!((term.double_value(&[]) - want).abs() < 1e-5, "{}", term.double_value(&[]));
+        assert_eq!(
+            counts,
+            HeadCounts { true_positives: 1.0, false_positives: 2.0, false_negatives: 0.0 }
+        );
+        assert!((counts.precision() - 1.0 / 3.0).abs() < 1e-9 && counts.recall() == 1.0);
+        // At 0.9 (logit 2.197) nothing is predicted unsafe.
+        let (_, strict) = safety_head_loss(&logits, &unsafe_cells, &scored, 0.9);
+        assert_eq!((strict.precision(), strict.recall()), (0.0, 0.0));
     }
 
     #[test]

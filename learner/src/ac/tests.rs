@@ -18,6 +18,10 @@ fn policy(dir: &Path) -> PolicyNet {
 }
 
 fn policy_of(dir: &Path, variant: PolicyVariant) -> PolicyNet {
+    policy_with(dir, variant, false)
+}
+
+fn policy_with(dir: &Path, variant: PolicyVariant, safety_head: bool) -> PolicyNet {
     let path = dir.join("cods.safetensors");
     if !path.exists() {
         let (vs, _net) = CodsNet::seeded(CODS, 2);
@@ -31,6 +35,8 @@ fn policy_of(dir: &Path, variant: PolicyVariant) -> PolicyNet {
         value_hidden: 8,
         action_size: (16, 16),
         norm: pickfleet_config::PolicyNorm::Batch,
+        safety_head,
+        safety_threshold: 0.5,
     };
     PolicyNet::new(spec, &path, Device::Cpu, 1).unwrap()
 }
@@ -204,4 +210,68 @@ fn the_safety_term_moves_probability_off_the_cells_labelled_unsafe() {
     assert!(last.safety_loss < first.safety_loss);
     // A batch without labels reports none.
     assert_eq!(trainer.update(&self::batch(0)).unsafe_mass, 0.0);
+}
+
+#[test]
+fn the_safety_head_learns_the_labels_over_the_height_valid_cells() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = pickfleet_config::LearnerConfig { lr: 1e-2, ..Config::default().learner };
+    let mut trainer =
+        Trainer::new(policy_with(dir.path(), PolicyVariant::CodsDepth, true), &config, 1);
+    // A cell is labelled unsafe where its depth pixel is far (something the head can see);
+    // the policy acted on the first 12 columns only (the rest left out by its head), and the
+    // head is scored on those too.
+    let labelled = |c: TrajectoryChunk| {
+        let safe: Vec<bool> = (0..c.valid.len())
+            .map(|i| {
+                let (step, cell) = (i / 256, i % 256);
+                let pixel = step * 32 * 32 + (cell / 16) * 2 * 32 + (cell % 16) * 2;
+                c.depth[pixel] < 0.45
+            })
+            .collect();
+        let left_out: Vec<bool> = (0..c.valid.len()).map(|i| i % 16 >= 12).collect();
+        let mut c = c;
+        c.valid = left_out.iter().map(|m| !m).collect();
+        for s in &mut c.steps {
+            s.action_x %= 12;
+        }
+        c.with_safe(safe).unwrap().with_masked_out(left_out).unwrap()
+    };
+    let mut b = Batcher::new(0.3, 1.0, 4);
+    b.offer(labelled(chunk(6, 3)), 0);
+    b.offer(labelled(chunk(4, 4)), 0);
+    let batch = b.take(8).unwrap();
+    let head_before = snapshot(trainer.policy.trainable());
+    let first = trainer.update(&batch);
+    assert!(first.safety_head_loss > 0.3, "untrained: {}", first.safety_head_loss);
+    let mut last = first;
+    for _ in 0..8 {
+        last = trainer.update(&batch);
+    }
+    assert!(
+        last.safety_head_loss < first.safety_head_loss * 0.8,
+        "{} → {}",
+        first.safety_head_loss,
+        last.safety_head_loss
+    );
+    for share in [last.safety_head_recall, last.safety_head_precision] {
+        assert!((0.0..=1.0).contains(&share) && share > 0.0, "{last:?}");
+    }
+    let moved = head_before
+        .iter()
+        .filter(|(n, _)| n.starts_with("safety."))
+        .all(|(n, t)| !t.equal(&trainer.policy.trainable().variables()[n]));
+    assert!(moved, "the head did not train");
+    // Without labels the head has nothing to learn and reports nothing.
+    let unlabelled = trainer.update(&self::batch(0));
+    assert_eq!((unlabelled.safety_head_loss, unlabelled.safety_head_recall), (0.0, 0.0));
+    // With learner.safety_head_coef = 0 the head reports its loss but does not move.
+    let frozen = pickfleet_config::LearnerConfig { safety_head_coef: 0.0, ..config };
+    let mut still =
+        Trainer::new(policy_with(dir.path(), PolicyVariant::CodsDepth, true), &frozen, 1);
+    let before = snapshot(still.policy.trainable());
+    assert!(still.update(&batch).safety_head_loss > 0.0);
+    for (name, t) in before.iter().filter(|(n, _)| n.starts_with("safety.")) {
+        assert!(t.equal(&still.policy.trainable().variables()[name]), "{name} moved");
+    }
 }

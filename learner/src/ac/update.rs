@@ -4,8 +4,8 @@
 
 use super::batch::Batch;
 use super::loss::{
-    LossWeights, clip_grad_norm, clipped_loss, normalize_advantages, safety_loss,
-    safety_margin_loss,
+    HeadCounts, LossWeights, clip_grad_norm, clipped_loss, normalize_advantages, safety_head_loss,
+    safety_loss, safety_margin_loss,
 };
 use pickfleet_config::LearnerConfig;
 use pickfleet_nets::adam::{Adam, AdamConfig};
@@ -36,6 +36,15 @@ pub struct UpdateStats {
     /// `learner.safety_margin` nats of their most likely safe one (0 when the batch has no labels):
     /// how often a greedy pick there is unsafe or close to it.
     pub margin_inside: f64,
+    /// The safety head's loss (`learner.safety_head_coef`, before its weight; 0 without the
+    /// head or without labels).
+    pub safety_head_loss: f64,
+    /// Of the height-valid cells the head predicts unsafe (p ≥ `policy.safety_threshold`), the
+    /// share the planner labels unsafe, over the update's minibatches (0 when it predicts none).
+    pub safety_head_precision: f64,
+    /// Of the height-valid cells the planner labels unsafe, the share the head predicts unsafe
+    /// (0 when there are none).
+    pub safety_head_recall: f64,
     /// Global gradient norm before clipping.
     pub grad_norm: f64,
     /// Steps in the batch.
@@ -57,12 +66,15 @@ struct BatchTensors {
     labels: Option<SafetyLabels>,
 }
 
-/// `[N, cells]` valid cells labelled unsafe (all false in a row without labels) and `[N]` which
-/// rows have labels.
+/// `[N, cells]` valid cells labelled unsafe (all false in a row without labels), `[N]` which
+/// rows have labels, and for the safety head `[N, cells]` the height-valid cells of labelled rows
+/// (the acted mask and the cells the policy left out of it) and which of them are unsafe.
 #[derive(Debug)]
 struct SafetyLabels {
     unsafe_cells: Tensor,
     labelled: Tensor,
+    head_scored: Tensor,
+    head_unsafe: Tensor,
 }
 
 impl BatchTensors {
@@ -78,6 +90,8 @@ impl BatchTensors {
             labels: self.labels.as_ref().map(|l| SafetyLabels {
                 unsafe_cells: rows(&l.unsafe_cells),
                 labelled: rows(&l.labelled),
+                head_scored: rows(&l.head_scored),
+                head_unsafe: rows(&l.head_unsafe),
             }),
         }
     }
@@ -134,6 +148,7 @@ impl Trainer {
         let all = self.batch_tensors(batch, &samples);
         let cods = self.cods_levels(&all.input);
         let device = self.policy.trainable().device();
+        let mut head_counts = HeadCounts::default();
         for _ in 0..self.config.epochs {
             let order = self.shuffled(samples.len());
             for minibatch in order.chunks(self.config.minibatch_steps) {
@@ -143,7 +158,9 @@ impl Trainer {
                 let rows: Vec<i64> = minibatch.iter().map(|&i| i as i64).collect();
                 let rows = Tensor::from_slice(&rows).to_device(device);
                 let cods = cods.as_ref().map(|levels| levels.select(&rows));
-                let parts = self.minibatch_loss(&all.select(&rows), cods.as_ref(), weights);
+                let (parts, counts) =
+                    self.minibatch_loss(&all.select(&rows), cods.as_ref(), weights);
+                head_counts.add(counts);
                 self.adam.zero_grad();
                 parts.total.backward();
                 stats.grad_norm += clip_grad_norm(&params, self.config.max_grad_norm);
@@ -156,6 +173,7 @@ impl Trainer {
                 stats.safety_loss += parts.safety;
                 stats.unsafe_mass += parts.unsafe_mass;
                 stats.margin_inside += parts.margin_inside;
+                stats.safety_head_loss += parts.safety_head;
                 stats.minibatches += 1;
             }
         }
@@ -169,10 +187,13 @@ impl Trainer {
             &mut stats.safety_loss,
             &mut stats.unsafe_mass,
             &mut stats.margin_inside,
+            &mut stats.safety_head_loss,
             &mut stats.grad_norm,
         ] {
             *v /= n;
         }
+        stats.safety_head_precision = head_counts.precision();
+        stats.safety_head_recall = head_counts.recall();
         Some(stats)
     }
 
@@ -226,8 +247,9 @@ impl Trainer {
         rows: &BatchTensors,
         cods: Option<&CodsLevels>,
         weights: LossWeights,
-    ) -> super::loss::LossParts {
+    ) -> (super::loss::LossParts, HeadCounts) {
         let out = self.policy.forward_with(&rows.input, cods);
+        let mut head_counts = HeadCounts::default();
         let log_probs = masked_log_probs(&out.logits, &rows.input.valid);
         let new_log_probs = log_probs.gather(1, &rows.actions.unsqueeze(1), false).squeeze_dim(1);
         let entropy = masked_entropy(&log_probs, &rows.input.valid);
@@ -271,8 +293,26 @@ impl Trainer {
             if self.config.safety_margin_coef > 0.0 {
                 parts.total = &parts.total + term * self.config.safety_margin_coef;
             }
+            if let Some(unsafe_logits) = &out.unsafe_logits {
+                let coef = self.config.safety_head_coef;
+                let threshold = self.policy.spec().safety_threshold;
+                let term = || {
+                    safety_head_loss(
+                        unsafe_logits,
+                        &labels.head_unsafe,
+                        &labels.head_scored,
+                        threshold,
+                    )
+                };
+                let (term, counts) = if coef > 0.0 { term() } else { tch::no_grad(term) };
+                head_counts = counts;
+                parts.safety_head = term.double_value(&[]);
+                if coef > 0.0 {
+                    parts.total = &parts.total + term * coef;
+                }
+            }
         }
-        parts
+        (parts, head_counts)
     }
 
     /// Trainable weights as plain tensors (for the checkpoint store).
@@ -338,6 +378,8 @@ fn safety_labels(
     let cells = obs.first().map_or(0, |o| o.valid.len());
     let mut unsafe_cells = Vec::with_capacity(samples.len() * cells);
     let mut labelled = Vec::with_capacity(samples.len());
+    let mut head_scored = Vec::with_capacity(samples.len() * cells);
+    let mut head_unsafe = Vec::with_capacity(samples.len() * cells);
     for (&(c, s), o) in samples.iter().zip(obs) {
         let safe = &batch.chunks[c].chunk.safe;
         if safe.is_empty() {
@@ -347,13 +389,25 @@ fn safety_labels(
             unsafe_cells.extend(o.valid.iter().zip(safe).map(|(v, s)| *v && !*s));
         }
         labelled.push(!safe.is_empty());
+        // The head is scored over the height-valid cells: those acted on and those the policy
+        // left out (`masked_out`).
+        let masked_out = &batch.chunks[c].chunk.masked_out;
+        for i in 0..cells {
+            let height_valid =
+                o.valid[i] || masked_out.get(s * cells + i).copied().unwrap_or(false);
+            let scored = height_valid && !safe.is_empty();
+            head_scored.push(scored);
+            head_unsafe.push(scored && !safe[s * cells + i]);
+        }
     }
     let n = samples.len() as i64;
+    let cells_tensor =
+        |flags: &[bool]| Tensor::from_slice(flags).reshape([n, cells as i64]).to_device(device);
     Some(SafetyLabels {
-        unsafe_cells: Tensor::from_slice(&unsafe_cells)
-            .reshape([n, cells as i64])
-            .to_device(device),
+        unsafe_cells: cells_tensor(&unsafe_cells),
         labelled: Tensor::from_slice(&labelled).to_device(device),
+        head_scored: cells_tensor(&head_scored),
+        head_unsafe: cells_tensor(&head_unsafe),
     })
 }
 

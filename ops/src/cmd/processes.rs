@@ -35,7 +35,8 @@ impl LearnerCmd {
     pub fn run(self) -> Result<()> {
         let config = self.common.load_process_config("`pickfleet learner`")?;
         let stop = stop_on_signals()?;
-        let options = pickfleet_learner::process::LearnerOptions { resume: self.resume };
+        let options =
+            pickfleet_learner::process::LearnerOptions { resume: self.resume, init_policy: None };
         let counters = pickfleet_learner::process::run(&config, options, &stop)?;
         self.common.emit_json(&serde_json::to_value(counters)?);
         Ok(())

@@ -33,6 +33,12 @@ pub struct TrainCmd {
     /// Continue from the newest checkpoint in checkpoint.dir.
     #[arg(long)]
     resume: bool,
+    /// Warm start from this policy checkpoint's trainable weights (a checkpoint folder, or a
+    /// folder of them: its newest) when no checkpoint is resumed; a safety head
+    /// (policy.safety_head) it lacks starts from its seeded initialization. Every other tensor
+    /// must match this config's network (the error names the one that does not).
+    #[arg(long, value_name = "CKPT")]
+    init_policy: Option<PathBuf>,
     /// Do not train: time policy inference (ms per step, median of N) and learner updates
     /// (samples/s, median of 3 updates of learner.batch_steps real observations) at the
     /// configured sizes, and print them.
@@ -67,7 +73,7 @@ impl TrainCmd {
             self.common.emit_json(&report);
             return Ok(());
         }
-        let options = LearnerOptions { resume: self.resume };
+        let options = LearnerOptions { resume: self.resume, init_policy: self.init_policy.clone() };
         let (mut learner, config) = pickfleet_learner::process::build(&config, options)?;
 
         let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
@@ -139,6 +145,16 @@ impl TrainCmd {
                             avg_picked = m.avg_picked,
                             "eval"
                         );
+                        if config.policy.safety_head {
+                            tracing::info!(
+                                updates = c.updates,
+                                loss = r.stats.safety_head_loss,
+                                precision = r.stats.safety_head_precision,
+                                recall = r.stats.safety_head_recall,
+                                unsafe_mass = r.stats.unsafe_mass,
+                                "safety head"
+                            );
+                        }
                         last_eval = Some(m);
                     }
                     Err(e) => eval_error = Some(e),

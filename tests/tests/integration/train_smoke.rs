@@ -83,6 +83,61 @@ fn train_writes_checkpoints_and_a_curve_that_eval_and_resume_use() {
 }
 
 #[test]
+fn a_policy_warm_starts_with_the_safety_head_which_trains_and_acts() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = dir.path().join("plain");
+    let first = train(&plain, &["--set", "eval.every_updates=0"]);
+    assert!(first["last_update"]["safety_head_loss"].as_f64() == Some(0.0), "{first}");
+    let init = plain.join("ckpt").display().to_string();
+    let head = dir.path().join("head");
+    let sets = ["--set", "policy.safety_head=true", "--set", "policy.safety_threshold=0.5"];
+    let mut args = vec!["--init-policy", &init];
+    args.extend_from_slice(&sets);
+    let summary = train(&head, &args);
+    assert!(summary["updates"].as_u64().unwrap() >= 2, "{summary}");
+    let update = &summary["last_update"];
+    assert!(update["safety_head_loss"].as_f64().is_some_and(|l| l > 0.0 && l.is_finite()));
+    for key in ["safety_head_precision", "safety_head_recall"] {
+        assert!(update[key].as_f64().is_some_and(|v| (0.0..=1.0).contains(&v)), "{summary}");
+    }
+    assert!(summary["last_eval"]["completion"].is_number(), "the head acted in eval: {summary}");
+    let ckpt = head.join("ckpt").display().to_string();
+    let report = last_json(&pickfleet(&[
+        "eval",
+        "--config",
+        "config/smoke.toml",
+        "--policy",
+        &ckpt,
+        "--objects",
+        "3",
+        "--episodes",
+        "2",
+        "--greedy",
+        "--json",
+    ]));
+    assert_eq!(report["episodes"].as_u64(), Some(2), "{report}");
+
+    // A checkpoint of another shape is refused, naming the option and a tensor.
+    let other = dir.path().join("other");
+    let other_ckpt = other.join("ckpt").display().to_string();
+    let ckpt_set = format!("checkpoint.dir={other_ckpt}");
+    let out = pickfleet(&[
+        "train",
+        "--config",
+        "config/smoke.toml",
+        "--set",
+        &ckpt_set,
+        "--set",
+        "policy.depth_width=0.125",
+        "--init-policy",
+        &init,
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--init-policy") && stderr.contains("depth."), "{stderr}");
+}
+
+#[test]
 fn eval_refuses_a_folder_without_checkpoints() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().display().to_string();

@@ -72,6 +72,40 @@ fn safe_cell_labels_round_trip_and_are_absent_from_chunks_without_them() {
 }
 
 #[test]
+fn cells_the_policy_left_out_round_trip_beside_the_labels() {
+    // Of the labelled chunk's valid cells, every third is taken out and marked left out.
+    let labelled = labelled_chunk(4, 6, 3, 9);
+    let left_out: Vec<bool> =
+        labelled.valid.iter().enumerate().map(|(i, v)| *v && i % 3 == 0).collect();
+    let mut chunk = labelled.clone();
+    chunk.valid = labelled.valid.iter().zip(&left_out).map(|(v, m)| *v && !*m).collect();
+    let chunk = chunk.with_masked_out(left_out.clone()).unwrap();
+    let frame = Message::Trajectory(&chunk).encode().unwrap();
+    assert_eq!(frame.len(), Message::Trajectory(&chunk).encoded_len().unwrap());
+    let MessageView::Trajectory(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+    assert!((0..view.valid_len()).all(|i| view.masked_out(i) == left_out[i]));
+    assert!((0..view.valid_len()).all(|i| view.safe(i) == chunk.safe[i]));
+    assert_eq!(view.to_owned(), chunk);
+    // Without labels too; and a chunk without the section reads none.
+    let plain = sample_chunk(4, 6, 3, 9);
+    let mut unlabelled = plain.clone();
+    unlabelled.valid = plain.valid.iter().zip(&left_out).map(|(v, m)| *v && !*m).collect();
+    let unlabelled = unlabelled.with_masked_out(left_out).unwrap();
+    let frame = Message::Trajectory(&unlabelled).encode().unwrap();
+    let MessageView::Trajectory(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+    assert_eq!(view.to_owned(), unlabelled);
+    let frame = Message::Trajectory(&plain).encode().unwrap();
+    let MessageView::Trajectory(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+    assert!(!view.masked_out(0) && view.to_owned().masked_out.is_empty());
+    // A cell both valid and left out, or a section of the wrong size, is refused.
+    let both = sample_chunk(2, 2, 1, 0);
+    let err = both.clone().with_masked_out(both.valid.clone()).unwrap_err();
+    assert!(err.to_string().contains("both in valid and in masked_out"), "{err}");
+    let err = both.with_masked_out(vec![false; 3]).unwrap_err();
+    assert!(err.to_string().contains("masked_out has 3 elements"), "{err}");
+}
+
+#[test]
 fn weights_round_trip_and_tensor_access() {
     let weights = sample_weights(11);
     let frame = Message::Weights(&weights).encode().unwrap();

@@ -3,7 +3,8 @@
 //! Payload: a postcard meta block (actor id, policy version, image sizes, per-step scalars), then
 //! the images raw — RGB u8 `[steps × H × W × 3]`, depth f32 LE `[steps × H × W]` (4-aligned), the
 //! valid mask of the action map bit-packed LSB-first `[steps × h × w]`, and, when the chunk has
-//! them, the planner's safe-cell labels packed the same way — no per-element encoding.
+//! them, the planner's safe-cell labels and the cells the policy left out of the valid mask,
+//! packed the same way — no per-element encoding.
 
 use super::codec::{
     Reader, Writer, align_up, checked_product, f32s_from_le, meta_block_len, meta_bytes,
@@ -58,6 +59,8 @@ struct Meta {
     steps: Vec<StepRecord>,
     /// The safe-cell labels follow the valid mask.
     has_safe: bool,
+    /// The cells the policy left out follow (after the labels, if any).
+    has_masked_out: bool,
 }
 
 /// Consecutive steps of one actor, with their observations. Build it with [`TrajectoryChunk::new`]
@@ -73,11 +76,17 @@ pub struct TrajectoryChunk {
     pub rgb: Vec<u8>,
     /// `[steps × H × W]` depth in metres.
     pub depth: Vec<f32>,
-    /// `[steps × h × w]` valid-action mask of the action map.
+    /// `[steps × h × w]` valid-action mask of the action map: the cells the action was drawn
+    /// from (with a safety head, the height-valid cells it predicted safe).
     pub valid: Vec<bool>,
     /// `[steps × h × w]` the valid cells the arm's planner found clear (`sim.grasp.plan_labels`),
     /// or empty: a chunk without labels. Set with [`TrajectoryChunk::with_safe`].
     pub safe: Vec<bool>,
+    /// `[steps × h × w]` the height-valid cells the policy left out of `valid` before choosing
+    /// (those its safety head predicted unsafe; a greedy policy's cells already tried on the
+    /// same scene), or empty: none left out. `valid` | `masked_out` is the height-valid mask.
+    /// Set with [`TrajectoryChunk::with_masked_out`].
+    pub masked_out: Vec<bool>,
 }
 
 impl TrajectoryChunk {
@@ -92,7 +101,17 @@ impl TrajectoryChunk {
         depth: Vec<f32>,
         valid: Vec<bool>,
     ) -> Result<Self, WireError> {
-        let chunk = Self { actor_id, policy_version, dims, steps, rgb, depth, valid, safe: vec![] };
+        let chunk = Self {
+            actor_id,
+            policy_version,
+            dims,
+            steps,
+            rgb,
+            depth,
+            valid,
+            safe: vec![],
+            masked_out: vec![],
+        };
         chunk.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
         Ok(chunk)
     }
@@ -101,6 +120,14 @@ impl TrajectoryChunk {
     /// must equal `valid.len()`).
     pub fn with_safe(mut self, safe: Vec<bool>) -> Result<Self, WireError> {
         self.safe = safe;
+        self.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
+        Ok(self)
+    }
+
+    /// The chunk with the cells the policy left out of the valid mask, one per valid-mask
+    /// entry (`masked_out.len()` must equal `valid.len()`, and no cell may be in both).
+    pub fn with_masked_out(mut self, masked_out: Vec<bool>) -> Result<Self, WireError> {
+        self.masked_out = masked_out;
         self.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
         Ok(self)
     }
@@ -130,6 +157,18 @@ impl TrajectoryChunk {
             let got = self.safe.len();
             return Err(format!("safe has {got} elements, {} (or none) expected", sizes.valid));
         }
+        if !self.masked_out.is_empty() {
+            if self.masked_out.len() != sizes.valid {
+                let got = self.masked_out.len();
+                return Err(format!(
+                    "masked_out has {got} elements, {} (or none) expected",
+                    sizes.valid
+                ));
+            }
+            if let Some(i) = self.valid.iter().zip(&self.masked_out).position(|(v, m)| *v && *m) {
+                return Err(format!("cell {i} is both in valid and in masked_out"));
+            }
+        }
         Ok(())
     }
 
@@ -142,6 +181,7 @@ impl TrajectoryChunk {
                 dims: self.dims,
                 steps: self.steps.clone(),
                 has_safe: !self.safe.is_empty(),
+                has_masked_out: !self.masked_out.is_empty(),
             },
         )
     }
@@ -149,8 +189,8 @@ impl TrajectoryChunk {
     /// Payload length in bytes.
     pub(crate) fn payload_len(&self) -> Result<usize, WireError> {
         let sizes = Sizes::of(&self.dims, self.steps.len())?;
-        let labels = if self.safe.is_empty() { 0 } else { sizes.valid.div_ceil(8) };
-        Ok(sizes.payload_len(self.meta()?.len()) + labels)
+        let packed = |flags: &[bool]| if flags.is_empty() { 0 } else { sizes.valid.div_ceil(8) };
+        Ok(sizes.payload_len(self.meta()?.len()) + packed(&self.safe) + packed(&self.masked_out))
     }
 
     /// Writes the payload into `w` (sized by [`Self::payload_len`]).
@@ -161,8 +201,10 @@ impl TrajectoryChunk {
         w.pad_to(4);
         w.put_f32s(&self.depth);
         pack_bits(&self.valid, w.next(self.valid.len().div_ceil(8)));
-        if !self.safe.is_empty() {
-            pack_bits(&self.safe, w.next(self.safe.len().div_ceil(8)));
+        for flags in [&self.safe, &self.masked_out] {
+            if !flags.is_empty() {
+                pack_bits(flags, w.next(flags.len().div_ceil(8)));
+            }
         }
         Ok(())
     }
@@ -239,6 +281,7 @@ pub struct TrajectoryView<'a> {
     depth_le: &'a [u8],
     valid_bits: &'a [u8],
     safe_bits: Option<&'a [u8]>,
+    masked_out_bits: Option<&'a [u8]>,
 }
 
 impl<'a> TrajectoryView<'a> {
@@ -258,6 +301,11 @@ impl<'a> TrajectoryView<'a> {
         } else {
             None
         };
+        let masked_out_bits = if meta.has_masked_out {
+            Some(r.take(sizes.valid.div_ceil(8), "masked-out cells")?)
+        } else {
+            None
+        };
         r.finish()?;
         Ok(Self {
             actor_id: meta.actor_id,
@@ -268,6 +316,7 @@ impl<'a> TrajectoryView<'a> {
             depth_le,
             valid_bits,
             safe_bits,
+            masked_out_bits,
         })
     }
 
@@ -302,6 +351,12 @@ impl<'a> TrajectoryView<'a> {
         self.safe_bits.is_some_and(|bits| bit_at(bits, i))
     }
 
+    /// Whether entry `i` was left out of the valid mask by the policy (false in a chunk without
+    /// that section).
+    pub fn masked_out(&self, i: usize) -> bool {
+        self.masked_out_bits.is_some_and(|bits| bit_at(bits, i))
+    }
+
     /// An owned chunk (copies the images).
     pub fn to_owned(&self) -> TrajectoryChunk {
         let mut depth = vec![0.0; self.depth_len()];
@@ -309,6 +364,11 @@ impl<'a> TrajectoryView<'a> {
         let valid = (0..self.valid_len()).map(|i| self.valid(i)).collect();
         let safe = if self.has_safe() {
             (0..self.valid_len()).map(|i| self.safe(i)).collect()
+        } else {
+            Vec::new()
+        };
+        let masked_out = if self.masked_out_bits.is_some() {
+            (0..self.valid_len()).map(|i| self.masked_out(i)).collect()
         } else {
             Vec::new()
         };
@@ -321,6 +381,7 @@ impl<'a> TrajectoryView<'a> {
             depth,
             valid,
             safe,
+            masked_out,
         }
     }
 }
