@@ -192,8 +192,11 @@ mod tests {
 
     fn tiny_net_with(safety_head: bool, safety_threshold: f64) -> PolicyNet {
         let cods = CodsNetSpec { input: InputMode::Rgbd, width: 0.0625, descriptor_dim: 4 };
+        // One file per network: the tests run on parallel threads of one process.
+        static NETS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = NETS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let path = std::env::temp_dir()
-            .join(format!("pickfleet-network-test-{}.safetensors", std::process::id()));
+            .join(format!("pickfleet-network-test-{}-{n}.safetensors", std::process::id()));
         let (vs, _net) = CodsNet::seeded(cods, 2);
         weights::save_var_store(&vs, &path).unwrap();
         let spec = PolicySpec {

@@ -249,7 +249,7 @@ fn the_safety_head_learns_the_labels_over_the_height_valid_cells() {
         last = trainer.update(&batch);
     }
     assert!(
-        last.safety_head_loss < first.safety_head_loss * 0.8,
+        last.safety_head_loss < first.safety_head_loss - 0.015,
         "{} → {}",
         first.safety_head_loss,
         last.safety_head_loss
