@@ -1,6 +1,6 @@
 //! The learner's side of the handshake: who may send chunks. An actor's Hello is
 //! compared with the learner's own [`PeerSpec`] (image and action sizes, policy variant and
-//! shape hash, CODs SHA-256) and its wire format version, and answered with
+//! shape hash, CODs SHA-256, environment hash) and its wire format version, and answered with
 //! [`Command::Accepted`] or [`Command::Refused`]. A chunk is taken only from an accepted actor
 //! and only with the learner's sizes; a chunk from an actor with no accepted Hello (the learner
 //! restarted, or the Hello was lost) makes the learner ask it to announce itself
@@ -8,6 +8,7 @@
 //! the trainer unchecked, and every refusal is counted in
 //! `pickfleet_transport_refused_total{reason}` (see [`REFUSAL_REASONS`]).
 
+use pickfleet_config::SimConfig;
 use pickfleet_nets::PolicyNet;
 use pickfleet_transport::wire::{
     Command, Control, FORMAT_VERSION, Hello, ImageDims, Mismatch, PeerSpec, Role, TrajectoryView,
@@ -19,9 +20,10 @@ use std::time::{Duration, Instant};
 /// How often an actor whose chunks come unannounced is asked for a Hello.
 pub const ANNOUNCE_EVERY: Duration = Duration::from_secs(1);
 
-/// The spec every actor of this learner must have: its camera image of `resolution`² and
-/// `policy`'s action map, variant, shape hash and CODs hash.
-pub fn learner_spec(policy: &PolicyNet, resolution: usize) -> PeerSpec {
+/// The spec every actor of this learner must have: the camera image and environment of `sim`
+/// and `policy`'s action map, variant, shape hash and CODs hash.
+pub fn learner_spec(policy: &PolicyNet, sim: &SimConfig) -> PeerSpec {
+    let resolution = sim.camera.resolution;
     let spec = policy.spec();
     let (h, w) = spec.action_size;
     PeerSpec {
@@ -30,6 +32,7 @@ pub fn learner_spec(policy: &PolicyNet, resolution: usize) -> PeerSpec {
         policy_variant: spec.variant.name().to_string(),
         policy_spec_sha256: spec.sha256(),
         cods_sha256: policy.cods_hash().to_string(),
+        env_sha256: sim.env_sha256(),
     }
 }
 
@@ -260,6 +263,17 @@ mod tests {
         assert!(detail.contains("policy.cods_weights"), "{detail}");
         assert_eq!(verdict(&mut admission, 2, 16), ChunkVerdict::Drop { answer: None });
         assert_eq!(metrics.refused_by_learner_total("refused_peer"), 1);
+
+        // Another environment: refused by name.
+        let mut elsewhere = synthetic::peer_spec(16, "spec", "cods");
+        elsewhere.env_sha256 = "another-env".into();
+        let Command::Refused { reason, .. } =
+            admission.hello(&synthetic::hello(2, elsewhere)).command
+        else {
+            panic!("accepted another environment")
+        };
+        assert_eq!(reason, "env");
+        assert_eq!(metrics.refused_by_learner_total("env"), 1);
 
         // Another format version, by Hello field or by frame.
         let mut old = synthetic::hello(3, spec.clone());

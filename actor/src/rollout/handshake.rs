@@ -1,6 +1,7 @@
-//! The actor's side of the handshake: before its first chunk the actor sends a
+//! The actor's side of the handshake: first of all — before it takes any weights, so a policy
+//! of another shape is refused by name instead of failing the weight import — the actor sends a
 //! [`Hello`] — wire format version, id, image and action sizes, policy variant and shape hash,
-//! CODs SHA-256 — and waits for the learner's answer, sending it again every [`HELLO_AGAIN`]
+//! CODs SHA-256, environment hash — and waits for the learner's answer, sending it again every [`HELLO_AGAIN`]
 //! while none comes (a learner that is starting, or an answer lost on the way). Accepted, it
 //! acts; refused, it stops with [`RolloutError::Refused`] (a permanent mismatch: the same
 //! configuration would be refused again). Between steps it answers the learner's requests: a
@@ -47,6 +48,7 @@ impl ActorLoop {
                 policy_variant: spec.variant.name().to_string(),
                 policy_spec_sha256: spec.sha256(),
                 cods_sha256: net.cods_hash().to_string(),
+                env_sha256: env.config().env_sha256(),
             },
         }
     }

@@ -14,7 +14,7 @@
 //! ([`lockstep`], one environment) both are derived from the weights version instead, so a whole
 //! run is.
 //!
-//! Before its first chunk the actor introduces itself to the learner ([`handshake`]).
+//! Before it takes the first weights the actor introduces itself to the learner ([`handshake`]).
 
 mod handshake;
 mod lockstep;
@@ -320,14 +320,16 @@ impl ActorLoop {
 
     /// Steps episodes until `stop` is set (or about `max_steps` steps, if given: the last batched
     /// step may add up to `actor.envs` − 1 more), sending an environment's chunk at each of its
-    /// episode ends and every `actor.chunk_steps` of its steps. Waits for the first weights.
+    /// episode ends and every `actor.chunk_steps` of its steps. Introduces itself to the
+    /// learner, then waits for the first weights.
     pub fn run(
         &mut self,
         transport: &mut dyn ActorTransport,
         stop: &AtomicBool,
         max_steps: Option<u64>,
     ) -> Result<RolloutCounters, RolloutError> {
-        if !self.wait_for_first_weights(transport, stop)? || !self.handshake(transport, stop)? {
+        // The Hello first: weights of another policy shape would not import.
+        if !self.handshake(transport, stop)? || !self.wait_for_first_weights(transport, stop)? {
             return Ok(self.counters);
         }
         if self.lockstep {

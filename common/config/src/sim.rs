@@ -372,6 +372,20 @@ impl SimConfig {
         (side, side)
     }
 
+    /// SHA-256 (hex) of every setting that changes what an environment step means: the whole
+    /// `[sim]` section (objects, physics, grasping, suction, arm, camera and so the action map,
+    /// rewards, textures) but `objects.dir`, which names where the meshes lie on this host (the
+    /// mesh files themselves are not hashed). Written as the section's `Debug` text, floats in
+    /// their shortest round-trip form, so a setting added to `[sim]` is hashed too. The fleet's
+    /// handshake refuses an actor whose hash is not the learner's.
+    pub fn env_sha256(&self) -> String {
+        use sha2::Digest;
+        let mut canonical = self.clone();
+        canonical.objects.dir = PathBuf::new();
+        let digest = sha2::Sha256::digest(format!("pickfleet-env/1 {canonical:?}").as_bytes());
+        digest.iter().map(|b| format!("{b:02x}")).collect()
+    }
+
     /// Checks what serde cannot (ranges, consistency). The key is relative to `[sim]`.
     pub fn validate(&self) -> Result<(), InvalidValue> {
         if self.num_objects == 0 || self.num_objects > 200 {

@@ -217,3 +217,23 @@ fn bench_toml_pins_the_sizes_the_pytorch_mirror_mirrors() {
     assert_eq!((l.epochs, l.batch_steps, l.minibatch_steps), (3, 64, 16));
     assert_eq!((l.max_grad_norm, l.threads, bench.actor.threads), (0.5, 1, 1));
 }
+
+#[test]
+fn the_env_hash_follows_every_sim_setting_but_the_objects_folder() {
+    let base = crate::SimConfig::default();
+    let hash = base.env_sha256();
+    assert_eq!(hash.len(), 64);
+    assert_eq!(hash, base.clone().env_sha256(), "not deterministic");
+    let mut moved = base.clone();
+    moved.objects.dir = PathBuf::from("/elsewhere/objects");
+    assert_eq!(moved.env_sha256(), hash, "the objects' folder changed the hash");
+    let mut reward = base.clone();
+    reward.reward.pick_success += 1.0;
+    let mut physics = base.clone();
+    physics.physics.friction *= 0.5;
+    let mut camera = base;
+    camera.camera.action_stride *= 2;
+    for (what, other) in [("reward", reward), ("physics", physics), ("action map", camera)] {
+        assert_ne!(other.env_sha256(), hash, "{what} did not change the hash");
+    }
+}

@@ -23,14 +23,16 @@ struct ReasonLabels {
 
 /// The `reason` labels of `pickfleet_transport_refused_total`: Hellos refused — `version`
 /// (another wire format), `image_size`, `action_size`, `policy` (variant or shape), `cods` (another
-/// CODs weights file) — and chunks dropped — `unannounced` (no accepted Hello from that actor),
-/// `refused_peer` (from an actor that was refused), `shape` (sizes other than the learner's).
+/// CODs weights file), `env` (another `[sim]` section) — and chunks dropped — `unannounced` (no
+/// accepted Hello from that actor), `refused_peer` (from an actor that was refused), `shape`
+/// (sizes other than the learner's).
 pub const REFUSAL_REASONS: &[&str] = &[
     "version",
     "image_size",
     "action_size",
     "policy",
     "cods",
+    "env",
     "unannounced",
     "refused_peer",
     "shape",

@@ -105,7 +105,7 @@ impl LearnerLoop {
     /// A learner at version 0 writing checkpoints to `config.checkpoint.dir`.
     pub fn new(trainer: Trainer, config: &Config) -> Self {
         let l = &config.learner;
-        let spec = learner_spec(&trainer.policy, config.sim.camera.resolution);
+        let spec = learner_spec(&trainer.policy, &config.sim);
         Self {
             admission: Admission::new(spec, TransportMetrics::unregistered()),
             trainer,

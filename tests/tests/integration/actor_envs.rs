@@ -30,7 +30,7 @@ fn chunks_of_one_actor(envs: usize, env_threads: usize, steps: u64) -> Vec<Traje
     let net =
         pickfleet_nets::PolicyNet::new(spec, &config.policy.cods_weights, tch::Device::Cpu, 7)
             .unwrap();
-    let peer_spec = learner_spec(&net, config.sim.camera.resolution);
+    let peer_spec = learner_spec(&net, &config.sim);
     let weights = pickfleet_learner::broadcast::weights_message(&net, 1).unwrap();
     let factory = TransportFactory::new(&config.transport, TransportMetrics::unregistered());
     let mut learner = factory.learner().unwrap();

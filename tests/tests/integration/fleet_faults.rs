@@ -1,20 +1,11 @@
 //! The fleet survives what happens to real fleets: an actor or the learner killed with SIGKILL,
 //! a damaged checkpoint, garbage on the transport.
 
-use crate::fleet_support::{latest_state, launch_args};
+use crate::fleet_support::{latest_state, launch_args, wait_until};
 use pickfleet_tests::{Fleet, process_alive, scrape, send_signal};
 use std::time::{Duration, Instant};
 
 const MINUTE: Duration = Duration::from_secs(60);
-
-/// Waits until `f()` holds, polling; panics with `what` after `timeout`.
-fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let deadline = Instant::now() + timeout;
-    while !f() {
-        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
 
 fn endless_fleet(dir: &std::path::Path, actors: usize) -> Fleet {
     let extra = [

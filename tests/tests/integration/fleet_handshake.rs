@@ -1,45 +1,31 @@
-//! Bad peers against a real fleet (the handshake): an actor process with another
-//! camera resolution, one with another CODs weights file, a process speaking an older wire
+//! Bad peers against a real fleet (the handshake): actor processes with another camera
+//! resolution, another CODs weights file, another policy width (refused before it imports any
+//! weights) or another environment setting (the environment hash), a process speaking an older wire
 //! format, chunks from a peer that never said Hello, wrong-sized chunks from one that did. Each
 //! is refused or dropped and counted in `pickfleet_transport_refused_total{reason}`, the refused
 //! processes exit with code 3, and the learner keeps updating.
 
-use crate::fleet_support::{launch_args, toml_str};
+use crate::fleet_support::{fleet_overrides, fleet_spec, launch_args, toml_str, wait_until};
 use pickfleet_tests::{ChildGuard, Fleet, pickfleet_command, scrape};
 use pickfleet_transport::wire::{Command, Message, synthetic};
 use pickfleet_transport::{ActorTransport, TransportError, TransportMetrics};
 use pickfleet_transport_all::TransportFactory;
 use std::path::Path;
 use std::process::{Command as Process, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const MINUTE: Duration = Duration::from_secs(60);
-
-fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let deadline = Instant::now() + timeout;
-    while !f() {
-        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-/// The `--set` overrides of a `launch` argument list (what its children get), plus the
-/// backend that `--transport shm` stands for.
-fn fleet_overrides(args: &[String]) -> Vec<String> {
-    let mut sets: Vec<String> =
-        args.windows(2).filter(|w| w[0] == "--set").map(|w| w[1].clone()).collect();
-    sets.push("transport.backend=\"shm\"".into());
-    sets
-}
 
 /// A one-actor shm fleet that trains until stopped, and its learner's metrics URL once it has
 /// updated.
 fn training_fleet(dir: &Path) -> (Fleet, Vec<String>, String) {
-    let args = launch_args(dir, "shm", 1, &["learner.total_env_steps=0".to_string()]);
+    // Room for an actor id per kind of mismatch.
+    let extra = ["learner.total_env_steps=0".to_string(), "transport.max_actors=8".to_string()];
+    let args = launch_args(dir, "shm", 1, &extra);
     let fleet = Fleet::start(&args);
     let learner = fleet.metrics_url("learner", MINUTE);
     wait_until("first updates", 2 * MINUTE, || updates(&learner) >= 1.0);
-    (fleet, fleet_overrides(&args), learner)
+    (fleet, fleet_overrides(&args, "shm"), learner)
 }
 
 fn updates(url: &str) -> f64 {
@@ -91,7 +77,7 @@ fn hand_started_actor(id: u32, sets: &[String], extra: &[String], log: &Path) ->
 }
 
 #[test]
-fn actors_with_another_resolution_or_cods_file_are_refused_and_not_restarted() {
+fn actors_with_another_camera_cods_file_policy_or_environment_are_refused_and_not_restarted() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (fleet, sets, learner) = training_fleet(dir.path());
     // The fleet's CODs file, and one that differs in one byte of its last tensor.
@@ -103,17 +89,28 @@ fn actors_with_another_resolution_or_cods_file_are_refused_and_not_restarted() {
     let with_cods =
         |path: &Path| format!("policy.cods_weights={}", toml_str(&path.display().to_string()));
 
-    let logs = [dir.path().join("actor-1.log"), dir.path().join("actor-2.log")];
-    let mut actors = [
-        hand_started_actor(
-            1,
-            &sets,
-            &[with_cods(&cods), "sim.camera.resolution=48".into()],
-            &logs[0],
-        ),
-        hand_started_actor(2, &sets, &[with_cods(&other)], &logs[1]),
+    // Another camera, CODs file, policy width (refused before any weights are imported) and
+    // reward (the environment hash).
+    let mismatches = [
+        ("image_size", "sim.camera.resolution=48"),
+        ("cods", ""),
+        ("policy", "policy.decoder_width=0.125"),
+        ("env", "sim.reward.pick_success=2.0"),
     ];
-    for ((actor, log), reason) in actors.iter_mut().zip(&logs).zip(["image_size", "cods"]) {
+    let logs: Vec<_> =
+        (1..=mismatches.len()).map(|id| dir.path().join(format!("actor-{id}.log"))).collect();
+    let mut actors: Vec<_> = mismatches
+        .iter()
+        .zip(&logs)
+        .enumerate()
+        .map(|(k, ((reason, set), log))| {
+            let mut extra = vec![with_cods(if *reason == "cods" { &other } else { &cods })];
+            extra.extend((!set.is_empty()).then(|| set.to_string()));
+            hand_started_actor(k as u32 + 1, &sets, &extra, log)
+        })
+        .collect();
+    let reasons = mismatches.iter().map(|(reason, _)| *reason);
+    for ((actor, log), reason) in actors.iter_mut().zip(&logs).zip(reasons) {
         let status = actor.wait_timeout(2 * MINUTE).unwrap_or_else(|| {
             panic!("a mismatched actor still runs; log:\n{}", std::fs::read_to_string(log).unwrap())
         });
@@ -177,13 +174,7 @@ fn old_wire_versions_garbage_unannounced_and_misfit_chunks_are_refused_and_count
     assert!(decode_errors >= 1.0, "garbage not counted");
 
     // A Hello that fits (the learner's own spec), then chunks of another size.
-    let spec = pickfleet_nets::PolicySpec::from_config(&config);
-    let cods = pickfleet_nets::policy::file_sha256(&dir.path().join("cods-untrained.safetensors"))
-        .expect("hash the fleet's CODs file");
-    let mut fits = synthetic::peer_spec(side, &spec.sha256(), &cods);
-    fits.policy_variant = spec.variant.name().to_string();
-    let (map_h, map_w) = config.sim.action_map();
-    fits.action_map = (map_h as u32, map_w as u32);
+    let fits = fleet_spec(&config, &dir.path().join("cods-untrained.safetensors"));
     let hello = synthetic::hello(2, fits);
     let mut accepted = false;
     wait_until("the learner to accept a fitting Hello", MINUTE, || {

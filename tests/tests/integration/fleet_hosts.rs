@@ -5,11 +5,11 @@
 //! It trains; then one actor host's launch is killed with SIGKILL (its actors die with it) and
 //! started again, and the learner keeps updating.
 
-use crate::fleet_support::{latest_state, toml_str};
+use crate::fleet_support::{latest_state, toml_str, wait_until};
 use pickfleet_tests::netns::Hosts;
 use pickfleet_tests::{Fleet, pickfleet, send_signal};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const MINUTE: Duration = Duration::from_secs(60);
 
@@ -38,14 +38,6 @@ fn sets(dir: &Path, certs: &Path, key: &str, extra: &[String]) -> Vec<String> {
 /// Updates in the learner's newest checkpoint.
 fn checkpointed_updates(dir: &Path) -> u64 {
     latest_state(dir).and_then(|s| s["updates"].as_u64()).unwrap_or(0)
-}
-
-fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let deadline = Instant::now() + timeout;
-    while !f() {
-        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
 }
 
 fn actor_host(

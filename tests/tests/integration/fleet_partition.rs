@@ -5,23 +5,15 @@
 //! itself, takes the learner's current weights and training goes on. Then the learner is killed
 //! and started again with `--resume` while the same actor process runs on.
 
-use crate::fleet_support::{latest_state, toml_str};
+use crate::fleet_support::{latest_state, toml_str, wait_until};
 use pickfleet_tests::netns::{Hosts, scrape_in};
 use pickfleet_tests::{process_alive, send_signal};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const MINUTE: Duration = Duration::from_secs(60);
 const LEARNER_PORT: u16 = 9450;
 const ACTOR_PORT: u16 = 9451;
-
-fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let deadline = Instant::now() + timeout;
-    while !f() {
-        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
-}
 
 fn sets(dir: &Path, key: &str, extra: &[String]) -> Vec<String> {
     let mut args: Vec<String> = ["--config", "config/smoke.toml"].map(String::from).into();

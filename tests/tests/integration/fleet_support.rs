@@ -2,7 +2,9 @@
 //! its own, so fleet tests run in parallel without meeting each other.
 
 use pickfleet_tests::unique_name;
+use pickfleet_transport::wire::{PeerSpec, synthetic};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 /// A free TCP port on loopback (for zenoh endpoints and metrics).
 pub fn free_port() -> u16 {
@@ -77,4 +79,36 @@ pub fn newest_checkpoint(dir: &Path) -> Option<PathBuf> {
 pub fn latest_state(dir: &Path) -> Option<serde_json::Value> {
     let text = std::fs::read_to_string(newest_checkpoint(dir)?.join("state.json")).ok()?;
     serde_json::from_str(&text).ok()
+}
+
+/// The spec a fleet of `config` asks of its actors, its CODs file being `cods` (a Hello with it
+/// is accepted).
+pub fn fleet_spec(config: &pickfleet_config::Config, cods: &Path) -> PeerSpec {
+    let spec = pickfleet_nets::PolicySpec::from_config(config);
+    let cods = pickfleet_nets::policy::file_sha256(cods).expect("hash the fleet's CODs file");
+    let side = config.sim.camera.resolution as u32;
+    let mut fits = synthetic::peer_spec(side, &spec.sha256(), &cods);
+    fits.policy_variant = spec.variant.name().to_string();
+    let (map_h, map_w) = config.sim.action_map();
+    fits.action_map = (map_h as u32, map_w as u32);
+    fits.env_sha256 = config.sim.env_sha256();
+    fits
+}
+
+/// Polls `f` every 100 ms until it holds; panics naming `what` after `timeout`.
+pub fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !f() {
+        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The `--set` overrides of a `launch` argument list (what its children get), plus the
+/// `backend` that its `--transport` stands for.
+pub fn fleet_overrides(args: &[String], backend: &str) -> Vec<String> {
+    let mut sets: Vec<String> =
+        args.windows(2).filter(|w| w[0] == "--set").map(|w| w[1].clone()).collect();
+    sets.push(format!("transport.backend=\"{backend}\""));
+    sets
 }

@@ -33,6 +33,9 @@ pub struct PeerSpec {
     pub policy_spec_sha256: String,
     /// SHA-256 of the frozen CODs weights file (empty without a CODs stream).
     pub cods_sha256: String,
+    /// SHA-256 of every setting that changes what an environment step means (the `[sim]`
+    /// section: `SimConfig::env_sha256`).
+    pub env_sha256: String,
 }
 
 /// Why a [`PeerSpec`] (or a format version) does not fit: a short stable label (the metric's
@@ -92,6 +95,15 @@ impl PeerSpec {
                 "the CODs weights file (policy.cods_weights; SHA-256)",
                 short(&self.cods_sha256),
                 short(&expected.cods_sha256),
+            );
+        }
+        if self.env_sha256 != expected.env_sha256 {
+            return differ(
+                "env",
+                "the environment ([sim]: objects, physics, grasp, suction, arm, camera, reward, \
+                 texture; SHA-256)",
+                short(&self.env_sha256),
+                short(&expected.env_sha256),
             );
         }
         None

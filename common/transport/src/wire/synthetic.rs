@@ -63,6 +63,7 @@ pub fn peer_spec(side: u32, policy_spec_sha256: &str, cods_sha256: &str) -> Peer
         policy_variant: "cods_depth".into(),
         policy_spec_sha256: policy_spec_sha256.into(),
         cods_sha256: cods_sha256.into(),
+        env_sha256: "synthetic-env".into(),
     }
 }
 

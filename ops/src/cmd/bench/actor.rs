@@ -66,7 +66,7 @@ impl ActorBenchArgs {
             let spec = pickfleet_nets::PolicySpec::from_config(&config);
             let cods = &config.policy.cods_weights;
             let net = pickfleet_nets::PolicyNet::new(spec, cods, tch::Device::Cpu, config.seed)?;
-            let peer_spec = learner_spec(&net, config.sim.camera.resolution);
+            let peer_spec = learner_spec(&net, &config.sim);
             (pickfleet_learner::broadcast::weights_message(&net, 1)?, peer_spec)
         };
         let mut per_k: Vec<Vec<f64>> = vec![Vec::new(); self.envs.len()];

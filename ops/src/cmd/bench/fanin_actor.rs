@@ -41,6 +41,7 @@ pub(super) fn bench_spec(side: u32, stride: u32) -> PeerSpec {
         policy_variant: "cods_depth".into(),
         policy_spec_sha256: BENCH_HASH.into(),
         cods_sha256: BENCH_HASH.into(),
+        env_sha256: BENCH_HASH.into(),
     }
 }
 
