@@ -69,6 +69,8 @@ pub struct Admission {
     asked: HashMap<u32, Instant>,
     /// Actors whose wrong-sized chunks were already logged.
     shape_logged: BTreeSet<u32>,
+    /// Ids from here up are refused before they enter any of the sets and maps above.
+    max_actors: u32,
     metrics: TransportMetrics,
 }
 
@@ -88,8 +90,26 @@ impl Admission {
             refused: BTreeMap::new(),
             asked: HashMap::new(),
             shape_logged: BTreeSet::new(),
+            max_actors: u32::MAX,
             metrics,
         }
+    }
+
+    /// Refuses ids of `max_actors` and more (`transport.max_actors`) before they enter any map:
+    /// what a peer invents cannot make the learner's state grow. Without it, every `u32` is an
+    /// id.
+    pub fn with_max_actors(mut self, max_actors: usize) -> Self {
+        self.max_actors = u32::try_from(max_actors).unwrap_or(u32::MAX);
+        self
+    }
+
+    /// True (and counted, `id_range`) when `id` is not one the fleet can have.
+    fn out_of_range(&self, id: u32) -> bool {
+        let out = id >= self.max_actors;
+        if out {
+            self.metrics.refused_by_learner("id_range");
+        }
+        out
     }
 
     /// Counts into `metrics` from now on (the process's registered families).
@@ -107,10 +127,19 @@ impl Admission {
         &self.accepted
     }
 
-    /// The one rule for everything an actor sends: a Hello (or one of another wire version) is
+    /// The one rule for everything an actor sends: an id out of range ([`Self::with_max_actors`])
+    /// is dropped and counted before anything else, a Hello (or one of another wire version) is
     /// answered, a chunk checked. Every learner of the fleet protocol — the learner process and
     /// the benches standing in for it — goes through here.
     pub fn admit<'a>(&mut self, incoming: Incoming<'a>) -> Admitted<'a> {
+        let id = match &incoming {
+            Incoming::Chunk(view) => view.actor_id,
+            Incoming::Hello(hello) => hello.id,
+            Incoming::OtherVersion { actor, .. } => *actor,
+        };
+        if self.out_of_range(id) {
+            return Admitted::Dropped;
+        }
         match incoming {
             Incoming::Chunk(view) => match self.chunk(&view) {
                 ChunkVerdict::Take => Admitted::Chunk(view),
@@ -125,7 +154,7 @@ impl Admission {
     }
 
     /// The answer to `hello`; the actor's previous standing is replaced.
-    pub fn hello(&mut self, hello: &Hello) -> Control {
+    fn hello(&mut self, hello: &Hello) -> Control {
         let id = hello.id;
         let mismatch = if hello.role != Role::Actor {
             Some(Mismatch {
@@ -150,7 +179,7 @@ impl Admission {
     }
 
     /// The answer to a Hello of wire format `version` (which the decoder refused) from `actor`.
-    pub fn other_version(&mut self, actor: u32, version: u16) -> Control {
+    fn other_version(&mut self, actor: u32, version: u16) -> Control {
         self.refuse(actor, "another build", version_mismatch(version))
     }
 
@@ -164,7 +193,7 @@ impl Admission {
     }
 
     /// Whether to train on `chunk`.
-    pub fn chunk(&mut self, chunk: &TrajectoryView<'_>) -> ChunkVerdict {
+    fn chunk(&mut self, chunk: &TrajectoryView<'_>) -> ChunkVerdict {
         let id = chunk.actor_id;
         if !self.accepted.contains(&id) {
             if self.refused.contains_key(&id) {
@@ -320,5 +349,27 @@ mod tests {
             Admitted::Answer(Control { to: 5, command: Command::Refused { .. } })
         ));
         assert_eq!(admit_chunk(&mut admission), "dropped");
+    }
+
+    /// Ids of `transport.max_actors` and up are dropped and counted, and enter no map.
+    #[test]
+    fn ids_out_of_range_are_dropped_before_any_map() {
+        let metrics = TransportMetrics::unregistered();
+        let spec = synthetic::peer_spec(16, "spec", "cods");
+        let mut admission = Admission::new(spec.clone(), metrics.clone()).with_max_actors(4);
+        for id in [4, 1000, u32::MAX] {
+            let frame = view_of(&synthetic::trajectory(id, 0, 16, 2));
+            let MessageView::Trajectory(view) = decode(&frame).expect("decode") else { panic!() };
+            assert!(matches!(admission.admit(Incoming::Chunk(view)), Admitted::Dropped));
+            let hello = Incoming::Hello(synthetic::hello(id, spec.clone()));
+            assert!(matches!(admission.admit(hello), Admitted::Dropped));
+            let old = Incoming::OtherVersion { actor: id, version: 0 };
+            assert!(matches!(admission.admit(old), Admitted::Dropped));
+        }
+        assert_eq!(metrics.refused_by_learner_total("id_range"), 9);
+        assert!(admission.accepted.is_empty() && admission.refused.is_empty());
+        assert!(admission.asked.is_empty());
+        let hello = Incoming::Hello(synthetic::hello(3, spec));
+        assert!(matches!(admission.admit(hello), Admitted::Answer(_)));
     }
 }

@@ -51,7 +51,7 @@ groups:
           severity: warning
         annotations:
           summary: "the learner {{ $labels.instance }} refused actors or chunks ({{ $labels.reason }})"
-          description: "{{ $value }} Hellos or chunks refused in the last 5 minutes for reason {{ $labels.reason }}: an actor runs with another camera resolution, policy, CODs file or pickfleet build (it exits with code 3), or sends chunks of other sizes."
+          description: "{{ $value }} Hellos or chunks refused in the last 5 minutes for reason {{ $labels.reason }}: an actor runs with another camera resolution, policy, CODs file, environment ([sim]) or pickfleet build (it exits with code 3), sends chunks of other sizes, or a peer sends frames claiming another actor's id, ids out of range or frames too large."
 
       - alert: PickfleetUnannouncedChunks
         expr: sum by (job, instance) (increase(pickfleet_transport_refused_total{reason="unannounced"}[5m])) > 0

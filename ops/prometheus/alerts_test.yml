@@ -101,7 +101,7 @@ tests:
           - exp_labels: { severity: warning, job: pickfleet-learner, instance: "127.0.0.1:9450", reason: cods }
             exp_annotations:
               summary: "the learner 127.0.0.1:9450 refused actors or chunks (cods)"
-              description: "1 Hellos or chunks refused in the last 5 minutes for reason cods: an actor runs with another camera resolution, policy, CODs file or pickfleet build (it exits with code 3), or sends chunks of other sizes."
+              description: "1 Hellos or chunks refused in the last 5 minutes for reason cods: an actor runs with another camera resolution, policy, CODs file, environment ([sim]) or pickfleet build (it exits with code 3), sends chunks of other sizes, or a peer sends frames claiming another actor's id, ids out of range or frames too large."
       - eval_time: 6m
         alertname: PickfleetUnannouncedChunks
         exp_alerts: []

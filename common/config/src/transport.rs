@@ -21,9 +21,11 @@ pub enum TransportBackend {
 pub struct TransportConfig {
     /// Backend used by `launch`, `learner` and `actor`: `mem`, `shm` or `zenoh`. Default `shm`.
     pub backend: TransportBackend,
-    /// Most actors one learner serves (sizes the shm services). Default 16.
+    /// Most actors one learner serves (sizes the shm services); the learner refuses actor ids
+    /// from here up. Default 16.
     pub max_actors: usize,
-    /// Largest trajectory frame in bytes (16 steps of 128² RGB-D ≈ 1.9 MB). Default 4194304.
+    /// Largest trajectory frame in bytes (16 steps of 128² RGB-D ≈ 1.9 MB); also what the zenoh
+    /// learner receives (larger frames are refused before decoding). Default 4194304.
     pub max_trajectory_bytes: usize,
     /// Largest weights frame in bytes. Default 134217728 (128 MiB).
     pub max_weights_bytes: usize,

@@ -46,6 +46,40 @@ pub fn deliver_incoming(
     }
 }
 
+/// Like [`deliver_incoming`] for a frame whose sender the transport knows (on zenoh, the `N` of
+/// the key `traj/N` the frame arrived on, which the access list binds to the certificate
+/// `actor-N`): a chunk, Hello or other-version Hello whose id is not `sender` is dropped and
+/// counted in `pickfleet_transport_refused_total{reason="identity"}`, never handed over, so it
+/// cannot change another actor's standing. True when `f` was called.
+pub fn deliver_incoming_from(
+    frame: &[u8],
+    sender: u32,
+    metrics: &TransportMetrics,
+    f: &mut dyn FnMut(Incoming<'_>),
+) -> bool {
+    let mut claimed_other = None;
+    let delivered = deliver_incoming(frame, metrics, &mut |incoming| {
+        let claimed = match &incoming {
+            Incoming::Chunk(view) => view.actor_id,
+            Incoming::Hello(hello) => hello.id,
+            Incoming::OtherVersion { actor, .. } => *actor,
+        };
+        if claimed == sender {
+            f(incoming);
+        } else {
+            claimed_other = Some(claimed);
+        }
+    });
+    match claimed_other {
+        Some(claimed) => {
+            tracing::debug!("refused a frame claiming actor {claimed} from the sender of {sender}");
+            metrics.refused_by_learner("identity");
+            false
+        }
+        None => delivered,
+    }
+}
+
 /// Decodes a frame from the control stream: the control message if it is addressed to `actor`
 /// (messages for other actors, where a backend shows every actor every message, are skipped
 /// silently); anything else is refused and counted.

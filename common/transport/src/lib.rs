@@ -27,7 +27,9 @@ mod mem;
 mod metrics;
 pub mod wire;
 
-pub use deliver::{check_size, deliver_control, deliver_incoming, deliver_weights};
+pub use deliver::{
+    check_size, deliver_control, deliver_incoming, deliver_incoming_from, deliver_weights,
+};
 pub use mem::MemHub;
 pub use metrics::{REFUSAL_REASONS, TransportMetrics};
 

@@ -25,7 +25,10 @@ struct ReasonLabels {
 /// (another wire format), `image_size`, `action_size`, `policy` (variant or shape), `cods` (another
 /// CODs weights file), `env` (another `[sim]` section) — and chunks dropped — `unannounced` (no
 /// accepted Hello from that actor), `refused_peer` (from an actor that was refused), `shape`
-/// (sizes other than the learner's).
+/// (sizes other than the learner's) — and, for either, `identity` (the id written in the frame is not the sender's: on zenoh, the
+/// `N` of the key `traj/N` it arrived on), `id_range` (an actor id of `transport.max_actors` or
+/// more), `too_large` (a received frame over `transport.max_trajectory_bytes`, refused before
+/// it is decoded).
 pub const REFUSAL_REASONS: &[&str] = &[
     "version",
     "image_size",
@@ -36,6 +39,9 @@ pub const REFUSAL_REASONS: &[&str] = &[
     "unannounced",
     "refused_peer",
     "shape",
+    "identity",
+    "id_range",
+    "too_large",
 ];
 
 /// Counters `pickfleet_transport_{bytes,messages,decode_errors,refused}_total` and the gauge
@@ -70,8 +76,8 @@ impl TransportMetrics {
         );
         registry.register(
             "pickfleet_transport_refused",
-            "Messages that decoded but the learner's handshake refused (Hellos) or dropped \
-             (chunks), by reason",
+            "Messages the learner refused (Hellos) or dropped (chunks, and frames refused \
+             before decoding: too large, another sender's id, an id out of range), by reason",
             metrics.refused.clone(),
         );
         registry.register(

@@ -107,7 +107,8 @@ impl LearnerLoop {
         let l = &config.learner;
         let spec = learner_spec(&trainer.policy, &config.sim);
         Self {
-            admission: Admission::new(spec, TransportMetrics::unregistered()),
+            admission: Admission::new(spec, TransportMetrics::unregistered())
+                .with_max_actors(config.transport.max_actors),
             trainer,
             batcher: Batcher::new(l.gamma, l.gae_lambda, l.max_policy_lag),
             saves: Saves::new(CheckpointStore::new(&config.checkpoint.dir, config.checkpoint.keep)),

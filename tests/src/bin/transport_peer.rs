@@ -9,6 +9,11 @@
 //! - `transport-peer old-actor ID VERSION [--config FILE] [--set k=v]…` — an actor of another build: sends a
 //!   Hello of wire format VERSION until the learner answers; prints `refused REASON: DETAIL`
 //!   and exits 3 when refused, exits 1 when accepted or after 60 s without an answer.
+//! - `transport-peer flood BYTES COUNT IDS [--config FILE] [--set k=v]…` — not a pickfleet
+//!   endpoint but a raw zenoh session connecting to `transport.zenoh.connect`: puts COUNT frames
+//!   of BYTES bytes and COUNT of `transport.max_trajectory_bytes` + 1 on actor 0's key, then IDS
+//!   small chunks under made-up ids from `transport.max_actors` up, each on its own key
+//!   `traj/ID`; prints what it sent and exits 0.
 
 use anyhow::{Context, Result, bail, ensure};
 use pickfleet_transport::wire::{Command, synthetic};
@@ -124,8 +129,11 @@ fn main() -> Result<()> {
             }
             bail!("no answer from the learner within {DEADLINE:?}")
         }
+        [mode, bytes, count, ids] if mode == "flood" => {
+            flood(&config.transport, bytes.parse()?, count.parse()?, ids.parse()?)
+        }
         _ => bail!(
-            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES | old-actor ID VERSION, then --set k=v…"
+            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES | old-actor ID VERSION | flood BYTES COUNT IDS, then --set k=v…"
         ),
     }
 }
@@ -146,4 +154,66 @@ fn split_overrides(args: &[String]) -> Result<(Vec<String>, Vec<String>, Option<
         }
     }
     Ok((positional, overrides, file))
+}
+
+/// The `flood` mode: see the module's docs.
+fn flood(
+    transport: &pickfleet_config::TransportConfig,
+    bytes: usize,
+    count: usize,
+    ids: u64,
+) -> Result<()> {
+    use zenoh::Wait;
+    let z = &transport.zenoh;
+    let mut zc = zenoh::Config::default();
+    for (key, value) in [
+        ("mode", "\"peer\"".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("listen/endpoints", "[]".to_string()),
+        ("connect/endpoints", serde_json::to_string(&z.connect)?),
+    ] {
+        zc.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"))?;
+    }
+    let session = zenoh::open(zc).wait().map_err(|e| anyhow::anyhow!("zenoh session: {e}"))?;
+    let deadline = Instant::now() + DEADLINE;
+    while session.info().peers_zid().wait().next().is_none() {
+        ensure!(Instant::now() < deadline, "no peer at {:?} within {DEADLINE:?}", z.connect);
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let put = |key: String, payload: zenoh::bytes::ZBytes| {
+        session
+            .put(key, payload)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("put: {e}"))
+    };
+    let prefix = &z.key_prefix;
+    let over = transport.max_trajectory_bytes + 1;
+    for size in [bytes, over] {
+        let frame = zenoh::bytes::ZBytes::from(vec![0xA5u8; size]);
+        for _ in 0..count {
+            put(format!("{prefix}/traj/0"), frame.clone())?;
+        }
+    }
+    // splitmix64: made-up ids, the same on every run.
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let low = transport.max_actors as u64;
+    for _ in 0..ids {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut x = state;
+        x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        let id = (low + (x ^ (x >> 31)) % (u64::from(u32::MAX) + 1 - low)) as u32;
+        let chunk =
+            pickfleet_transport::wire::Message::Trajectory(&synthetic::trajectory(id, 0, 4, 1))
+                .encode()?;
+        put(format!("{prefix}/traj/{id}"), chunk.into())?;
+    }
+    // Let the last puts leave before the session closes.
+    std::thread::sleep(Duration::from_secs(1));
+    println!(
+        "sent {count} frames of {bytes} bytes, {count} of {over} bytes, {ids} chunks under ids from {low} up"
+    );
+    std::io::stdout().flush()?;
+    Ok(())
 }

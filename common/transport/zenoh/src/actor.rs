@@ -96,7 +96,8 @@ impl ZenohActor {
         let z = &config.zenoh;
         let listen = if z.mode == ZenohMode::Router { z.listen.clone() } else { Vec::new() };
         let name = format!("{role}-{actor_id}");
-        let session = open_session(config, &name, &listen, &z.connect, None)?;
+        let session =
+            open_session(config, &name, config.max_weights_bytes, &listen, &z.connect, None)?;
         let given = (z.mode == ZenohMode::Router).then_some(listen.as_slice());
         let peer_watch = PeerWatch::new(config, &name, given, &z.connect);
         let trajectories = session

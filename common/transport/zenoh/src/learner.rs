@@ -7,7 +7,8 @@ use super::*;
 pub struct ZenohLearner {
     config: TransportConfig,
     session: zenoh::Session,
-    trajectories: Arc<KeyedQueue<Sample>>,
+    /// Samples of the trajectory stream, each with its sender (the `N` of `traj/N`).
+    trajectories: Arc<KeyedQueue<(u32, Sample)>>,
     _trajectory_subscriber: Subscriber<()>,
     weights: Publisher<'static>,
     latest_weights: Arc<Mutex<Option<ZBytes>>>,
@@ -42,7 +43,14 @@ impl ZenohLearner {
         // through a router, the router does (its peers are the router, not the actors).
         let access_control = (z.tls.enabled() && z.tls.access_control && z.mode == ZenohMode::Peer)
             .then(|| security::fleet_access_control(&z.key_prefix, config.max_actors as u32, &[]));
-        let session = open_session(config, "learner", &z.listen, &connect, access_control)?;
+        let session = open_session(
+            config,
+            "learner",
+            config.max_trajectory_bytes,
+            &z.listen,
+            &connect,
+            access_control,
+        )?;
         let peer_watch = PeerWatch::new(config, "the learner", Some(&z.listen), &connect);
         // `trajectory_queue` chunks per actor, as on shm; the total bounds what many keys hold.
         let queue = Arc::new(KeyedQueue::new(
@@ -50,10 +58,13 @@ impl ZenohLearner {
             config.trajectory_queue * config.max_actors,
         ));
         let pushed = Arc::clone(&queue);
+        let (refusals, bounds) = (metrics.clone(), Bounds::of(config));
         let trajectory_subscriber = session
             .declare_subscriber(key(config, "traj/*"))
             .callback(move |sample| {
-                pushed.push(sample.key_expr().as_str().to_string(), sample);
+                if let Some(sender) = bounds.admit(&sample, &refusals) {
+                    pushed.push(sample.key_expr().as_str().to_string(), (sender, sample));
+                }
             })
             .wait()
             .map_err(|e| err("declaring the trajectory subscriber", e))?;
@@ -100,6 +111,48 @@ impl ZenohLearner {
     }
 }
 
+/// What the trajectory subscriber lets into the queue, checked on zenoh's receive thread before
+/// anything is decoded or kept.
+#[derive(Debug, Clone, Copy)]
+struct Bounds {
+    max_actors: u32,
+    max_frame: usize,
+}
+
+impl Bounds {
+    fn of(config: &TransportConfig) -> Self {
+        Self { max_actors: config.max_actors as u32, max_frame: config.max_trajectory_bytes }
+    }
+
+    /// The sample's sender if it may be queued; otherwise it is dropped and counted in
+    /// `pickfleet_transport_refused_total`: `identity` (not an actor's key), `id_range` (an id
+    /// of `transport.max_actors` or more), `too_large` (over `transport.max_trajectory_bytes`).
+    fn admit(&self, sample: &Sample, metrics: &TransportMetrics) -> Option<u32> {
+        let key = sample.key_expr().as_str();
+        let refused = match sender_of(key) {
+            None => "identity",
+            Some(sender) if sender >= self.max_actors => "id_range",
+            Some(_) if sample.payload().len() > self.max_frame => "too_large",
+            Some(sender) => return Some(sender),
+        };
+        tracing::debug!(
+            "refused a sample of {} bytes on {key} ({refused})",
+            sample.payload().len()
+        );
+        metrics.refused_by_learner(refused);
+        None
+    }
+}
+
+/// The actor a trajectory sample came from: the `N` of its key `…/traj/N` (the subscriber's
+/// `traj/*`; the access list lets only the certificate `actor-N` put there), written as the
+/// number's own digits (`03` or `+3` would be another key); `None` for anything else.
+fn sender_of(key: &str) -> Option<u32> {
+    let last = key.rsplit('/').next()?;
+    let id: u32 = last.parse().ok()?;
+    (id.to_string() == last).then_some(id)
+}
+
 /// Answers weights queries with the newest frame, on a thread of its own (a reply blocks while
 /// the querier's link is congested). Ends when the queryable, and with it the sender, is gone.
 fn spawn_weights_replier(
@@ -136,11 +189,11 @@ impl LearnerTransport for ZenohLearner {
         let deadline = Instant::now() + timeout;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let Some(sample) = self.trajectories.pop_timeout(left) else {
+            let Some((sender, sample)) = self.trajectories.pop_timeout(left) else {
                 return Ok(false);
             };
             let bytes = sample.payload().to_bytes();
-            if pickfleet_transport::deliver_incoming(&bytes, &self.metrics, f) {
+            if pickfleet_transport::deliver_incoming_from(&bytes, sender, &self.metrics, f) {
                 return Ok(true);
             }
         }
@@ -161,8 +214,9 @@ impl LearnerTransport for ZenohLearner {
         self.peer_watch.look(&self.session, &self.metrics);
         let mut events = Vec::new();
         while let Some(sample) = self.actors.try_recv().map_err(|e| err("reading liveliness", e))? {
-            let Some(id) =
-                sample.key_expr().as_str().rsplit('/').next().and_then(|s| s.parse().ok())
+            // Only ids the fleet can have: a peer's made-up ids never reach the learner's state.
+            let Some(id) = sender_of(sample.key_expr().as_str())
+                .filter(|id| (*id as usize) < self.config.max_actors)
             else {
                 continue;
             };
@@ -184,5 +238,19 @@ impl LearnerTransport for ZenohLearner {
             .map_err(|e| err("sending a control message", e))?;
         self.metrics.sent(Kind::Control, len);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sender_of;
+
+    #[test]
+    fn the_sender_is_the_canonical_number_ending_the_key() {
+        assert_eq!(sender_of("fleet/traj/3"), Some(3));
+        assert_eq!(sender_of("fleet/traj/0"), Some(0));
+        for other in ["fleet/traj/03", "fleet/traj/+3", "fleet/traj/x", "fleet/traj/-1", ""] {
+            assert_eq!(sender_of(other), None, "{other}");
+        }
     }
 }

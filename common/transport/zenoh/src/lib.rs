@@ -80,12 +80,21 @@ fn json_list(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
+/// What zenoh may reassemble of one message beyond the largest frame a session takes: the
+/// message's own header and key expression.
+const MESSAGE_OVERHEAD: usize = 64 * 1024;
+
 /// Opens the session of process `name` (`learner`, `actor-N`, `evaluator-N`: the name its TLS
-/// certificate carries); `listen` are the endpoints this side listens on. `access_control`: the
-/// zenoh `access_control` section this session enforces on its peers, if any.
+/// certificate carries); `listen` are the endpoints this side listens on. `largest_frame`: the
+/// largest frame it receives (the learner `transport.max_trajectory_bytes`, an actor
+/// `transport.max_weights_bytes`): zenoh drops a message larger than that plus
+/// [`MESSAGE_OVERHEAD`] while reassembling it (its receive limit,
+/// `transport/link/rx/max_message_size`, instead of zenoh's 1 GiB). `access_control`: the zenoh
+/// `access_control` section this session enforces on its peers, if any.
 fn open_session(
     config: &TransportConfig,
     name: &str,
+    largest_frame: usize,
     listen: &[String],
     connect: &[String],
     access_control: Option<serde_json::Value>,
@@ -101,6 +110,10 @@ fn open_session(
         ("mode", format!("{mode:?}")),
         ("scouting/multicast/enabled", z.multicast_scouting.to_string()),
         ("transport/link/rx/buffer_size", z.rx_buffer_size.to_string()),
+        (
+            "transport/link/rx/max_message_size",
+            largest_frame.saturating_add(MESSAGE_OVERHEAD).to_string(),
+        ),
         // Batches (64 KiB each) queued per link for data: zenoh's default of 2 stalls a sender of
         // 1.8 MB chunks every 128 KiB; 16 is zenoh's maximum.
         ("transport/link/tx/queue/size/data", TX_DATA_BATCHES.to_string()),
