@@ -8,19 +8,29 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 cd "$pickfleet_root"
 
-# System tools the end-to-end tests use for real: a Prometheus server (scrapes a running fleet)
-# and iproute2 (`ip netns`: learner and actors on two network namespaces).
-need=()
-command -v prometheus >/dev/null 2>&1 || need+=(prometheus)
-command -v ip >/dev/null 2>&1 || need+=(iproute2)
-if [ "${#need[@]}" -gt 0 ]; then
-  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    echo "test.sh: installing ${need[*]} (Debian packages)" >&2
-    apt-get update -qq >&2 || true
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" >&2
-  else
-    echo "test.sh: warning: ${need[*]} missing and cannot be installed here (needs root and apt-get); the tests that use them will fail" >&2
-  fi
+# System tools the end-to-end tests use for real: a Prometheus server (scrapes a running fleet),
+# iproute2 (`ip netns`: learner and actors on two network namespaces; `tc netem`: delay and
+# loss) and nftables (`nft`: a silent one-way drop). Missing ones are installed (Debian
+# packages, as root); if any is still missing the script stops, naming it.
+missing() {
+  local need=()
+  command -v prometheus >/dev/null 2>&1 || need+=(prometheus)
+  command -v ip >/dev/null 2>&1 || need+=(iproute2)
+  command -v tc >/dev/null 2>&1 || need+=(iproute2)
+  command -v nft >/dev/null 2>&1 || need+=(nftables)
+  printf '%s\n' "${need[@]}" | sort -u | tr '\n' ' '
+}
+need=$(missing)
+if [ -n "$need" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+  echo "test.sh: installing $need(Debian packages)" >&2
+  apt-get update -qq >&2 || true
+  # shellcheck disable=SC2086 # one word per package
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $need >&2 || true
+  need=$(missing)
+fi
+if [ -n "$need" ]; then
+  echo "test.sh: missing system tools: $need(install them: the end-to-end tests need them; installing needs root and apt-get)" >&2
+  exit 1
 fi
 # Every target of the workspace in one build (the `pickfleet` binary the end-to-end tests start
 # among them), so `cargo test` below finds everything built with the same features.

@@ -4,11 +4,32 @@
 //! own (10.231.<subnet>.1, .2, … /24), each host's link cut and restored on its own
 //! ([`Hosts::set_link`]). Addresses are namespace-local; names carry the test's tag, so tests in
 //! one process do not meet. [`in_namespace`] runs a closure inside a host (to scrape its
-//! loopback metrics). Needs root and iproute2; without them a test fails with a message saying
-//! so.
+//! loopback metrics). [`TwoHosts::drop_incoming`] and [`TwoHosts::impair`] make a link drop
+//! silently one way (nftables) or lose and delay packets (`tc netem`). Needs root, iproute2 and
+//! nftables; without them a test fails with a message saying so.
 
 use crate::{ChildGuard, Fleet};
 use std::process::{Command, Stdio};
+
+/// Runs `PROGRAM ARGS…` inside namespace `space`; its exit status and stderr.
+fn run_in(space: &str, program: &str, args: &[&str]) -> (bool, String) {
+    let out = Command::new("ip")
+        .args(["netns", "exec", space, program])
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run `ip netns exec {space} {program}`: {e}"));
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).trim().to_string())
+}
+
+/// Runs `nft ARGS…` in `space`, panicking with its stderr (and what is needed) on failure.
+fn nft(space: &str, args: &[&str]) {
+    let (ok, stderr) = run_in(space, "nft", args);
+    assert!(
+        ok,
+        "`nft {}` in {space} failed: {stderr} — partition tests need nftables",
+        args.join(" ")
+    );
+}
 
 /// Runs `ip ARGS…`, panicking with its stderr on failure.
 pub fn ip(args: &[&str]) {
@@ -67,6 +88,65 @@ impl TwoHosts {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         ChildGuard::spawn(&mut command).expect("spawn a process in a namespace")
+    }
+}
+
+/// How a [`TwoHosts`] link loses packets: `tc netem` where the kernel has it (delay and loss),
+/// else nftables dropping that share of packets at random (loss only, no delay).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Impairment {
+    Netem,
+    NftLoss,
+}
+
+impl TwoHosts {
+    /// Silently drops every packet `space` receives from the other host (no reset, no ICMP: a
+    /// one-way partition), or stops dropping.
+    pub fn drop_incoming(&self, space: &str, on: bool) {
+        let other = if space == self.left { self.right_addr() } else { self.left_addr() };
+        if on {
+            nft(space, &["add", "table", "inet", "pfcut"]);
+            nft(space, &["add chain inet pfcut in { type filter hook input priority 0; }"]);
+            nft(space, &["add", "rule", "inet", "pfcut", "in", "ip", "saddr", &other, "drop"]);
+        } else {
+            nft(space, &["delete", "table", "inet", "pfcut"]);
+        }
+    }
+
+    /// Makes `space`'s outgoing link lose `loss_percent` of its packets and (with netem) delay
+    /// each by `delay_ms`; returns which way it did. `None` restores the link.
+    pub fn impair(&self, space: &str, delay_and_loss: Option<(u32, u32)>) -> Impairment {
+        let dev = if space == self.left { self.veth(true) } else { self.veth(false) };
+        let netem = |args: &[&str]| run_in(space, "tc", args);
+        let Some((delay_ms, loss)) = delay_and_loss else {
+            let _ = netem(&["qdisc", "del", "dev", &dev, "root"]);
+            let _ = run_in(space, "nft", &["delete", "table", "inet", "pfloss"]);
+            return Impairment::Netem;
+        };
+        let (delay, loss_arg) = (format!("{delay_ms}ms"), format!("{loss}%"));
+        let (ok, stderr) = netem(&[
+            "qdisc", "add", "dev", &dev, "root", "netem", "delay", &delay, "loss", &loss_arg,
+        ]);
+        if ok {
+            return Impairment::Netem;
+        }
+        eprintln!("tc netem unavailable here ({stderr}); losing {loss}% with nftables, no delay");
+        nft(space, &["add", "table", "inet", "pfloss"]);
+        nft(space, &["add chain inet pfloss out { type filter hook output priority 0; }"]);
+        let rule =
+            format!("add rule inet pfloss out oifname {dev} numgen random mod 100 < {loss} drop");
+        nft(space, &[&rule]);
+        Impairment::NftLoss
+    }
+
+    /// The right host's address.
+    pub fn right_addr(&self) -> String {
+        format!("10.231.{}.2", self.subnet)
+    }
+
+    fn veth(&self, left: bool) -> String {
+        let tag = self.left.strip_suffix('l').unwrap_or(&self.left);
+        format!("{tag}{}", if left { "vl" } else { "vr" })
     }
 }
 

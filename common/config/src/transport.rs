@@ -147,6 +147,11 @@ pub struct ZenohTlsConfig {
     /// subscribes to and queries `weights` and subscribes to `control/N`; `evaluator-N` the
     /// same with `alive/evaluator/N`; everything else is denied. Default true.
     pub access_control: bool,
+    /// A TLS 1.3 link updates its keys (a KeyUpdate message) after this many records sent
+    /// with one key (a record carries up to 16 KiB); 0 leaves rustls's own limit (2²⁴ records
+    /// for AES-GCM, far beyond any test). Set for the whole process by its first TLS session.
+    /// Default 0.
+    pub key_update_records: u64,
 }
 
 impl Default for ZenohTlsConfig {
@@ -157,6 +162,7 @@ impl Default for ZenohTlsConfig {
             private_key: String::new(),
             verify_name: true,
             access_control: true,
+            key_update_records: 0,
         }
     }
 }

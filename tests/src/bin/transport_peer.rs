@@ -14,6 +14,13 @@
 //!   of BYTES bytes and COUNT of `transport.max_trajectory_bytes` + 1 on actor 0's key, then IDS
 //!   small chunks under made-up ids from `transport.max_actors` up, each on its own key
 //!   `traj/ID`; prints what it sent and exits 0.
+//! - `transport-peer stress-learner SECS [--set k=v]…` — publishes 1 MB weights every 200 ms and
+//!   receives chunks of actor 1 until it has left after SECS s; prints one JSON line: chunks
+//!   received, duplicates, out of order, weights published, TLS encrypters made.
+//! - `transport-peer stress-actor ID SECS [--set k=v]…` — sends chunks of about 1 MB (numbered
+//!   from 0) for SECS s, taking the newest weights between sends; prints one JSON line: chunks
+//!   attempted, sent, dropped and counted (the send timed out), weights versions taken, TLS
+//!   encrypters made.
 
 use anyhow::{Context, Result, bail, ensure};
 use pickfleet_transport::wire::{Command, synthetic};
@@ -129,11 +136,15 @@ fn main() -> Result<()> {
             }
             bail!("no answer from the learner within {DEADLINE:?}")
         }
+        [mode, secs] if mode == "stress-learner" => stress_learner(&factory, secs.parse()?),
+        [mode, id, secs] if mode == "stress-actor" => {
+            stress_actor(&factory, id.parse()?, secs.parse()?)
+        }
         [mode, bytes, count, ids] if mode == "flood" => {
             flood(&config.transport, bytes.parse()?, count.parse()?, ids.parse()?)
         }
         _ => bail!(
-            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES | old-actor ID VERSION | flood BYTES COUNT IDS, then --set k=v…"
+            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES | old-actor ID VERSION | flood BYTES COUNT IDS | stress-learner SECS | stress-actor ID SECS, then --set k=v…"
         ),
     }
 }
@@ -215,5 +226,90 @@ fn flood(
         "sent {count} frames of {bytes} bytes, {count} of {over} bytes, {ids} chunks under ids from {low} up"
     );
     std::io::stdout().flush()?;
+    Ok(())
+}
+
+/// Image side and steps of the stress chunks: about 1 MB each.
+const STRESS_SIDE: u32 = 192;
+const STRESS_STEPS: usize = 4;
+/// Bytes of the stress weights.
+const STRESS_WEIGHTS: usize = 1 << 20;
+
+/// The `stress-learner` mode: see the module's docs.
+fn stress_learner(factory: &TransportFactory, secs: u64) -> Result<()> {
+    let mut learner = factory.learner()?;
+    let started = Instant::now();
+    let deadline = started + Duration::from_secs(secs) + DEADLINE;
+    let (mut received, mut duplicates, mut reordered, mut published) = (0u64, 0u64, 0u64, 0u64);
+    let mut seen = std::collections::BTreeSet::new();
+    let mut last = None;
+    let mut next_publish = started;
+    let mut left = false;
+    while !(left && started.elapsed() >= Duration::from_secs(secs)) {
+        ensure!(Instant::now() < deadline, "learner: actor 1 never left");
+        if Instant::now() >= next_publish {
+            published += 1;
+            learner.publish_weights(&synthetic::weights(published, STRESS_WEIGHTS))?;
+            next_publish += Duration::from_millis(200);
+        }
+        if let Some(chunk) = learner.recv_trajectory(Duration::from_millis(50))? {
+            let seq = chunk.policy_version;
+            ensure!(
+                chunk == synthetic::trajectory(1, seq, STRESS_SIDE, STRESS_STEPS),
+                "chunk {seq} arrived changed"
+            );
+            received += 1;
+            duplicates += u64::from(!seen.insert(seq));
+            reordered += u64::from(last.is_some_and(|l| seq < l));
+            last = Some(seq);
+        }
+        for event in learner.poll_peers()? {
+            match event {
+                PeerEvent::Left(1) => left = true,
+                PeerEvent::Joined(1) => left = false,
+                _ => {}
+            }
+        }
+    }
+    println!(
+        "{}",
+        serde_json::json!({
+            "received": received, "duplicates": duplicates, "reordered": reordered,
+            "published": published, "encrypters": pickfleet_transport_zenoh::tls_encrypters_made(),
+        })
+    );
+    Ok(())
+}
+
+/// The `stress-actor` mode: see the module's docs.
+fn stress_actor(factory: &TransportFactory, id: u32, secs: u64) -> Result<()> {
+    let mut actor = factory.actor(id)?;
+    let mut version =
+        actor.recv_weights(None, DEADLINE)?.context("no weights within 60 s")?.version();
+    let (mut attempted, mut sent, mut dropped, mut taken) = (0u64, 0u64, 0u64, 1u64);
+    let until = Instant::now() + Duration::from_secs(secs);
+    while Instant::now() < until {
+        // The chunk's seq travels as its policy version.
+        let chunk = synthetic::trajectory(id, attempted, STRESS_SIDE, STRESS_STEPS);
+        attempted += 1;
+        match actor.send_trajectory(&chunk) {
+            Ok(()) => sent += 1,
+            Err(pickfleet_transport::TransportError::SendTimeout { .. }) => dropped += 1,
+            Err(e) => return Err(e.into()),
+        }
+        if let Some(newer) = actor.recv_weights(Some(version), Duration::ZERO)? {
+            version = newer.version();
+            taken += 1;
+        }
+    }
+    // Let the last chunk leave before the session closes.
+    std::thread::sleep(Duration::from_secs(1));
+    println!(
+        "{}",
+        serde_json::json!({
+            "attempted": attempted, "sent": sent, "dropped": dropped, "weights": taken,
+            "encrypters": pickfleet_transport_zenoh::tls_encrypters_made(),
+        })
+    );
     Ok(())
 }

@@ -33,3 +33,4 @@ mod train_smoke;
 mod transport_bounds;
 mod transport_conformance;
 mod transport_netns;
+mod transport_partition_tls;

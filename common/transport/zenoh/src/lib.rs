@@ -26,16 +26,19 @@
 //! zenoh runs its own multi-thread tokio runtime; this crate uses its blocking API.
 //!
 //! This file holds the session and what both ends share; `learner.rs` and `actor.rs` hold the
-//! two ends, `queue.rs` the learner's per-actor FIFO, `security.rs` TLS and the access list.
+//! two ends, `queue.rs` the learner's per-actor FIFO, `security.rs` TLS and the access list,
+//! `tls_keys.rs` the TLS key updates.
 
 mod actor;
 mod learner;
 mod queue;
 mod security;
+mod tls_keys;
 
 pub use actor::ZenohActor;
 pub use learner::ZenohLearner;
 pub use security::{MAX_EVALUATORS, fleet_access_control};
+pub use tls_keys::tls_encrypters_made;
 
 use crate::queue::KeyedQueue;
 use pickfleet_config::{TransportConfig, ZenohMode};

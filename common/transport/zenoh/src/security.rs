@@ -35,6 +35,7 @@ pub(crate) fn tls_settings(
     if !tls.enabled() {
         return Ok(Vec::new());
     }
+    crate::tls_keys::install(tls.key_update_records);
     let certificate = tls.certificate.replace("{name}", name);
     let private_key = tls.private_key.replace("{name}", name);
     for (key, path) in [
