@@ -21,9 +21,11 @@ pub enum TransportBackend {
 pub struct TransportConfig {
     /// Backend used by `launch`, `learner` and `actor`: `mem`, `shm` or `zenoh`. Default `shm`.
     pub backend: TransportBackend,
-    /// Most actors one learner serves (sizes the shm services). Default 16.
+    /// Most actors one learner serves (sizes the shm services); the learner refuses actor ids
+    /// from here up. Default 16.
     pub max_actors: usize,
-    /// Largest trajectory frame in bytes (16 steps of 128² RGB-D ≈ 1.9 MB). Default 4194304.
+    /// Largest trajectory frame in bytes (16 steps of 128² RGB-D ≈ 1.9 MB); also what the zenoh
+    /// learner receives (larger frames are refused before decoding). Default 4194304.
     pub max_trajectory_bytes: usize,
     /// Largest weights frame in bytes. Default 134217728 (128 MiB).
     pub max_weights_bytes: usize,
@@ -145,6 +147,11 @@ pub struct ZenohTlsConfig {
     /// subscribes to and queries `weights` and subscribes to `control/N`; `evaluator-N` the
     /// same with `alive/evaluator/N`; everything else is denied. Default true.
     pub access_control: bool,
+    /// A TLS 1.3 link updates its keys (a KeyUpdate message) after this many records sent
+    /// with one key (a record carries up to 16 KiB); 0 leaves rustls's own limit (2²⁴ records
+    /// for AES-GCM, far beyond any test). Set for the whole process by its first TLS session.
+    /// Default 0.
+    pub key_update_records: u64,
 }
 
 impl Default for ZenohTlsConfig {
@@ -155,6 +162,7 @@ impl Default for ZenohTlsConfig {
             private_key: String::new(),
             verify_name: true,
             access_control: true,
+            key_update_records: 0,
         }
     }
 }
