@@ -18,7 +18,8 @@ missing() {
   command -v ip >/dev/null 2>&1 || need+=(iproute2)
   command -v tc >/dev/null 2>&1 || need+=(iproute2)
   command -v nft >/dev/null 2>&1 || need+=(nftables)
-  printf '%s\n' "${need[@]}" | sort -u | tr '\n' ' '
+  # One word per package, each followed by a space; nothing at all when nothing is missing.
+  if [ "${#need[@]}" -gt 0 ]; then printf '%s\n' "${need[@]}" | sort -u | tr '\n' ' '; fi
 }
 need=$(missing)
 if [ -n "$need" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then

@@ -233,19 +233,20 @@ pub fn large_weights_reach_every_actor(backend: &dyn Backend) {
     }
 }
 
-/// A publisher process killed with SIGKILL is reported as gone.
+/// A publisher process killed with SIGKILL is reported as gone (its id inside the suite's
+/// `transport.max_actors`: a learner may refuse ids beyond it before reading them).
 pub fn killed_publisher_is_reported_gone(backend: &dyn Backend) {
     let setup = backend.open(&[]);
     let mut learner = setup.learner();
-    let mut publisher = setup.spawn_publisher(7, 2);
+    let mut publisher = setup.spawn_publisher(3, 2);
     for seq in 0..2 {
         let chunk = learner.recv_trajectory(WAIT).expect("receive").expect("chunk from the peer");
-        assert_eq!(chunk, synthetic::trajectory(7, seq, SIDE, STEPS));
+        assert_eq!(chunk, synthetic::trajectory(3, seq, SIDE, STEPS));
     }
     publisher.wait_sent();
-    wait_for_event(learner.as_mut(), PeerEvent::Joined(7));
+    wait_for_event(learner.as_mut(), PeerEvent::Joined(3));
     publisher.kill();
-    wait_for_event(learner.as_mut(), PeerEvent::Left(7));
+    wait_for_event(learner.as_mut(), PeerEvent::Left(3));
 }
 
 /// Garbage, a flipped byte and a cut frame are refused and counted; the good frame after them
