@@ -13,8 +13,14 @@ use std::path::Path;
 /// The policy's probability of every action-map cell of `obs` (row-major, masked to its valid
 /// cells): one inference.
 pub fn probabilities(policy: &PolicyNet, obs: &Obs) -> Vec<f32> {
-    let (_, probs) = policy.act(&[pick_obs(obs)], true, &[0.5]);
-    Vec::<f32>::try_from(probs.get(0)).expect("f32 probabilities")
+    act_one(policy, obs, true, 0.5).1
+}
+
+/// One inference on `obs`: the decision (greedy, or drawn with `uniform`) and the probability
+/// of every action-map cell.
+fn act_one(policy: &PolicyNet, obs: &Obs, greedy: bool, uniform: f64) -> (Decision, Vec<f32>) {
+    let (decisions, probs) = policy.act(&[pick_obs(obs)], greedy, &[uniform]);
+    (decisions[0], Vec::<f32>::try_from(probs.get(0)).expect("f32 probabilities"))
 }
 
 /// Writes `picture` as a PNG at `path`.
@@ -33,9 +39,7 @@ pub fn write(
     (title, bin): (&str, &str),
     path: &Path,
 ) -> Result<Decision, WriteError> {
-    let (decisions, probs) = policy.act(&[pick_obs(obs)], greedy, &[uniform]);
-    let d = decisions[0];
-    let probs = Vec::<f32>::try_from(probs.get(0)).expect("f32 probabilities");
+    let (d, probs) = act_one(policy, obs, greedy, uniform);
     let (map_h, map_w) = policy.spec().action_size;
     let mode = if greedy { "greedy" } else { "sampled" };
     let view = View {

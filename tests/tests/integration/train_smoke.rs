@@ -21,6 +21,17 @@ fn train(dir: &Path, extra: &[&str]) -> serde_json::Value {
     last_json(&pickfleet(&args))
 }
 
+/// `pickfleet eval --policy CKPT` on `episodes` smoke bins of 3 objects, with `extra`
+/// arguments: its JSON report.
+fn eval_checkpoint(ckpt: &str, episodes: u32, extra: &[&str]) -> serde_json::Value {
+    let episodes = episodes.to_string();
+    let mut args = vec!["eval", "--config", "config/smoke.toml", "--policy", ckpt];
+    args.extend_from_slice(&["--objects", "3", "--episodes", &episodes]);
+    args.extend_from_slice(extra);
+    args.push("--json");
+    last_json(&pickfleet(&args))
+}
+
 #[test]
 fn train_writes_checkpoints_and_a_curve_that_eval_and_resume_use() {
     let dir = tempfile::tempdir().unwrap();
@@ -40,26 +51,11 @@ fn train_writes_checkpoints_and_a_curve_that_eval_and_resume_use() {
     let heatmap = dir.path().join("heatmap.png");
     let heatmap_arg = heatmap.display().to_string();
     for greedy in [false, true] {
-        let mut args = vec![
-            "eval",
-            "--config",
-            "config/smoke.toml",
-            "--policy",
-            &ckpt,
-            "--split",
-            "novel",
-            "--objects",
-            "3",
-            "--episodes",
-            "2",
-            "--heatmap",
-            &heatmap_arg,
-            "--json",
-        ];
+        let mut extra = vec!["--split", "novel", "--heatmap", &heatmap_arg];
         if greedy {
-            args.push("--greedy");
+            extra.push("--greedy");
         }
-        let report = last_json(&pickfleet(&args));
+        let report = eval_checkpoint(&ckpt, 2, &extra);
         assert_eq!(report["episodes"].as_u64(), Some(2), "{report}");
         assert!(report["completion"].as_f64().is_some_and(|c| (0.0..=1.0).contains(&c)));
         assert_eq!(report["greedy"].as_bool(), Some(greedy));
@@ -102,19 +98,7 @@ fn a_policy_warm_starts_with_the_safety_head_which_trains_and_acts() {
     }
     assert!(summary["last_eval"]["completion"].is_number(), "the head acted in eval: {summary}");
     let ckpt = head.join("ckpt").display().to_string();
-    let report = last_json(&pickfleet(&[
-        "eval",
-        "--config",
-        "config/smoke.toml",
-        "--policy",
-        &ckpt,
-        "--objects",
-        "3",
-        "--episodes",
-        "2",
-        "--greedy",
-        "--json",
-    ]));
+    let report = eval_checkpoint(&ckpt, 2, &["--greedy"]);
     assert_eq!(report["episodes"].as_u64(), Some(2), "{report}");
 
     // A checkpoint of another shape is refused, naming the option and a tensor.
@@ -156,18 +140,7 @@ fn every_baseline_trains_on_smoke_and_its_checkpoint_evaluates() {
         let summary = train(dir.path(), &["--set", &set, "--set", "eval.every_updates=0"]);
         assert!(summary["updates"].as_u64().unwrap() >= 1, "{variant}: {summary}");
         let ckpt = dir.path().join("ckpt").display().to_string();
-        let report = last_json(&pickfleet(&[
-            "eval",
-            "--config",
-            "config/smoke.toml",
-            "--policy",
-            &ckpt,
-            "--objects",
-            "3",
-            "--episodes",
-            "1",
-            "--json",
-        ]));
+        let report = eval_checkpoint(&ckpt, 1, &[]);
         assert_eq!(report["episodes"].as_u64(), Some(1), "{variant}: {report}");
         let policy = report["policy"].as_str().unwrap_or_default();
         assert!(policy.starts_with(&ckpt), "{variant}: {report}");
