@@ -1,4 +1,4 @@
-"""The README's Python training loop runs as printed (two steps instead of its 10 000)."""
+"""docs/python.md's training loop runs as printed (two steps instead of its 10 000)."""
 
 import re
 
@@ -7,19 +7,19 @@ import torch
 from torch_support import REPO
 
 
-def readme_example() -> str:
-    text = (REPO / "README.md").read_text()
-    section = text[text.index("## From Python") :]
+def guide_example() -> str:
+    text = (REPO / "docs" / "python.md").read_text()
+    section = text[text.index("## Training from Python") :]
     match = re.search(r"```python\n(.*?)```", section, re.S)
-    assert match, "README's Python section has no ```python block"
+    assert match, "docs/python.md's training section has no ```python block"
     return match.group(1)
 
 
-def test_the_readme_training_loop_runs_and_steps_the_optimizer():
-    code = readme_example()
+def test_the_guides_training_loop_runs_and_steps_the_optimizer():
+    code = guide_example()
     assert "range(10_000)" in code, "the loop's length changed: update this test"
     namespace: dict = {}
-    exec(compile(code.replace("range(10_000)", "range(2)"), "README.md", "exec"), namespace)
+    exec(compile(code.replace("range(10_000)", "range(2)"), "docs/python.md", "exec"), namespace)
     assert namespace["step"] == 1
     assert torch.isfinite(namespace["loss"]).item()
     adam = namespace["opt"]
