@@ -51,7 +51,16 @@ groups:
           severity: warning
         annotations:
           summary: "the learner {{ $labels.instance }} refused actors or chunks ({{ $labels.reason }})"
-          description: "{{ $value }} Hellos or chunks refused in the last 5 minutes for reason {{ $labels.reason }}: an actor runs with another camera resolution, policy, CODs file, environment ([sim]) or pickfleet build (it exits with code 3), sends chunks of other sizes, or a peer sends frames claiming another actor's id, ids out of range or frames too large."
+          description: "{{ $value }} Hellos or chunks refused in the last 5 minutes for reason {{ $labels.reason }}: an actor runs with another camera resolution, policy, CODs file, environment ([sim]) or pickfleet build (it exits with code 3), sends chunks of other sizes, or a peer sends frames claiming another actor's id, ids out of range, frames too large or frames repeating a stream number (sequence)."
+
+      - alert: PickfleetChunksLost
+        expr: sum by (job, instance) (increase(pickfleet_transport_lost_total[5m])) > 0
+        for: 0s
+        labels:
+          severity: warning
+        annotations:
+          summary: "the learner {{ $labels.instance }} lost chunks on the way"
+          description: "{{ $value }} trajectory frames the actors sent in the last 5 minutes never reached the learner (gaps in each actor's stream numbers, pickfleet_transport_lost_total): a link that loses data or was cut silently. Training goes on without those steps."
 
       - alert: PickfleetUnannouncedChunks
         expr: sum by (job, instance) (increase(pickfleet_transport_refused_total{reason="unannounced"}[5m])) > 0

@@ -101,7 +101,7 @@ tests:
           - exp_labels: { severity: warning, job: pickfleet-learner, instance: "127.0.0.1:9450", reason: cods }
             exp_annotations:
               summary: "the learner 127.0.0.1:9450 refused actors or chunks (cods)"
-              description: "1 Hellos or chunks refused in the last 5 minutes for reason cods: an actor runs with another camera resolution, policy, CODs file, environment ([sim]) or pickfleet build (it exits with code 3), sends chunks of other sizes, or a peer sends frames claiming another actor's id, ids out of range or frames too large."
+              description: "1 Hellos or chunks refused in the last 5 minutes for reason cods: an actor runs with another camera resolution, policy, CODs file, environment ([sim]) or pickfleet build (it exits with code 3), sends chunks of other sizes, or a peer sends frames claiming another actor's id, ids out of range, frames too large or frames repeating a stream number (sequence)."
       - eval_time: 6m
         alertname: PickfleetUnannouncedChunks
         exp_alerts: []
@@ -188,4 +188,25 @@ tests:
               description: "3 checkpoint saves failed in the last 15 minutes (disk_full: disk_full, quota, read_only, permission or io). Training goes on, but a restart resumes from the last checkpoint that was written: free space on checkpoint.dir's volume (the learner's log names the error once per kind)."
       - eval_time: 30m
         alertname: PickfleetCheckpointFailing
+        exp_alerts: []
+
+  - name: chunks lost on the way alert at once and clear five minutes later
+    interval: 1m
+    input_series:
+      # A silent cut at minute 6: the next frames show 40 numbers missing.
+      - series: 'pickfleet_transport_lost_total{job="pickfleet-learner",instance="127.0.0.1:9450"}'
+        values: '0x5 40x30'
+    alert_rule_test:
+      - eval_time: 4m
+        alertname: PickfleetChunksLost
+        exp_alerts: []
+      - eval_time: 8m
+        alertname: PickfleetChunksLost
+        exp_alerts:
+          - exp_labels: { severity: warning, job: pickfleet-learner, instance: "127.0.0.1:9450" }
+            exp_annotations:
+              summary: "the learner 127.0.0.1:9450 lost chunks on the way"
+              description: "40 trajectory frames the actors sent in the last 5 minutes never reached the learner (gaps in each actor's stream numbers, pickfleet_transport_lost_total): a link that loses data or was cut silently. Training goes on without those steps."
+      - eval_time: 30m
+        alertname: PickfleetChunksLost
         exp_alerts: []

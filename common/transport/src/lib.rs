@@ -25,6 +25,7 @@
 mod deliver;
 mod mem;
 mod metrics;
+pub mod sequence;
 pub mod wire;
 
 pub use deliver::{

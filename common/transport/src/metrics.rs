@@ -28,7 +28,8 @@ struct ReasonLabels {
 /// (sizes other than the learner's) — and, for either, `identity` (the id written in the frame is not the sender's: on zenoh, the
 /// `N` of the key `traj/N` it arrived on), `id_range` (an actor id of `transport.max_actors` or
 /// more), `too_large` (a received frame over `transport.max_trajectory_bytes`, refused before
-/// it is decoded).
+/// it is decoded), `sequence` (a frame whose stream number the sender's stream already had, or
+/// none: [`crate::sequence`]).
 pub const REFUSAL_REASONS: &[&str] = &[
     "version",
     "image_size",
@@ -42,9 +43,10 @@ pub const REFUSAL_REASONS: &[&str] = &[
     "identity",
     "id_range",
     "too_large",
+    "sequence",
 ];
 
-/// Counters `pickfleet_transport_{bytes,messages,decode_errors,refused}_total` and the gauge
+/// Counters `pickfleet_transport_{bytes,messages,decode_errors,refused,lost}_total` and the gauge
 /// `pickfleet_transport_no_peer`.
 #[derive(Debug, Clone, Default)]
 pub struct TransportMetrics {
@@ -52,6 +54,7 @@ pub struct TransportMetrics {
     messages: Family<FlowLabels, Counter>,
     decode_errors: Family<ReasonLabels, Counter>,
     refused: Family<ReasonLabels, Counter>,
+    lost: Counter,
     no_peer: Gauge,
 }
 
@@ -79,6 +82,12 @@ impl TransportMetrics {
             "Messages the learner refused (Hellos) or dropped (chunks, and frames refused \
              before decoding: too large, another sender's id, an id out of range), by reason",
             metrics.refused.clone(),
+        );
+        registry.register(
+            "pickfleet_transport_lost",
+            "Trajectory frames an actor sent that never reached the learner: gaps in the \
+             numbers of an actor's stream, counted when its next frame arrives",
+            metrics.lost.clone(),
         );
         registry.register(
             "pickfleet_transport_no_peer",
@@ -138,6 +147,16 @@ impl TransportMetrics {
             .iter()
             .map(|reason| self.decode_errors.get_or_create(&ReasonLabels { reason }).get())
             .sum()
+    }
+
+    /// Counts `frames` trajectory frames lost on the way (a gap in a sender's stream numbers).
+    pub fn lost(&self, frames: u64) {
+        self.lost.inc_by(frames);
+    }
+
+    /// Trajectory frames counted as lost so far.
+    pub fn lost_total(&self) -> u64 {
+        self.lost.get()
     }
 
     /// Whether the session has found no peer past its grace (`pickfleet_transport_no_peer`).

@@ -13,16 +13,20 @@
 //!   endpoint but a raw zenoh session connecting to `transport.zenoh.connect`: puts COUNT frames
 //!   of BYTES bytes and COUNT of `transport.max_trajectory_bytes` + 1 on actor 0's key, then IDS
 //!   small chunks under made-up ids from `transport.max_actors` up, each on its own key
-//!   `traj/ID`; prints what it sent and exits 0.
+//!   `traj/ID`, then six junk frames on actor 0's key with made-up stream numbers (`NUMBERED`);
+//!   prints what it sent and exits 0.
 //! - `transport-peer stress-learner SECS [--set k=v]…` — publishes 1 MB weights every 200 ms and
 //!   receives chunks of actor 1 until it has left after SECS s; prints one JSON line: chunks
-//!   received, duplicates, out of order, weights published, TLS encrypters made.
+//!   received, duplicates, out of order, lost and counted (`pickfleet_transport_lost_total`),
+//!   refused as repeats (`refused_total{reason="sequence"}`), weights published, TLS encrypters
+//!   made.
 //! - `transport-peer stress-actor ID SECS [--set k=v]…` — sends chunks of about 1 MB (numbered
 //!   from 0) for SECS s, taking the newest weights between sends; prints one JSON line: chunks
 //!   attempted, sent, dropped and counted (the send timed out), weights versions taken, TLS
 //!   encrypters made.
 
 use anyhow::{Context, Result, bail, ensure};
+use pickfleet_transport::sequence::StreamNumber;
 use pickfleet_transport::wire::{Command, synthetic};
 use pickfleet_transport::{PeerEvent, TransportMetrics};
 use pickfleet_transport_all::TransportFactory;
@@ -167,6 +171,12 @@ fn split_overrides(args: &[String]) -> Result<(Vec<String>, Vec<String>, Option<
     Ok((positional, overrides, file))
 }
 
+/// What `flood` puts last on actor 0's key, 64 junk bytes each: (numbered, stream, seq). The
+/// learner counts 3 lost (2, 3, 4), refuses the repeated 5 and the unnumbered frame, and counts
+/// 2 lost for stream 8's first frame being its third.
+const NUMBERED: [(bool, u64, u64); 6] =
+    [(true, 7, 0), (true, 7, 1), (true, 7, 5), (true, 7, 5), (false, 0, 0), (true, 8, 2)];
+
 /// The `flood` mode: see the module's docs.
 fn flood(
     transport: &pickfleet_config::TransportConfig,
@@ -219,6 +229,17 @@ fn flood(
             pickfleet_transport::wire::Message::Trajectory(&synthetic::trajectory(id, 0, 4, 1))
                 .encode()?;
         put(format!("{prefix}/traj/{id}"), chunk.into())?;
+    }
+    // Then junk under actor 0's key with made-up stream numbers (see `NUMBERED`).
+    for (number, stream, seq) in NUMBERED {
+        let junk = session
+            .put(format!("{prefix}/traj/0"), vec![0x5Au8; 64])
+            .congestion_control(zenoh::qos::CongestionControl::Block);
+        let junk = match number {
+            true => junk.attachment(StreamNumber { stream, seq }.to_bytes().to_vec()),
+            false => junk,
+        };
+        junk.wait().map_err(|e| anyhow::anyhow!("put: {e}"))?;
     }
     // Let the last puts leave before the session closes.
     std::thread::sleep(Duration::from_secs(1));
@@ -275,6 +296,8 @@ fn stress_learner(factory: &TransportFactory, secs: u64) -> Result<()> {
         "{}",
         serde_json::json!({
             "received": received, "duplicates": duplicates, "reordered": reordered,
+            "lost": factory.metrics().lost_total(),
+            "repeats": factory.metrics().refused_by_learner_total("sequence"),
             "published": published, "encrypters": pickfleet_transport_zenoh::tls_encrypters_made(),
         })
     );

@@ -4,6 +4,8 @@
 //! over it, which the learner refuses before decoding, and chunks under made-up actor ids, each
 //! on its own key, which are refused before they reach the queue or the admission's maps. The
 //! learner's resident memory stays within 100 MB of where it was, and each refusal is counted.
+//! Last come junk frames on actor 0's key with made-up stream numbers: the gaps are counted as
+//! lost, a repeated number and a frame without one are refused (`sequence`).
 //! `FLOOD_BYTES` and `FLOOD_IDS` in the environment scale the flood up for a run by hand.
 
 use crate::fleet_support::{free_port, toml_str, wait_until};
@@ -93,6 +95,9 @@ fn a_zenoh_learner_bounds_what_a_raw_peer_sends() {
     );
     assert_eq!(refused("too_large"), OVERSIZED as f64, "frames just over the limit");
     assert_eq!(refused("id_range"), ids as f64, "chunks under made-up ids");
+    wait_until("the numbered junk to be counted", MINUTE, || refused("sequence") >= 2.0);
+    assert_eq!(refused("sequence"), 2.0, "a repeated number and a frame without one");
+    assert_eq!(scrape(&url, "pickfleet_transport_lost_total"), 5.0, "the gaps in the numbers");
     let decoded = "pickfleet_transport_messages_total{direction=\"received\",kind=\"trajectory\"}";
     assert_eq!(scrape(&url, decoded), 0.0, "a refused frame was decoded");
     assert!(peak < before + 100_000_000, "RSS grew from {before} to {peak} bytes");

@@ -5,12 +5,9 @@
 //! (and is delayed, where the kernel has `tc netem`), then drops silently one way — first what
 //! the learner receives, then what the actor receives — for 8 s each (under zenoh's lease). Every
 //! chunk is accounted for: received = sent − dropped and counted, none twice, none out of order;
-//! key updates happened on both sides. `STRESS_SECS` sets the run's length (120 s by default).
-//!
-//! Ignored in the suite while it fails: over 120 s (nftables loss, no netem on the machine it
-//! ran on) 13 392 of 15 564 chunks arrived, none counted as dropped — chunks an actor puts while
-//! its link is dead or closed are accepted by zenoh and lost unseen (docs/fleet.md,
-//! "Partitions"). Run it with `--ignored`.
+//! key updates happened on both sides. A chunk the link loses is seen and counted by the learner
+//! as a gap in the actor's stream numbers (`pickfleet_transport_lost_total`): received = sent −
+//! dropped at the actor (send timed out) − lost and counted at the learner, nothing lost unseen.
 
 use crate::fleet_support::toml_str;
 use pickfleet_tests::netns::TwoHosts;
@@ -32,7 +29,6 @@ fn until(start: Instant, at: Duration) {
 }
 
 #[test]
-#[ignore = "chunks put while a link is dead are lost unseen (docs/fleet.md, Partitions)"]
 fn chunks_are_accounted_for_through_loss_and_silent_drops_over_tls() {
     let secs: u64 = std::env::var("STRESS_SECS").ok().and_then(|s| s.parse().ok()).unwrap_or(120);
     let tag = format!("st{}", std::process::id() % 100_000);
@@ -104,9 +100,10 @@ fn chunks_are_accounted_for_through_loss_and_silent_drops_over_tls() {
     assert!(n(&sent, "attempted") > 0, "no chunk sent");
     assert_eq!(
         n(&got, "received"),
-        n(&sent, "attempted") - n(&sent, "dropped"),
-        "received != sent - dropped and counted: chunks lost unseen"
+        n(&sent, "attempted") - n(&sent, "dropped") - n(&got, "lost"),
+        "received != sent - dropped at the actor - lost and counted at the learner: chunks lost unseen"
     );
+    assert_eq!(n(&got, "repeats"), 0, "frames refused as repeats of a stream number");
     assert_eq!(n(&got, "duplicates"), 0, "chunks received twice");
     assert_eq!(n(&got, "reordered"), 0, "chunks out of order");
     assert!(n(&sent, "weights") >= 2, "the actor took no weights after its first");

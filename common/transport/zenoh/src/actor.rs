@@ -45,6 +45,9 @@ pub struct ZenohActor {
     actor_id: u32,
     session: zenoh::Session,
     trajectories: Publisher<'static>,
+    /// Numbers every frame put on `traj/{id}` (sent as the sample's attachment), so the learner
+    /// counts what the link loses.
+    numbering: StreamNumbering,
     _weights: Subscriber<()>,
     /// The learner's answers on `control/{id}`; none for an evaluator. `control/{id}` is actor
     /// `id`'s key, and an evaluator never reads answers: its FIFO filled with actor `id`'s and,
@@ -135,6 +138,7 @@ impl ZenohActor {
             actor_id,
             session,
             trajectories,
+            numbering: StreamNumbering::new(),
             _weights: weights,
             control,
             inbox,
@@ -177,8 +181,10 @@ impl ZenohActor {
         check_size(kind, frame.len(), &self.config)?;
         self.wait_for_learner()?;
         let len = frame.len();
+        let number = self.numbering.next_number().to_bytes();
         self.trajectories
             .put(ZBytes::from(frame))
+            .attachment(ZBytes::from(number.to_vec()))
             .wait()
             .map_err(|e| err(format!("sending a {} frame", kind.name()), e))?;
         self.metrics.sent(kind, len);

@@ -9,6 +9,8 @@ pub struct ZenohLearner {
     session: zenoh::Session,
     /// Samples of the trajectory stream, each with its sender (the `N` of `traj/N`).
     trajectories: Arc<KeyedQueue<(u32, Sample)>>,
+    /// Each actor's stream numbers: gaps are frames the link lost, counted.
+    gaps: StreamGaps,
     _trajectory_subscriber: Subscriber<()>,
     weights: Publisher<'static>,
     latest_weights: Arc<Mutex<Option<ZBytes>>>,
@@ -100,6 +102,7 @@ impl ZenohLearner {
             config: config.clone(),
             session,
             trajectories: queue,
+            gaps: StreamGaps::default(),
             _trajectory_subscriber: trajectory_subscriber,
             weights,
             latest_weights,
@@ -192,6 +195,10 @@ impl LearnerTransport for ZenohLearner {
             let Some((sender, sample)) = self.trajectories.pop_timeout(left) else {
                 return Ok(false);
             };
+            let number = sample.attachment().and_then(|a| StreamNumber::from_bytes(&a.to_bytes()));
+            if self.gaps.observe(sender, number, &self.metrics) == Verdict::Refuse {
+                continue;
+            }
             let bytes = sample.payload().to_bytes();
             if pickfleet_transport::deliver_incoming_from(&bytes, sender, &self.metrics, f) {
                 return Ok(true);

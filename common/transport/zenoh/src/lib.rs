@@ -10,7 +10,11 @@
 //! seen by the learner as joins and — when the session ends or the process dies — leaves) and
 //! `control/{id}` (the learner's answers to actor `id`, put with `CongestionControl::Drop`: the
 //! learner never waits for one actor; an actor whose Hello got no answer sends it again). An
-//! actor's Hello is put on its `traj/{id}` key, ahead of its chunks.
+//! actor's Hello is put on its `traj/{id}` key, ahead of its chunks. Every frame on `traj/{id}`
+//! carries its stream number as the sample's attachment
+//! ([`pickfleet_transport::sequence`]): a frame put while a link is silently cut is accepted by
+//! zenoh and lost without a trace on either side, so the learner counts the gaps
+//! (`pickfleet_transport_lost_total`) and refuses repeats.
 //!
 //! zenoh runs callbacks on its own receive threads, shared by every session of a process; a
 //! callback that blocks stops every link of the process from being read. So callbacks here only
@@ -42,6 +46,7 @@ pub use tls_keys::tls_encrypters_made;
 
 use crate::queue::KeyedQueue;
 use pickfleet_config::{TransportConfig, ZenohMode};
+use pickfleet_transport::sequence::{StreamGaps, StreamNumber, StreamNumbering, Verdict};
 use pickfleet_transport::wire::{
     Control, Hello, Kind, Message, TrajectoryChunk, WeightsBuffer, WeightsView,
 };
