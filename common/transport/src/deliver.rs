@@ -14,20 +14,36 @@ pub fn deliver_incoming(
     metrics: &TransportMetrics,
     f: &mut dyn FnMut(Incoming<'_>),
 ) -> bool {
-    match wire::decode(frame) {
-        Ok(MessageView::Trajectory(view)) => {
-            metrics.received(wire::Kind::Trajectory, frame.len());
-            f(Incoming::Chunk(view));
-            true
-        }
-        Ok(MessageView::Hello(hello)) => {
-            metrics.received(wire::Kind::Hello, frame.len());
-            f(Incoming::Hello(hello));
-            true
-        }
+    deliver_trajectory_stream(frame, None, metrics, f)
+}
+
+/// Like [`deliver_incoming`] for a frame whose sender the transport knows (on zenoh, the `N` of
+/// the key `traj/N` the frame arrived on, which the access list binds to the certificate
+/// `actor-N`): a chunk, Hello or other-version Hello whose id is not `sender` is dropped and
+/// counted in `pickfleet_transport_refused_total{reason="identity"}` (not as received), never
+/// handed over, so it cannot change another actor's standing. True when `f` was called.
+pub fn deliver_incoming_from(
+    frame: &[u8],
+    sender: u32,
+    metrics: &TransportMetrics,
+    f: &mut dyn FnMut(Incoming<'_>),
+) -> bool {
+    deliver_trajectory_stream(frame, Some(sender), metrics, f)
+}
+
+/// [`deliver_incoming`], and with `sender` the identity check of [`deliver_incoming_from`].
+fn deliver_trajectory_stream(
+    frame: &[u8],
+    sender: Option<u32>,
+    metrics: &TransportMetrics,
+    f: &mut dyn FnMut(Incoming<'_>),
+) -> bool {
+    let (incoming, kind) = match wire::decode(frame) {
+        Ok(MessageView::Trajectory(view)) => (Incoming::Chunk(view), Some(wire::Kind::Trajectory)),
+        Ok(MessageView::Hello(hello)) => (Incoming::Hello(hello), Some(wire::Kind::Hello)),
         Ok(other) => {
             refuse(unexpected("trajectory stream", &other), metrics);
-            false
+            return false;
         }
         Err(error) => {
             let sender = match error {
@@ -37,47 +53,27 @@ pub fn deliver_incoming(
             refuse(error, metrics);
             match sender {
                 Some((version, Role::Actor, actor)) => {
-                    f(Incoming::OtherVersion { actor, version });
-                    true
+                    (Incoming::OtherVersion { actor, version }, None)
                 }
-                _ => false,
+                _ => return false,
             }
         }
+    };
+    let claimed = match &incoming {
+        Incoming::Chunk(view) => view.actor_id,
+        Incoming::Hello(hello) => hello.id,
+        Incoming::OtherVersion { actor, .. } => *actor,
+    };
+    if let Some(sender) = sender.filter(|&sender| sender != claimed) {
+        tracing::debug!("refused a frame claiming actor {claimed} from the sender of {sender}");
+        metrics.refused_by_learner("identity");
+        return false;
     }
-}
-
-/// Like [`deliver_incoming`] for a frame whose sender the transport knows (on zenoh, the `N` of
-/// the key `traj/N` the frame arrived on, which the access list binds to the certificate
-/// `actor-N`): a chunk, Hello or other-version Hello whose id is not `sender` is dropped and
-/// counted in `pickfleet_transport_refused_total{reason="identity"}`, never handed over, so it
-/// cannot change another actor's standing. True when `f` was called.
-pub fn deliver_incoming_from(
-    frame: &[u8],
-    sender: u32,
-    metrics: &TransportMetrics,
-    f: &mut dyn FnMut(Incoming<'_>),
-) -> bool {
-    let mut claimed_other = None;
-    let delivered = deliver_incoming(frame, metrics, &mut |incoming| {
-        let claimed = match &incoming {
-            Incoming::Chunk(view) => view.actor_id,
-            Incoming::Hello(hello) => hello.id,
-            Incoming::OtherVersion { actor, .. } => *actor,
-        };
-        if claimed == sender {
-            f(incoming);
-        } else {
-            claimed_other = Some(claimed);
-        }
-    });
-    match claimed_other {
-        Some(claimed) => {
-            tracing::debug!("refused a frame claiming actor {claimed} from the sender of {sender}");
-            metrics.refused_by_learner("identity");
-            false
-        }
-        None => delivered,
+    if let Some(kind) = kind {
+        metrics.received(kind, frame.len());
     }
+    f(incoming);
+    true
 }
 
 /// Decodes a frame from the control stream: the control message if it is addressed to `actor`
@@ -156,4 +152,24 @@ pub fn check_size(
         return Err(TransportError::TooLarge { kind: kind.name(), size, max, key });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::{Message, synthetic};
+
+    #[test]
+    fn a_frame_claiming_another_sender_is_refused_and_not_counted_as_received() {
+        let metrics = TransportMetrics::unregistered();
+        let chunk = Message::Trajectory(&synthetic::trajectory(0, 1, 4, 1)).encode().unwrap();
+        let mut handed = 0;
+        assert!(!deliver_incoming_from(&chunk, 3, &metrics, &mut |_| handed += 1));
+        assert_eq!((handed, metrics.received_messages(wire::Kind::Trajectory)), (0, 0));
+        assert_eq!(metrics.refused_by_learner_total("identity"), 1);
+        assert!(deliver_incoming_from(&chunk, 0, &metrics, &mut |_| handed += 1));
+        assert_eq!((handed, metrics.received_messages(wire::Kind::Trajectory)), (1, 1));
+        assert!(deliver_incoming(&chunk, &metrics, &mut |_| handed += 1));
+        assert_eq!((handed, metrics.received_messages(wire::Kind::Trajectory)), (2, 2));
+    }
 }
