@@ -15,7 +15,9 @@
 # $CARGO_TARGET_DIR/release/pickfleet, else target/release/pickfleet), WARM (warm-up seconds,
 # default 20), SECS (window seconds, default 45; the learner counts trained steps a
 # batch of learner.batch_steps at a time, so a window should hold several updates), ACTORS (actor count for both; default each
-# binary's own fleet.actors).
+# binary's own fleet.actors), BASE_ARGS / NEW_ARGS (extra bench-fleet args for one side only,
+# split on spaces: BASE=NEW=target/release/pickfleet NEW_ARGS="--set learner.minibatch_steps=64"
+# compares a setting on one binary).
 set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -72,10 +74,15 @@ r2() { jq -r "$1*100|round/100" <<<"$2"; }
 for r in $(seq 1 "$rounds"); do
   for which in base new; do
     bin="$base"
-    [ "$which" = new ] && bin="$new"
+    side="${BASE_ARGS:-}"
+    if [ "$which" = new ]; then
+      bin="$new"
+      side="${NEW_ARGS:-}"
+    fi
+    read -r -a side_args <<<"$side"
     actors="$(actors_of "$bin")"
     out=$("$bin" bench fleet --actors "$actors" --warm-up-secs "$warm" --secs "$secs" \
-      "${extra[@]}" --json 2>"$work/$which.log" | tail -n 1) || {
+      "${extra[@]}" "${side_args[@]}" --json 2>"$work/$which.log" | tail -n 1) || {
       echo "fleet.sh: $which's bench fleet failed; its log:" >&2
       tail -n 40 "$work/$which.log" >&2
       exit 1
@@ -100,6 +107,7 @@ b_med="$(median .learner_env_steps_per_s "$work/base.jsonl")"
 n_med="$(median .learner_env_steps_per_s "$work/new.jsonl")"
 jq -n -c --arg cpu "$model" --arg cap "$cap" --argjson rounds "$rounds" \
   --argjson warm "$warm" --argjson secs "$secs" --arg extra "${extra[*]}" \
+  --arg base_args "${BASE_ARGS:-}" --arg new_args "${NEW_ARGS:-}" \
   --arg load_before "$load_before" --arg load_after "$load_after" \
   --argjson b "$b_med" --argjson n "$n_med" \
   --argjson b_rounds "$(rounds_of .learner_env_steps_per_s "$work/base.jsonl")" \
@@ -109,7 +117,7 @@ jq -n -c --arg cpu "$model" --arg cap "$cap" --argjson rounds "$rounds" \
   --argjson b_acted "$(median .env_steps_per_s "$work/base.jsonl")" \
   --argjson n_acted "$(median .env_steps_per_s "$work/new.jsonl")" '{
     cpu: $cpu, onednn_max_cpu_isa: $cap, rounds: $rounds, warm_up_secs: $warm, secs: $secs,
-    extra: $extra, load_before: $load_before, load_after: $load_after,
+    extra: $extra, base_args: $base_args, new_args: $new_args, load_before: $load_before, load_after: $load_after,
     base_trained_env_steps_per_s: {median: $b, rounds: $b_rounds,
       acted_median: $b_acted, updates_per_s_median: $b_updates},
     new_trained_env_steps_per_s: {median: $n, rounds: $n_rounds,
