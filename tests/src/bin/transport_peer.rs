@@ -13,8 +13,8 @@
 //!   endpoint but a raw zenoh session connecting to `transport.zenoh.connect`: puts COUNT frames
 //!   of BYTES bytes and COUNT of `transport.max_trajectory_bytes` + 1 on actor 0's key, then IDS
 //!   small chunks under made-up ids from `transport.max_actors` up, each on its own key
-//!   `traj/ID`, then six junk frames on actor 0's key with made-up stream numbers (`NUMBERED`);
-//!   prints what it sent and exits 0.
+//!   `traj/ID`, then six junk frames on actor 0's key with made-up stream numbers (`NUMBERED`)
+//!   and an unnumbered Hello of the previous wire format; prints what it sent and exits 0.
 //! - `transport-peer stress-learner SECS [--set k=v]…` — publishes 1 MB weights every 200 ms and
 //!   receives chunks of actor 1 until it has left after SECS s; prints one JSON line: chunks
 //!   received, duplicates, out of order, lost and counted (`pickfleet_transport_lost_total`),
@@ -27,7 +27,7 @@
 
 use anyhow::{Context, Result, bail, ensure};
 use pickfleet_transport::sequence::StreamNumber;
-use pickfleet_transport::wire::{Command, synthetic};
+use pickfleet_transport::wire::{Command, FORMAT_VERSION, synthetic};
 use pickfleet_transport::{PeerEvent, TransportMetrics};
 use pickfleet_transport_all::TransportFactory;
 use std::io::Write;
@@ -241,6 +241,10 @@ fn flood(
         };
         junk.wait().map_err(|e| anyhow::anyhow!("put: {e}"))?;
     }
+    // And a Hello of the format before stream numbers, unnumbered, as an older actor 0 sends it.
+    let older = synthetic::hello(0, synthetic::peer_spec(4, "", ""));
+    let older = synthetic::hello_frame_of_version(&older, FORMAT_VERSION - 1);
+    put(format!("{prefix}/traj/0"), older.into())?;
     // Let the last puts leave before the session closes.
     std::thread::sleep(Duration::from_secs(1));
     println!(

@@ -5,7 +5,8 @@
 //! on its own key, which are refused before they reach the queue or the admission's maps. The
 //! learner's resident memory stays within 100 MB of where it was, and each refusal is counted.
 //! Last come junk frames on actor 0's key with made-up stream numbers: the gaps are counted as
-//! lost, a repeated number and a frame without one are refused (`sequence`).
+//! lost, a repeated number and a frame without one are refused (`sequence`), and an unnumbered
+//! Hello of the previous wire format reaches the handshake, which refuses it (`version`).
 //! `FLOOD_BYTES` and `FLOOD_IDS` in the environment scale the flood up for a run by hand.
 
 use crate::fleet_support::{free_port, toml_str, wait_until};
@@ -98,6 +99,8 @@ fn a_zenoh_learner_bounds_what_a_raw_peer_sends() {
     wait_until("the numbered junk to be counted", MINUTE, || refused("sequence") >= 2.0);
     assert_eq!(refused("sequence"), 2.0, "a repeated number and a frame without one");
     assert_eq!(scrape(&url, "pickfleet_transport_lost_total"), 5.0, "the gaps in the numbers");
+    // An older build's Hello carries no number and is still refused by name, for its version.
+    wait_until("the older Hello to be refused", MINUTE, || refused("version") >= 1.0);
     let decoded = "pickfleet_transport_messages_total{direction=\"received\",kind=\"trajectory\"}";
     assert_eq!(scrape(&url, decoded), 0.0, "a refused frame was decoded");
     assert!(peak < before + 100_000_000, "RSS grew from {before} to {peak} bytes");

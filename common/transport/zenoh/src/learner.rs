@@ -196,10 +196,13 @@ impl LearnerTransport for ZenohLearner {
                 return Ok(false);
             };
             let number = sample.attachment().and_then(|a| StreamNumber::from_bytes(&a.to_bytes()));
-            if self.gaps.observe(sender, number, &self.metrics) == Verdict::Refuse {
+            let bytes = sample.payload().to_bytes();
+            // A build before stream numbers (wire format 3 and older) numbers nothing: its Hello
+            // still goes on to the handshake, which refuses it by version, by name.
+            let older_hello = number.is_none() && wire::hello_sender(&bytes).is_some();
+            if !older_hello && self.gaps.observe(sender, number, &self.metrics) == Verdict::Refuse {
                 continue;
             }
-            let bytes = sample.payload().to_bytes();
             if pickfleet_transport::deliver_incoming_from(&bytes, sender, &self.metrics, f) {
                 return Ok(true);
             }

@@ -48,7 +48,7 @@ use crate::queue::KeyedQueue;
 use pickfleet_config::{TransportConfig, ZenohMode};
 use pickfleet_transport::sequence::{StreamGaps, StreamNumber, StreamNumbering, Verdict};
 use pickfleet_transport::wire::{
-    Control, Hello, Kind, Message, TrajectoryChunk, WeightsBuffer, WeightsView,
+    self, Control, Hello, Kind, Message, TrajectoryChunk, WeightsBuffer, WeightsView,
 };
 use pickfleet_transport::{
     ActorTransport, Incoming, LearnerTransport, PeerEvent, TransportError, TransportMetrics,
