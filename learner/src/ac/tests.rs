@@ -1,9 +1,9 @@
 //! Tests of the update on a real (tiny) two-stream policy: the frozen CODs stream stays bit for
 //! bit, the depth stream moves; checkpoints restore the trainer exactly.
 
-use super::batch::Batcher;
+use super::batch::{Batch, Batcher};
 use super::run::LearnerLoop;
-use super::update::Trainer;
+use super::update::{Trainer, UpdateStats};
 use pickfleet_config::Config;
 use pickfleet_config::PolicyVariant;
 use pickfleet_nets::{CodsNet, CodsNetSpec, InputMode, PolicyNet, PolicySpec, weights};
@@ -72,6 +72,16 @@ fn batch(seed: u64) -> super::Batch {
     b.offer(chunk(6, seed), 0);
     b.offer(chunk(4, seed + 1), 0);
     b.take(8).unwrap()
+}
+
+/// The stats of a first update on `batch` and of the last of `more` updates after it.
+fn first_and_last(trainer: &mut Trainer, batch: &Batch, more: usize) -> (UpdateStats, UpdateStats) {
+    let first = trainer.update(batch);
+    let mut last = first;
+    for _ in 0..more {
+        last = trainer.update(batch);
+    }
+    (first, last)
 }
 
 fn snapshot(vs: &nn::VarStore) -> Vec<(String, tch::Tensor)> {
@@ -195,12 +205,8 @@ fn the_safety_term_moves_probability_off_the_cells_labelled_unsafe() {
     b.offer(labelled(chunk(6, 3)), 0);
     b.offer(labelled(chunk(4, 4)), 0);
     let batch = b.take(8).unwrap();
-    let first = trainer.update(&batch);
+    let (first, last) = first_and_last(&mut trainer, &batch, 5);
     assert!((first.unsafe_mass - 0.5).abs() < 0.1, "untrained: about half, {}", first.unsafe_mass);
-    let mut last = first;
-    for _ in 0..5 {
-        last = trainer.update(&batch);
-    }
     assert!(
         last.unsafe_mass < first.unsafe_mass - 0.1,
         "{} → {}",
@@ -242,12 +248,8 @@ fn the_safety_head_learns_the_labels_over_the_height_valid_cells() {
     b.offer(labelled(chunk(4, 4)), 0);
     let batch = b.take(8).unwrap();
     let head_before = snapshot(trainer.policy.trainable());
-    let first = trainer.update(&batch);
+    let (first, last) = first_and_last(&mut trainer, &batch, 8);
     assert!(first.safety_head_loss > 0.3, "untrained: {}", first.safety_head_loss);
-    let mut last = first;
-    for _ in 0..8 {
-        last = trainer.update(&batch);
-    }
     assert!(
         last.safety_head_loss < first.safety_head_loss - 0.015,
         "{} → {}",
