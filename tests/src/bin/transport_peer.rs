@@ -171,11 +171,15 @@ fn split_overrides(args: &[String]) -> Result<(Vec<String>, Vec<String>, Option<
     Ok((positional, overrides, file))
 }
 
-/// What `flood` puts last on actor 0's key, 64 junk bytes each: (numbered, stream, seq). The
+/// The stream numbers of what `flood` puts last on actor 0's key, 64 junk bytes each. The
 /// learner counts 3 lost (2, 3, 4), refuses the repeated 5 and the unnumbered frame, and counts
 /// 2 lost for stream 8's first frame being its third.
-const NUMBERED: [(bool, u64, u64); 6] =
-    [(true, 7, 0), (true, 7, 1), (true, 7, 5), (true, 7, 5), (false, 0, 0), (true, 8, 2)];
+const NUMBERED: [Option<StreamNumber>; 6] = {
+    const fn at(stream: u64, seq: u64) -> Option<StreamNumber> {
+        Some(StreamNumber { stream, seq })
+    }
+    [at(7, 0), at(7, 1), at(7, 5), at(7, 5), None, at(8, 2)]
+};
 
 /// The `flood` mode: see the module's docs.
 fn flood(
@@ -201,13 +205,17 @@ fn flood(
         ensure!(Instant::now() < deadline, "no peer at {:?} within {DEADLINE:?}", z.connect);
         std::thread::sleep(Duration::from_millis(100));
     }
-    let put = |key: String, payload: zenoh::bytes::ZBytes| {
-        session
-            .put(key, payload)
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("put: {e}"))
-    };
+    // A put with the stream number an actor would attach, or none.
+    let put_numbered =
+        |key: String, payload: zenoh::bytes::ZBytes, number: Option<StreamNumber>| {
+            session
+                .put(key, payload)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .attachment(number.map(|n| n.to_bytes().to_vec()))
+                .wait()
+                .map_err(|e| anyhow::anyhow!("put: {e}"))
+        };
+    let put = |key: String, payload: zenoh::bytes::ZBytes| put_numbered(key, payload, None);
     let prefix = &z.key_prefix;
     let over = transport.max_trajectory_bytes + 1;
     for size in [bytes, over] {
@@ -231,15 +239,8 @@ fn flood(
         put(format!("{prefix}/traj/{id}"), chunk.into())?;
     }
     // Then junk under actor 0's key with made-up stream numbers (see `NUMBERED`).
-    for (number, stream, seq) in NUMBERED {
-        let junk = session
-            .put(format!("{prefix}/traj/0"), vec![0x5Au8; 64])
-            .congestion_control(zenoh::qos::CongestionControl::Block);
-        let junk = match number {
-            true => junk.attachment(StreamNumber { stream, seq }.to_bytes().to_vec()),
-            false => junk,
-        };
-        junk.wait().map_err(|e| anyhow::anyhow!("put: {e}"))?;
+    for number in NUMBERED {
+        put_numbered(format!("{prefix}/traj/0"), vec![0x5Au8; 64].into(), number)?;
     }
     // And a Hello of the format before stream numbers, unnumbered, as an older actor 0 sends it.
     let older = synthetic::hello(0, synthetic::peer_spec(4, "", ""));
