@@ -198,6 +198,7 @@ impl Env {
     pub fn new(config: &SimConfig, split: Split) -> Result<Env, SimError> {
         let mut config = config.clone();
         config.grasp.plan_labels = false;
+        config.grasp.label_picks = false;
         Self::for_learner(&config, split)
     }
 
@@ -550,10 +551,15 @@ impl Env {
         }
     }
 
-    /// The valid cells whose approach [`Arm::approach`] plans clear (see [`crate::plan_mask`]).
+    /// The valid cells whose approach [`Arm::approach`] plans clear (see [`crate::plan_mask`]);
+    /// with `grasp.label_picks`, those of them whose suction rays also hold an object (the cells
+    /// [`Env::predict`] says pick). The rays go first there: they are cheaper than the plan. Both
+    /// answers depend only on the depth within the grasp's reach (the rim rays land within
+    /// `suction.ray_offset_m` of the grasp point), so the plan cache's rule holds for both.
     fn plannable_cells(&mut self) -> Vec<bool> {
         let (width, _) = self.action_size();
         let stride = self.config.camera.action_stride;
+        let label_picks = self.config.grasp.label_picks;
         self.world_points.fill(&self.obs.depth, &self.intrinsics, &self.camera);
         let mut cache = std::mem::take(&mut self.plan_cache);
         let safe = cache.planned(
@@ -567,7 +573,11 @@ impl Env {
                 let grasp =
                     self.world_points.grasp_at(depth, &self.intrinsics, x, y, &self.config.grasp);
                 grasp.is_some_and(|g| {
-                    matches!(self.arm.approach(g.point, g.normal), Approach::Clear(_))
+                    (!label_picks
+                        || suction::attempt(&self.scene, g.point, g.normal, &self.config.suction)
+                            .held
+                            .is_some())
+                        && matches!(self.arm.approach(g.point, g.normal), Approach::Clear(_))
                 })
             },
         );

@@ -1,6 +1,6 @@
 //! The oracle and `Env::predict`: the prediction for a cell is what `Env::step` then reports
 //! (over whole episodes, for the oracle's cells and for random ones), the planned valid mask
-//! leaves no unsafe cell, a copied scene settles as the original, and an oracle evaluation is
+//! leaves no unsafe cell, the picking labels mark the cells that pick, a copied scene settles as the original, and an oracle evaluation is
 //! deterministic and explains its incomplete episodes.
 
 use pickfleet_sim::oracle::losses_if_picked;
@@ -117,6 +117,49 @@ fn with_the_planned_mask_no_valid_cell_ends_an_episode_unsafely_and_labels_mark_
         }
     }
     assert!(cleared > 0 && steps > 0, "cleared {cleared}, steps {steps}");
+}
+
+#[test]
+fn picking_labels_mark_exactly_the_cells_the_step_would_pick_through_an_episode() {
+    let mut config = SimConfig::default();
+    config.camera.resolution = 64;
+    config.grasp.label_picks = true;
+    let mut env = Env::for_learner(&config, Split::Train).unwrap();
+    let (w, _) = env.action_size();
+    let (mut picking, mut clear_misses, mut observations) = (0, 0, 0);
+    for seed in 0..3 {
+        env.reset_with(seed, 10);
+        let mut rng = SimRng::new(seed);
+        while !env.is_done() {
+            // Checked on every observation, after picks too: the plan cache keeps its answers
+            // where the depth did not change, and the labels must still be exact there.
+            let obs = env.observation().clone();
+            observations += 1;
+            for (cell, (&valid, &label)) in obs.valid.iter().zip(&obs.safe).enumerate() {
+                let prediction = env.predict(Pixel { x: cell % w, y: cell / w }).unwrap();
+                let picks = valid && prediction.held().is_some();
+                assert_eq!(label, picks, "seed {seed}, cell {cell}: {prediction:?}");
+                picking += usize::from(picks);
+                clear_misses += usize::from(matches!(prediction, Prediction::Miss(_)) && valid);
+            }
+            // Mostly a labelled cell, so that the episode picks and the scene changes.
+            let cell = match obs.safe.iter().position(|&s| s) {
+                Some(i) if rng.unit() < 0.8 => Pixel { x: i % w, y: i / w },
+                _ => heuristics::random_valid(&obs, &mut rng),
+            };
+            step_as_predicted(&mut env, cell);
+        }
+    }
+    assert!(picking > 0 && clear_misses > 0, "picking {picking}, clear misses {clear_misses}");
+    assert!(observations > 6, "{observations} observations");
+    // Only the actors' environments label; the option needs the labels and refuses the mask.
+    assert!(Env::new(&config, Split::Train).unwrap().observation().safe.is_empty());
+    config.grasp.plan_labels = false;
+    let refused = config.validate().unwrap_err().to_string();
+    assert!(refused.contains("grasp.label_picks"), "{refused}");
+    config.grasp.plan_labels = true;
+    config.grasp.plan_mask = true;
+    assert!(config.validate().unwrap_err().to_string().contains("grasp.label_picks"));
 }
 
 #[test]

@@ -218,6 +218,15 @@ pub struct GraspConfig {
     /// the height-valid cells, so the task stays the paper's. Only the actors' environments make
     /// them (`Env::for_learner`); evaluations and every other environment never do. Default true.
     pub plan_labels: bool,
+    /// What those labels mark: with `true`, the cells that would pick — the approach plans clear
+    /// *and* the cup's seven rays hold one object, the prediction `Env::step` acts on — instead of
+    /// every cell whose approach is clear. The learner's safety term −log(1 − p_unlabelled) then
+    /// reads −log p(picking cells): the simulator, as a privileged teacher, relabels the actors'
+    /// own states with every cell it would accept (DAgger-style, set-valued), and a safe miss
+    /// counts against a cell as a collision does. Nothing privileged is used acting. Needs
+    /// `plan_labels`; not with `plan_mask` (the mask would become the teacher's answer).
+    /// Default false (measured in docs/results/teacher.md).
+    pub label_picks: bool,
 }
 
 impl Default for GraspConfig {
@@ -229,6 +238,7 @@ impl Default for GraspConfig {
             max_normal_angle_deg: 60.0,
             plan_mask: false,
             plan_labels: true,
+            label_picks: false,
         }
     }
 }
@@ -471,6 +481,18 @@ impl SimConfig {
         }
         if !(0.0..=90.0).contains(&g.max_normal_angle_deg) {
             return Err(InvalidValue::new("grasp.max_normal_angle_deg", "must be 0 to 90 degrees"));
+        }
+        if g.label_picks && !g.plan_labels {
+            return Err(InvalidValue::new(
+                "grasp.label_picks",
+                "labels the planner's cells: needs grasp.plan_labels = true",
+            ));
+        }
+        if g.label_picks && g.plan_mask {
+            return Err(InvalidValue::new(
+                "grasp.label_picks",
+                "cannot be used with grasp.plan_mask (the valid mask would be the cells that pick)",
+            ));
         }
         let s = &self.suction;
         positive("suction.cup_radius_m", s.cup_radius_m)?;

@@ -216,6 +216,12 @@ fn the_safety_term_moves_probability_off_the_cells_labelled_unsafe() {
     assert!(last.safety_loss < first.safety_loss);
     // A batch without labels reports none.
     assert_eq!(trainer.update(&self::batch(0)).unsafe_mass, 0.0);
+    // Nor does one whose labels leave no valid cell safe (a bin where nothing would pick, with
+    // `sim.grasp.label_picks`): −log(1 − p_unsafe) would be a constant there, not a lesson.
+    let mut b = Batcher::new(0.3, 1.0, 4);
+    b.offer(chunk(6, 3).with_safe(vec![false; 6 * 256]).unwrap(), 0);
+    let hopeless = trainer.update(&b.take(6).unwrap());
+    assert_eq!((hopeless.safety_loss, hopeless.unsafe_mass), (0.0, 0.0));
 }
 
 #[test]

@@ -67,7 +67,7 @@ struct BatchTensors {
 }
 
 /// `[N, cells]` valid cells labelled unsafe (all false in a row without labels), `[N]` which
-/// rows have labels, and for the safety head `[N, cells]` the height-valid cells of labelled rows
+/// rows have labels and a valid cell labelled safe among them, and for the safety head `[N, cells]` the height-valid cells of labelled rows
 /// (the acted mask and the cells the policy left out of it) and which of them are unsafe.
 #[derive(Debug)]
 struct SafetyLabels {
@@ -382,13 +382,17 @@ fn safety_labels(
     let mut head_unsafe = Vec::with_capacity(samples.len() * cells);
     for (&(c, s), o) in samples.iter().zip(obs) {
         let safe = &batch.chunks[c].chunk.safe;
+        // A row counts for the policy's terms only when one of its valid cells is labelled safe:
+        // with none, −log(1 − p_unsafe) is a constant (every cell unsafe) that teaches nothing.
+        let mut has_safe_cell = false;
         if safe.is_empty() {
             unsafe_cells.extend(std::iter::repeat_n(false, cells));
         } else {
             let safe = &safe[s * cells..(s + 1) * cells];
+            has_safe_cell = o.valid.iter().zip(safe).any(|(v, s)| *v && *s);
             unsafe_cells.extend(o.valid.iter().zip(safe).map(|(v, s)| *v && !*s));
         }
-        labelled.push(!safe.is_empty());
+        labelled.push(has_safe_cell);
         // The head is scored over the height-valid cells: those acted on and those the policy
         // left out (`masked_out`).
         let masked_out = &batch.chunks[c].chunk.masked_out;
