@@ -24,6 +24,9 @@
 //!   from 0) for SECS s, taking the newest weights between sends; prints one JSON line: chunks
 //!   attempted, sent, dropped and counted (the send timed out), weights versions taken, TLS
 //!   encrypters made.
+//! - `transport-peer router ENDPOINT` — a zenoh router (zenoh's own routing, as `zenohd` runs it,
+//!   without plugins) listening on ENDPOINT, multicast scouting off; prints `router listening`
+//!   and routes until it is killed.
 
 use anyhow::{Context, Result, bail, ensure};
 use pickfleet_transport::sequence::StreamNumber;
@@ -147,9 +150,30 @@ fn main() -> Result<()> {
         [mode, bytes, count, ids] if mode == "flood" => {
             flood(&config.transport, bytes.parse()?, count.parse()?, ids.parse()?)
         }
+        [mode, endpoint] if mode == "router" => router(endpoint),
         _ => bail!(
-            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES | old-actor ID VERSION | flood BYTES COUNT IDS | stress-learner SECS | stress-actor ID SECS, then --set k=v…"
+            "usage: transport-peer actor ID CHUNKS | netns-actor ID CHUNKS | netns-learner CHUNKS WEIGHTS_BYTES | old-actor ID VERSION | flood BYTES COUNT IDS | stress-learner SECS | stress-actor ID SECS | router ENDPOINT, then --set k=v…"
         ),
+    }
+}
+
+/// The `router` mode: see the module's docs.
+fn router(endpoint: &str) -> Result<()> {
+    use zenoh::Wait;
+    let mut zc = zenoh::Config::default();
+    for (key, value) in [
+        ("mode", "\"router\"".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("listen/endpoints", serde_json::to_string(&[endpoint])?),
+        ("connect/endpoints", "[]".to_string()),
+    ] {
+        zc.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"))?;
+    }
+    let _session = zenoh::open(zc).wait().map_err(|e| anyhow::anyhow!("zenoh router: {e}"))?;
+    println!("router listening on {endpoint}");
+    std::io::stdout().flush()?;
+    loop {
+        std::thread::sleep(Duration::from_secs(3600));
     }
 }
 

@@ -1,15 +1,18 @@
 //! A real fleet — `pickfleet launch` with a learner and two actor processes — runs, updates and
-//! checkpoints on shared memory and on zenoh; a bad config stops it before anything starts; its
+//! checkpoints on shared memory, on zenoh peer to peer and through a zenoh router; a bad config stops it before anything starts; its
 //! learning curve and evaluations land in the checkpoint folder for `pickfleet plot`.
 
-use crate::fleet_support::{latest_state, launch_args};
+use crate::fleet_support::{free_port, latest_state, launch_args};
 use pickfleet_metrics::curve;
-use pickfleet_tests::{Fleet, pickfleet_bin, repo_root};
+use pickfleet_tests::{ChildGuard, Fleet, pickfleet_bin, repo_root};
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn two_actor_fleet_trains_and_checkpoints(transport: &str) {
+fn two_actor_fleet_trains_and_checkpoints(transport: &str, sets: &[String]) {
     let dir = tempfile::tempdir().expect("tempdir");
-    let extra = ["learner.total_env_steps=96".to_string()];
+    let mut extra = vec!["learner.total_env_steps=96".to_string()];
+    extra.extend_from_slice(sets);
     let mut args = launch_args(dir.path(), transport, 2, &extra);
     args.push("--json".into());
     let fleet = Fleet::start(&args);
@@ -31,12 +34,38 @@ fn two_actor_fleet_trains_and_checkpoints(transport: &str) {
 
 #[test]
 fn two_actor_fleet_on_shared_memory() {
-    two_actor_fleet_trains_and_checkpoints("shm");
+    two_actor_fleet_trains_and_checkpoints("shm", &[]);
 }
 
 #[test]
 fn two_actor_fleet_on_zenoh() {
-    two_actor_fleet_trains_and_checkpoints("zenoh");
+    two_actor_fleet_trains_and_checkpoints("zenoh", &[]);
+}
+
+/// The same fleet with the learner and both actors as zenoh clients of a router (zenoh's own
+/// routing, as `zenohd` runs it: `transport-peer router`), so every Hello, chunk and weights
+/// broadcast crosses it. A chunk reaches the learner only with the stream number its put
+/// carries as an attachment (one without is refused), so the fleet trains only if the router
+/// forwards attachments.
+#[test]
+fn two_actor_fleet_through_a_zenoh_router() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut router = ChildGuard::spawn(
+        Command::new(env!("CARGO_BIN_EXE_transport-peer"))
+            .args(["router", &endpoint])
+            .stdout(Stdio::piped()),
+    )
+    .expect("start transport-peer router");
+    let mut line = String::new();
+    let stdout = router.0.stdout.take().expect("router stdout");
+    BufReader::new(stdout).read_line(&mut line).expect("router output");
+    assert!(line.starts_with("router listening"), "router said {line:?}");
+    let clients = [
+        "transport.zenoh.mode=\"client\"".to_string(),
+        format!("transport.zenoh.connect=[\"{endpoint}\"]"),
+        "transport.zenoh.listen=[]".to_string(),
+    ];
+    two_actor_fleet_trains_and_checkpoints("zenoh", &clients);
 }
 
 #[test]
