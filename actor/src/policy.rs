@@ -102,7 +102,7 @@ impl<N: Borrow<PolicyNet>> NetworkPolicy<N> {
     /// Decisions for `obs`, one uniform of `rngs[i]` each, in one batched inference.
     fn decide(&mut self, obs: &[PickObs<'_>], rngs: &mut [&mut SimRng]) -> Vec<Decision> {
         let uniforms: Vec<f64> = rngs.iter_mut().map(|r| f64::from(r.unit())).collect();
-        let decisions = if self.greedy {
+        let (decisions, probs) = if self.greedy {
             self.retries.resize(self.retries.len().max(obs.len()), Retries::default());
             let masks: Vec<Vec<bool>> =
                 obs.iter().zip(&mut self.retries).map(|(o, r)| r.mask(o)).collect();
@@ -120,18 +120,22 @@ impl<N: Borrow<PolicyNet>> NetworkPolicy<N> {
                 .zip(obs)
                 .map(|((head, retry), o)| Some(head.unwrap_or(retry)).filter(|m| m != o.valid))
                 .collect();
-            acted.decisions
+            (acted.decisions, acted.probs)
         } else {
             let acted = self.net().act_masked(obs, false, &uniforms);
             self.acted_masks = acted.masks;
-            acted.decisions
+            (acted.decisions, acted.probs)
         };
+        let probs = Vec::<f32>::try_from(probs.flatten(0, -1)).expect("f32 probabilities");
+        let cells = probs.len() / decisions.len().max(1);
         decisions
             .into_iter()
-            .map(|d| Decision {
+            .zip(probs.chunks(cells.max(1)))
+            .map(|(d, p)| Decision {
                 pixel: Pixel { x: d.x as usize, y: d.y as usize },
                 log_prob: Some(d.log_prob),
                 value: Some(d.value),
+                probs: Some(p.to_vec()),
             })
             .collect()
     }
@@ -150,7 +154,7 @@ impl<N: Borrow<PolicyNet>> Policy for NetworkPolicy<N> {
     }
 
     fn act(&mut self, obs: &Obs, _env: &Env, rng: &mut SimRng) -> Result<Decision, PolicyFailure> {
-        Ok(self.decide(&[pick_obs(obs)], &mut [rng])[0])
+        Ok(self.decide(&[pick_obs(obs)], &mut [rng]).swap_remove(0))
     }
 
     fn act_batch(
@@ -222,21 +226,37 @@ mod tests {
         let mut depth: Vec<f32> = (0..32 * 32).map(|i| 0.4 + (i % 13) as f32 * 1e-3).collect();
         let valid: Vec<bool> = (0..16 * 16).map(|i| i % 3 != 0).collect();
         let mut rng = SimRng::derive(0, 1);
-        let mut choose = |depth: &[f32]| {
+        // The cells taken on the current scene.
+        let mut tried: Vec<usize> = Vec::new();
+        let mut choose = |depth: &[f32], tried: &mut Vec<usize>| {
             let obs = PickObs { width: 32, height: 32, rgb: &rgb, depth, valid: &valid };
-            let d = policy.decide(&[obs], &mut [&mut rng])[0];
-            assert!(valid[d.pixel.y * 16 + d.pixel.x], "an invalid cell");
+            let d = policy.decide(&[obs], &mut [&mut rng]).swap_remove(0);
+            let cell = d.pixel.y * 16 + d.pixel.x;
+            assert!(valid[cell], "an invalid cell");
+            // The decision carries the distribution it was drawn from: over the mask without
+            // the cells already tried on this scene, its most likely cell the one taken.
+            let p = d.probs.expect("a network decision's distribution");
+            let sum: f32 = p.iter().sum();
+            assert!((sum - 1.0).abs() < 1e-4, "sums to {sum}");
+            let top = (0..p.len()).max_by(|&a, &b| p[a].total_cmp(&p[b])).unwrap();
+            assert_eq!(p[top], p[cell], "greedy took a cell below the top");
+            assert!((p[cell].ln() - d.log_prob.unwrap()).abs() < 1e-4);
+            for &t in tried.iter() {
+                assert_eq!(p[t], 0.0, "a tried cell kept probability");
+            }
+            tried.push(cell);
             d.pixel
         };
-        let first = choose(&depth);
-        let second = choose(&depth);
-        let third = choose(&depth);
+        let first = choose(&depth, &mut tried);
+        let second = choose(&depth, &mut tried);
+        let third = choose(&depth, &mut tried);
         assert!(first != second && second != third && first != third, "a cell repeated");
         // The scene changed: every cell may be chosen again, the most likely one first.
         depth[0] += 0.01;
-        let again = choose(&depth);
+        tried.clear();
+        let again = choose(&depth, &mut tried);
         let depth_again = depth.clone();
-        assert_ne!(choose(&depth_again), again);
+        assert_ne!(choose(&depth_again, &mut tried), again);
         let mut fresh = NetworkPolicy::new(tiny_net(), true, "greedy");
         let obs = PickObs { width: 32, height: 32, rgb: &rgb, depth: &depth, valid: &valid };
         assert_eq!(fresh.decide(&[obs], &mut [&mut SimRng::derive(0, 1)])[0].pixel, again);
@@ -268,7 +288,7 @@ mod tests {
         let p = Vec::<f32>::try_from(logits.sigmoid().flatten(0, -1)).unwrap();
         let rule = pickfleet_nets::policy_io::safety_mask(&valid, &p, 0.5);
         let mut head = NetworkPolicy::new(net, false, "head");
-        let d = head.decide(&[obs], &mut [&mut SimRng::derive(0, 2)])[0];
+        let d = head.decide(&[obs], &mut [&mut SimRng::derive(0, 2)]).swap_remove(0);
         let acted = head.acted_masks()[0].clone().unwrap_or_else(|| valid.clone());
         assert_eq!(acted, rule);
         assert!(rule[d.pixel.y * 16 + d.pixel.x]);

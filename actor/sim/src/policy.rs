@@ -49,7 +49,7 @@ pub mod stream {
 }
 
 /// What a policy decided for one observation.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
     /// The action-map cell to pick at.
     pub pixel: Pixel,
@@ -57,12 +57,16 @@ pub struct Decision {
     pub log_prob: Option<f32>,
     /// The critic's value of `obs`, for actor-critic policies.
     pub value: Option<f32>,
+    /// The distribution `pixel` came from, one probability per action-map cell (row-major):
+    /// over the mask the policy acted on, which may be narrower than `obs.valid` (a greedy
+    /// policy's retries, a safety head). For policies that define one (the network).
+    pub probs: Option<Vec<f32>>,
 }
 
 impl Decision {
     /// A decision with no distribution or value behind it (baselines, oracle).
     pub fn at(pixel: Pixel) -> Self {
-        Self { pixel, log_prob: None, value: None }
+        Self { pixel, log_prob: None, value: None, probs: None }
     }
 }
 

@@ -283,7 +283,7 @@ impl ActorLoop {
     fn step(&mut self, k: usize, decision: Decision) -> Result<pickfleet_sim::Step, RolloutError> {
         let started = Instant::now();
         let mask = self.policy.acted_masks().first().cloned().flatten();
-        let step = self.slots[k].step(decision, mask.as_deref())?;
+        let step = self.slots[k].step(&decision, mask.as_deref())?;
         self.add_env_time(started.elapsed(), false, SimParts::last_of(&self.slots[k].env));
         let finished = step
             .done
@@ -309,7 +309,7 @@ impl ActorLoop {
             &mut work,
             self.config.env_threads,
             |_, (slot, decision, mask, out)| {
-                *out = Some(slot.step_and_restart(*decision, mask.as_deref(), seed, actor_id)?);
+                *out = Some(slot.step_and_restart(decision, mask.as_deref(), seed, actor_id)?);
                 Ok::<(), RolloutError>(())
             },
         )?;

@@ -98,7 +98,7 @@ impl EnvSlot {
     /// that touches this environment alone, so environments can take it on separate threads.
     pub fn step_and_restart(
         &mut self,
-        decision: Decision,
+        decision: &Decision,
         acted_mask: Option<&[bool]>,
         seed: u64,
         actor_id: u32,
@@ -136,7 +136,7 @@ impl EnvSlot {
     /// it is recorded as the step's valid mask, the cells it left out beside it.
     pub fn step(
         &mut self,
-        decision: Decision,
+        decision: &Decision,
         acted_mask: Option<&[bool]>,
     ) -> Result<Step, RolloutError> {
         let obs = self.env.observation();

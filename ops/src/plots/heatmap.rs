@@ -10,12 +10,6 @@ use pickfleet_nets::{Decision, PolicyNet};
 use pickfleet_sim::{Obs, Pixel};
 use std::path::Path;
 
-/// The policy's probability of every action-map cell of `obs` (row-major, masked to its valid
-/// cells): one inference.
-pub fn probabilities(policy: &PolicyNet, obs: &Obs) -> Vec<f32> {
-    act_one(policy, obs, true, 0.5).1
-}
-
 /// One inference on `obs`: the decision (greedy, or drawn with `uniform`) and the probability
 /// of every action-map cell.
 fn act_one(policy: &PolicyNet, obs: &Obs, greedy: bool, uniform: f64) -> (Decision, Vec<f32>) {

@@ -67,14 +67,10 @@ pub struct Written {
 pub fn write(cell: &Cell<'_>, episodes: Vec<Episode>, folder: &Path) -> Result<Written> {
     std::fs::create_dir_all(folder)
         .with_context(|| format!("creating the gallery folder {}", folder.display()))?;
-    let net = cell.chosen.probability_net()?;
     let total = episodes.len();
     let mut failed: Vec<Episode> = episodes.into_iter().filter(|e| !e.stats.completed).collect();
     let mut table = String::new();
     for episode in &mut failed {
-        if let (Some(net), Some(step)) = (&net, episode.steps.last_mut()) {
-            step.probs = Some(heatmap::probabilities(net, &step.obs));
-        }
         let title = cell.title(episode.seed);
         let view = match episode.steps.len() {
             0 => record::end_view(episode, &title),

@@ -11,7 +11,6 @@ pub mod record;
 
 use super::eval::PolicyArgs;
 use crate::common_args::CommonArgs;
-use crate::plots::heatmap;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use pickfleet_config::SEEDS_PER_SET;
@@ -57,7 +56,8 @@ fn output_of(path: &Path) -> Result<Output> {
 }
 
 /// One episode recorded: the bins of `eval.set`, episode `seed` with `objects` objects of
-/// `split`, played by `chosen`'s policy; a network policy's probability maps filled in.
+/// `split`, played by `chosen`'s policy (a network policy's steps carry the distributions
+/// their cells were drawn from).
 pub fn record_episode(
     chosen: &super::eval::Chosen,
     sim: &pickfleet_sim::SimConfig,
@@ -69,13 +69,7 @@ pub fn record_episode(
     evaluate_observed(policy.as_mut(), sim, &spec, &mut recorder, |_, _| {}).with_context(
         || format!("replaying seed {} of {}-{}", spec.seed, spec.split, spec.objects),
     )?;
-    let mut episode = recorder.finished.pop().context("the episode did not end")?;
-    if let Some(net) = chosen.probability_net()? {
-        for step in &mut episode.steps {
-            step.probs = Some(heatmap::probabilities(&net, &step.obs));
-        }
-    }
-    Ok(episode)
+    recorder.finished.pop().context("the episode did not end")
 }
 
 impl ReplayCmd {

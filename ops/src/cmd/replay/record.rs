@@ -32,8 +32,8 @@ pub struct RecordedStep {
     pub reward: f32,
     /// Successful picks so far, this one included.
     pub successes: usize,
-    /// The policy's probability map over the action map, for network policies (filled after
-    /// the episode, from `obs`).
+    /// The distribution the cell was drawn from, over the action map, for network policies
+    /// (the decision's own: over the mask it acted on).
     pub probs: Option<Vec<f32>>,
 }
 
@@ -129,7 +129,7 @@ impl EvalObserver for Recorder {
             info: StepInfo::default(),
             reward: 0.0,
             successes: 0,
-            probs: None,
+            probs: decision.probs.clone(),
         });
     }
 

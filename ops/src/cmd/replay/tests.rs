@@ -72,6 +72,14 @@ fn a_greedy_network_replay_is_evals_episode_of_its_seed() {
     let chosen = choose(dir.to_str().unwrap(), HeuristicKind::Flattest, &config, &bins).unwrap();
     let spec = EvalSpec { split: Split::Test, objects: 3, episodes: 2, seed: bins.first_seed };
     replay_matches_eval(&chosen, &bins, spec, true, 1);
+    // Each step's map is the distribution the greedy cell was drawn from: its top is that cell.
+    let replay = record_episode(&chosen, &bins.sim, spec, true).unwrap();
+    let width = replay.map.1;
+    for (i, step) in replay.steps.iter().enumerate() {
+        let p = step.probs.as_ref().expect("a network step's distribution");
+        let top = p.iter().copied().fold(f32::MIN, f32::max);
+        assert_eq!(p[step.pixel.y * width + step.pixel.x], top, "step {i}");
+    }
 }
 
 fn smoke_episode() -> (Episode, tempfile::TempDir) {
