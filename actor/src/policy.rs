@@ -213,6 +213,7 @@ mod tests {
             norm: PolicyNorm::Batch,
             safety_head,
             safety_threshold,
+            position_branch: false,
         };
         let net = PolicyNet::new(spec, &path, tch::Device::Cpu, 1).unwrap();
         let _ = std::fs::remove_file(&path);

@@ -186,6 +186,13 @@ pub struct PolicyConfig {
     /// the whole valid mask is used). In (0, 1]; 1 removes only cells predicted surely unsafe.
     /// Default 0.5.
     pub safety_threshold: f64,
+    /// A position branch (`position.*`): per action-map cell, a small MLP over the decoder's
+    /// last features and the cell's image coordinates (x, y in [−1, 1]) adds to the logit, so
+    /// the policy can learn where in the fixed camera's view the arm's approach is risky (the
+    /// convolutions alone see position only through what the depth shows). Its output layer
+    /// starts at zero: a warm start from a policy without it acts as that policy did. Not for
+    /// `vpg`. Default false.
+    pub position_branch: bool,
 }
 
 impl Default for PolicyConfig {
@@ -199,6 +206,7 @@ impl Default for PolicyConfig {
             norm: PolicyNorm::Batch,
             safety_head: false,
             safety_threshold: 0.5,
+            position_branch: false,
         }
     }
 }
@@ -468,6 +476,12 @@ impl PolicyConfig {
             return Err(InvalidValue::new(
                 "safety_threshold",
                 format!("must be in (0, 1], got {}", self.safety_threshold),
+            ));
+        }
+        if self.position_branch && self.variant == PolicyVariant::Vpg {
+            return Err(InvalidValue::new(
+                "position_branch",
+                "needs a U-Net decoder: not for variant = \"vpg\"",
             ));
         }
         if self.safety_head && self.variant == PolicyVariant::Vpg {

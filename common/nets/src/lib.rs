@@ -21,6 +21,8 @@ pub mod policy;
 pub mod policy_io;
 #[cfg(test)]
 mod policy_tests;
+#[cfg(test)]
+mod position_tests;
 pub mod resnet;
 #[cfg(test)]
 mod safety_tests;

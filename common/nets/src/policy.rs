@@ -15,10 +15,12 @@
 //!
 //! Parameters live in two var stores: `frozen` (the CODs stream, names as in its weights file)
 //! and `trainable` (`depth.*` or the baselines' stream, `merge.N.*`, `decoder.*`, `value.*`, `logits.*`,
-//! and with `policy.safety_head` the safety head's `safety.*`) — only the latter is optimized,
-//! broadcast and checkpointed. The safety head reads the decoder's last features, as the logits
-//! conv does, and gives one "unsafe" logit per cell (trained on the planner's labels by the
-//! learner; acting, the cells it predicts unsafe leave the valid mask: `act.rs`).
+//! with `policy.safety_head` the safety head's `safety.*`, with `policy.position_branch` the
+//! position branch's `position.*`) — only the latter is optimized, broadcast and checkpointed.
+//! The safety head reads the decoder's last features, as the logits conv does, and gives one
+//! "unsafe" logit per cell (trained on the planner's labels by the learner; acting, the cells it
+//! predicts unsafe leave the valid mask: `act.rs`). The position branch reads them too, with each
+//! cell's image coordinates, and adds to the logits.
 
 use super::cods::{CodsNet, CodsNetSpec, InputMode};
 use super::densenet::VpgNet;
@@ -34,6 +36,10 @@ use tch::{Device, Kind, Tensor};
 
 /// Names of the safety head's parameters start with this.
 pub const SAFETY_HEAD_PREFIX: &str = "safety.";
+/// Names of the position branch's parameters start with this.
+pub const POSITION_BRANCH_PREFIX: &str = "position.";
+/// Hidden units of the position branch.
+const POSITION_HIDDEN: i64 = 16;
 
 /// Channels of the five levels at full width (conv1, layer1–4 of ResNet34).
 const LEVEL_BASE: [i64; 5] = [64, 64, 128, 256, 512];
@@ -59,6 +65,9 @@ pub struct PolicySpec {
     /// Acting with the head, the cells predicted unsafe with at least this probability leave
     /// the valid mask ([`crate::policy_io::safety_mask`]). Not a shape: outside the hash.
     pub safety_threshold: f64,
+    /// The position branch (`position.*`, [`PositionBranch`]): a per-cell logit term from the
+    /// decoder's last features and the cell's image coordinates.
+    pub position_branch: bool,
 }
 
 impl PolicySpec {
@@ -77,6 +86,7 @@ impl PolicySpec {
             norm: config.policy.norm,
             safety_head: config.policy.safety_head,
             safety_threshold: config.policy.safety_threshold,
+            position_branch: config.policy.position_branch,
         }
     }
 }
@@ -85,7 +95,7 @@ impl PolicySpec {
     /// SHA-256 (hex) of a canonical text of every field: two processes whose specs differ in
     /// anything that shapes the parameters have different hashes (the fleet's handshake
     /// compares them). Floats are written in Rust's shortest round-trip form. A spec without
-    /// the safety head hashes as before the head existed.
+    /// the safety head or the position branch hashes as before they existed.
     pub fn sha256(&self) -> String {
         let mut text = format!(
             "pickfleet-policy-spec/1 variant={} cods.input={:?} cods.width={} \
@@ -104,6 +114,9 @@ impl PolicySpec {
         );
         if self.safety_head {
             text.push_str(" safety_head=true");
+        }
+        if self.position_branch {
+            text.push_str(" position_branch=true");
         }
         Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
     }
@@ -209,6 +222,47 @@ impl SafetyHead {
     }
 }
 
+/// The position branch: per cell, a 1×1 conv of the decoder's last features plus one of the
+/// cell's image coordinates (x and y in [−1, 1], one plane each), a ReLU, and a 1×1 conv to one
+/// channel added to the logit (`position.features`, `position.coords`, `position.out`). The
+/// output conv starts at zero, so the branch adds nothing until it is trained.
+#[derive(Debug)]
+struct PositionBranch {
+    features: nn::Conv2D,
+    coords: nn::Conv2D,
+    out: nn::Conv2D,
+}
+
+impl PositionBranch {
+    fn new(path: &nn::Path, c_in: i64) -> Self {
+        let no_bias = nn::ConvConfig { bias: false, ..Default::default() };
+        let zero = nn::ConvConfig {
+            ws_init: nn::Init::Const(0.0),
+            bs_init: nn::Init::Const(0.0),
+            ..Default::default()
+        };
+        Self {
+            features: nn::conv2d(path / "features", c_in, POSITION_HIDDEN, 1, no_bias),
+            coords: nn::conv2d(path / "coords", 2, POSITION_HIDDEN, 1, Default::default()),
+            out: nn::conv2d(path / "out", POSITION_HIDDEN, 1, 1, zero),
+        }
+    }
+
+    /// The logit term for `features` (`[N, C, H, W]`): the coordinates' conv runs once on one
+    /// `[1, 2, H, W]` plane pair and broadcasts over the batch.
+    fn forward(&self, features: &Tensor, kind: Kind) -> Tensor {
+        let size = features.size();
+        let (h, w) = (size[2], size[3]);
+        let line = |n: i64| Tensor::linspace(-1.0, 1.0, n, (Kind::Float, features.device()));
+        let xs = line(w).view([1, 1, 1, w]).expand([1, 1, h, w], false);
+        let ys = line(h).view([1, 1, h, 1]).expand([1, 1, h, w], false);
+        let coords = to_kind(&Tensor::cat(&[xs, ys], 1), kind);
+        let hidden =
+            (conv1x1(features, &self.features, kind) + conv1x1(&coords, &self.coords, kind)).relu();
+        conv1x1(&hidden, &self.out, kind)
+    }
+}
+
 /// `xs` through the 1×1 conv `conv`, its weights cast to `kind`.
 fn conv1x1(xs: &Tensor, conv: &nn::Conv2D, kind: Kind) -> Tensor {
     let bias = conv.bs.as_ref().map(|b| to_kind(b, kind));
@@ -281,6 +335,7 @@ struct UNet {
     logits: nn::Conv2D,
     value: ValueHead,
     safety: Option<SafetyHead>,
+    position: Option<PositionBranch>,
 }
 
 impl UNet {
@@ -305,6 +360,10 @@ impl UNet {
             x = block.forward(&Tensor::cat(&[&up, &merged[i]], 1), exec);
         }
         let logits = conv1x1(&x, &self.logits, kind);
+        let logits = match &self.position {
+            Some(branch) => logits + branch.forward(&x, kind),
+            None => logits,
+        };
         let unsafe_logits = self.safety.as_ref().map(|head| head.forward(&x, kind));
         (logits, value, unsafe_logits)
     }
@@ -399,6 +458,8 @@ impl PolicyNet {
         let value = ValueHead::new(&(&root / "value"), level[4], spec.value_hidden, norm);
         // Built last: the rest of the network draws the same initial weights with or without it.
         let safety = spec.safety_head.then(|| SafetyHead::new(&(&root / "safety"), level[0]));
+        let position =
+            spec.position_branch.then(|| PositionBranch::new(&(&root / "position"), level[0]));
         let precision = Precision::F32;
         Ok(Self {
             spec,
@@ -407,7 +468,7 @@ impl PolicyNet {
             cods,
             cods_hash,
             stream,
-            unet: Some(UNet { merges, up, logits, value, safety }),
+            unet: Some(UNet { merges, up, logits, value, safety, position }),
             vpg: None,
             precision,
             channels_last,
@@ -624,8 +685,9 @@ impl PolicyNet {
     }
 
     /// Warm start: copies the trainable weights `source` (another network's, from `origin`,
-    /// named in errors) into this network, which may have the safety head `source` lacks: its
-    /// `safety.*` tensors keep their seeded initialization. Every other tensor must be in
+    /// named in errors) into this network, which may have the safety head or the position
+    /// branch `source` lacks: their `safety.*` and `position.*` tensors keep their initialization
+    /// (the position branch's output starts at zero). Every other tensor must be in
     /// `source` with this network's shape, and `source` may hold nothing the network lacks (the
     /// error names the tensor). Returns the names left at their initialization.
     pub fn warm_start(
@@ -635,7 +697,10 @@ impl PolicyNet {
     ) -> Result<Vec<String>, PolicyError> {
         let (mut loaded, kept): (Vec<_>, Vec<_>) =
             weights::named_variables(&self.trainable).into_iter().partition(|(name, _)| {
-                source.contains_key(name) || !name.starts_with(SAFETY_HEAD_PREFIX)
+                source.contains_key(name)
+                    || ![SAFETY_HEAD_PREFIX, POSITION_BRANCH_PREFIX]
+                        .iter()
+                        .any(|p| name.starts_with(p))
             });
         weights::assign_checked(origin, &mut loaded, source).map_err(PolicyError::Weights)?;
         Ok(kept.into_iter().map(|(name, _)| name).collect())

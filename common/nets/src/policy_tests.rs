@@ -31,6 +31,7 @@ pub(crate) fn spec(variant: PolicyVariant, action: (i64, i64)) -> PolicySpec {
         norm: pickfleet_config::PolicyNorm::Batch,
         safety_head: false,
         safety_threshold: 0.5,
+        position_branch: false,
     }
 }
 

@@ -37,6 +37,7 @@ fn policy_with(dir: &Path, variant: PolicyVariant, safety_head: bool) -> PolicyN
         norm: pickfleet_config::PolicyNorm::Batch,
         safety_head,
         safety_threshold: 0.5,
+        position_branch: false,
     };
     PolicyNet::new(spec, &path, Device::Cpu, 1).unwrap()
 }
