@@ -67,8 +67,9 @@ struct BatchTensors {
 }
 
 /// `[N, cells]` valid cells labelled unsafe (all false in a row without labels), `[N]` which
-/// rows have labels and a valid cell labelled safe among them, and for the safety head `[N, cells]` the height-valid cells of labelled rows
-/// (the acted mask and the cells the policy left out of it) and which of them are unsafe.
+/// rows have labels with a valid cell labelled safe among them, and for the safety head
+/// `[N, cells]` the height-valid cells of labelled rows (the acted mask and the cells the policy
+/// left out of it) and which of them are unsafe.
 #[derive(Debug)]
 struct SafetyLabels {
     unsafe_cells: Tensor,
