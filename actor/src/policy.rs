@@ -126,11 +126,11 @@ impl<N: Borrow<PolicyNet>> NetworkPolicy<N> {
             self.acted_masks = acted.masks;
             (acted.decisions, acted.probs)
         };
+        let cells = (probs.size()[1] as usize).max(1);
         let probs = Vec::<f32>::try_from(probs.flatten(0, -1)).expect("f32 probabilities");
-        let cells = probs.len() / decisions.len().max(1);
         decisions
             .into_iter()
-            .zip(probs.chunks(cells.max(1)))
+            .zip(probs.chunks(cells))
             .map(|(d, p)| Decision {
                 pixel: Pixel { x: d.x as usize, y: d.y as usize },
                 log_prob: Some(d.log_prob),

@@ -1,7 +1,7 @@
 //! The oracle and `Env::predict`: the prediction for a cell is what `Env::step` then reports
 //! (over whole episodes, for the oracle's cells and for random ones), the planned valid mask
-//! leaves no unsafe cell, the picking labels mark the cells that pick, a copied scene settles as the original, and an oracle evaluation is
-//! deterministic and explains its incomplete episodes.
+//! leaves no unsafe cell, the picking labels mark the cells that pick, a copied scene settles as
+//! the original, and an oracle evaluation is deterministic and explains its incomplete episodes.
 
 use pickfleet_sim::oracle::losses_if_picked;
 use pickfleet_sim::policy::Policy;

@@ -157,19 +157,25 @@ fn main() -> Result<()> {
     }
 }
 
-/// The `router` mode: see the module's docs.
-fn router(endpoint: &str) -> Result<()> {
+/// A raw zenoh session (not a pickfleet endpoint) in `mode` (`peer`, `router`), multicast
+/// scouting off, listening on `listen` and connecting to `connect`.
+fn raw_session(mode: &str, listen: &[String], connect: &[String]) -> Result<zenoh::Session> {
     use zenoh::Wait;
     let mut zc = zenoh::Config::default();
     for (key, value) in [
-        ("mode", "\"router\"".to_string()),
+        ("mode", serde_json::to_string(mode)?),
         ("scouting/multicast/enabled", "false".to_string()),
-        ("listen/endpoints", serde_json::to_string(&[endpoint])?),
-        ("connect/endpoints", "[]".to_string()),
+        ("listen/endpoints", serde_json::to_string(listen)?),
+        ("connect/endpoints", serde_json::to_string(connect)?),
     ] {
         zc.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"))?;
     }
-    let _session = zenoh::open(zc).wait().map_err(|e| anyhow::anyhow!("zenoh router: {e}"))?;
+    zenoh::open(zc).wait().map_err(|e| anyhow::anyhow!("zenoh {mode} session: {e}"))
+}
+
+/// The `router` mode: see the module's docs.
+fn router(endpoint: &str) -> Result<()> {
+    let _session = raw_session("router", &[endpoint.to_string()], &[])?;
     println!("router listening on {endpoint}");
     std::io::stdout().flush()?;
     loop {
@@ -214,16 +220,7 @@ fn flood(
 ) -> Result<()> {
     use zenoh::Wait;
     let z = &transport.zenoh;
-    let mut zc = zenoh::Config::default();
-    for (key, value) in [
-        ("mode", "\"peer\"".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-        ("listen/endpoints", "[]".to_string()),
-        ("connect/endpoints", serde_json::to_string(&z.connect)?),
-    ] {
-        zc.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"))?;
-    }
-    let session = zenoh::open(zc).wait().map_err(|e| anyhow::anyhow!("zenoh session: {e}"))?;
+    let session = raw_session("peer", &[], &z.connect)?;
     let deadline = Instant::now() + DEADLINE;
     while session.info().peers_zid().wait().next().is_none() {
         ensure!(Instant::now() < deadline, "no peer at {:?} within {DEADLINE:?}", z.connect);
