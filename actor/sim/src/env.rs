@@ -151,7 +151,8 @@ pub struct StepTimings {
     /// Dropping the episode's objects and letting them settle (an episode start).
     pub drop: Duration,
     /// Planning every valid cell's approach for the valid mask or its labels
-    /// (`sim.grasp.plan_mask`, `sim.grasp.plan_labels`; part of `render`).
+    /// (`sim.grasp.plan_mask`, `sim.grasp.plan_labels`; part of `render`), or, with sampled
+    /// labels, the cells asked for before the step ([`Env::label_cells`]; not part of `render`).
     pub plan_mask: Duration,
 }
 
@@ -178,6 +179,8 @@ pub struct Env {
     stats: EpisodeStats,
     done: bool,
     timings: StepTimings,
+    /// Time in [`Env::label_cells`] since the last step (it goes into that step's timings).
+    label_time: Duration,
     split: Split,
     lost_in_drop: usize,
     skipped: Vec<(std::path::PathBuf, String)>,
@@ -199,11 +202,13 @@ impl Env {
         let mut config = config.clone();
         config.grasp.plan_labels = false;
         config.grasp.label_picks = false;
+        (config.grasp.label_top, config.grasp.label_sample) = (0, 0);
         Self::for_learner(&config, split)
     }
 
     /// [`Env::new`] with the planner's training labels in every observation (`Obs::safe`) when
-    /// `grasp.plan_labels` is on: for the actors, whose steps a learner reads.
+    /// `grasp.plan_labels` is on, or with `grasp.label_top` / `grasp.label_sample` for the cells
+    /// asked ([`Env::label_cells`]): for the actors, whose steps a learner reads.
     pub fn for_learner(config: &SimConfig, split: Split) -> Result<Env, SimError> {
         config.validate()?;
         let set = ObjectSet::load(&config.objects, split)?;
@@ -228,6 +233,7 @@ impl Env {
             stats: EpisodeStats::default(),
             done: true,
             timings: StepTimings::default(),
+            label_time: Duration::ZERO,
             split,
             lost_in_drop: 0,
             plan_cache: PlanCache::default(),
@@ -267,6 +273,7 @@ impl Env {
         self.camera = camera::top_camera(&self.config.camera, Some(&mut rng));
         self.plan_cache.forget();
         self.timings = StepTimings::default();
+        self.label_time = Duration::ZERO;
         let drop_start = Instant::now();
         self.scene.drop_objects(&models, &mut rng);
         self.timings.drop = drop_start.elapsed();
@@ -294,6 +301,8 @@ impl Env {
         }
         let (prediction, timings) = self.predict_timed(action);
         self.timings = timings;
+        // The labels asked for the observation acted on ([`Env::label_cells`]).
+        self.timings.plan_mask = std::mem::take(&mut self.label_time);
         self.stats.attempts += 1;
         let mut info = StepInfo {
             grasp: prediction.grasp().map(|g| (g.point.to_array(), g.normal.to_array())),
@@ -540,8 +549,10 @@ impl Env {
             self.config.grasp.valid_height_m,
         );
         self.obs.safe.clear();
-        let (plan_mask, plan_labels) = (self.config.grasp.plan_mask, self.config.grasp.plan_labels);
-        if plan_mask || plan_labels {
+        let grasp = &self.config.grasp;
+        let (plan_mask, plan_labels) = (grasp.plan_mask, grasp.plan_labels);
+        // Sampled labels are asked for after the policy has decided (`label_cells`).
+        if plan_mask || (plan_labels && !grasp.labels_sampled()) {
             let started = Instant::now();
             self.obs.safe = self.plannable_cells();
             if plan_mask && self.obs.safe.contains(&true) {
@@ -551,15 +562,36 @@ impl Env {
         }
     }
 
+    /// The planner's labels of some cells of the current observation (`true`: safe, the answer
+    /// `Obs::safe` gives for every valid cell when `grasp.label_top` and `grasp.label_sample` are
+    /// 0): what an actor asks for the cells it samples after deciding. Answered from the episode's
+    /// plan cache where the depth around a cell has not changed; the time goes into
+    /// [`StepTimings::plan_mask`] of the step that follows. Cells outside the action map are
+    /// not labelled safe.
+    pub fn label_cells(&mut self, cells: &[usize]) -> Vec<bool> {
+        let started = Instant::now();
+        let map_cells = self.obs.valid.len();
+        let inside: Vec<usize> = cells.iter().copied().filter(|&c| c < map_cells).collect();
+        self.world_points.fill(&self.obs.depth, &self.intrinsics, &self.camera);
+        let mut cache = std::mem::take(&mut self.plan_cache);
+        let (width, stride) = (self.intrinsics.width, self.config.camera.action_stride);
+        let answers =
+            cache.planned_cells(&inside, map_cells, &self.obs.depth, width, stride, |c| {
+                self.plans_clear(c)
+            });
+        self.plan_cache = cache;
+        let mut answers = answers.into_iter();
+        let labels = cells.iter().map(|&c| c < map_cells && answers.next().unwrap_or(false));
+        let labels = labels.collect();
+        self.label_time += started.elapsed();
+        labels
+    }
+
     /// The valid cells whose approach [`Arm::approach`] plans clear (see [`crate::plan_mask`]);
     /// with `grasp.label_picks`, those of them whose suction rays also hold an object (the cells
-    /// [`Env::predict`] says pick). The rays go first there: they are cheaper than the plan. Both
-    /// answers depend only on the depth within the grasp's reach (the rim rays land within
-    /// `suction.ray_offset_m` of the grasp point), so the plan cache's rule holds for both.
+    /// [`Env::predict`] says pick).
     fn plannable_cells(&mut self) -> Vec<bool> {
-        let (width, _) = self.action_size();
         let stride = self.config.camera.action_stride;
-        let label_picks = self.config.grasp.label_picks;
         self.world_points.fill(&self.obs.depth, &self.intrinsics, &self.camera);
         let mut cache = std::mem::take(&mut self.plan_cache);
         let safe = cache.planned(
@@ -567,21 +599,29 @@ impl Env {
             &self.obs.depth,
             self.intrinsics.width,
             stride,
-            |cell| {
-                let (x, y) = grasp::image_pixel(cell % width, cell / width, stride);
-                let depth = &self.obs.depth;
-                let grasp =
-                    self.world_points.grasp_at(depth, &self.intrinsics, x, y, &self.config.grasp);
-                grasp.is_some_and(|g| {
-                    (!label_picks
-                        || suction::attempt(&self.scene, g.point, g.normal, &self.config.suction)
-                            .held
-                            .is_some())
-                        && matches!(self.arm.approach(g.point, g.normal), Approach::Clear(_))
-                })
-            },
+            |cell| self.plans_clear(cell),
         );
         self.plan_cache = cache;
         safe
+    }
+
+    /// Whether cell `cell`'s approach plans clear (with `grasp.label_picks`: and its suction
+    /// rays hold an object; the rays go first there, they are cheaper than the plan). Both
+    /// answers depend only on the depth within the grasp's reach (the rim rays land within
+    /// `suction.ray_offset_m` of the grasp point), so the plan cache's rule holds for both.
+    /// Needs `world_points` filled for the current depth.
+    fn plans_clear(&self, cell: usize) -> bool {
+        let (width, _) = self.action_size();
+        let stride = self.config.camera.action_stride;
+        let (x, y) = grasp::image_pixel(cell % width, cell / width, stride);
+        let depth = &self.obs.depth;
+        let grasp = self.world_points.grasp_at(depth, &self.intrinsics, x, y, &self.config.grasp);
+        grasp.is_some_and(|g| {
+            (!self.config.grasp.label_picks
+                || suction::attempt(&self.scene, g.point, g.normal, &self.config.suction)
+                    .held
+                    .is_some())
+                && matches!(self.arm.approach(g.point, g.normal), Approach::Clear(_))
+        })
     }
 }

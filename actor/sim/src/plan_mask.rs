@@ -36,8 +36,35 @@ impl PlanCache {
         stride: usize,
         mut plan_clear: impl FnMut(usize) -> bool,
     ) -> Vec<bool> {
+        self.follow(valid.len(), depth, width, stride);
+        (valid.iter().enumerate())
+            .map(|(cell, &v)| v && *self.clear[cell].get_or_insert_with(|| plan_clear(cell)))
+            .collect()
+    }
+
+    /// `plan_clear(cell)` for each of `cells` (of an action map of `map_cells` cells over
+    /// `depth`, as in [`Self::planned`]), answered from the cache where it may.
+    pub fn planned_cells(
+        &mut self,
+        cells: &[usize],
+        map_cells: usize,
+        depth: &[f32],
+        width: usize,
+        stride: usize,
+        mut plan_clear: impl FnMut(usize) -> bool,
+    ) -> Vec<bool> {
+        self.follow(map_cells, depth, width, stride);
+        cells
+            .iter()
+            .map(|&cell| *self.clear[cell].get_or_insert_with(|| plan_clear(cell)))
+            .collect()
+    }
+
+    /// Moves the cache to `depth`: forgets the answers of the cells near a changed pixel (or
+    /// all of them when nothing of this size was planned before).
+    fn follow(&mut self, map_cells: usize, depth: &[f32], width: usize, stride: usize) {
         let action_width = width / stride;
-        if self.depth.len() == depth.len() && self.clear.len() == valid.len() {
+        if self.depth.len() == depth.len() && self.clear.len() == map_cells {
             let changed = ChangedPixels::between(&self.depth, depth, width);
             for (cell, answer) in self.clear.iter_mut().enumerate() {
                 if answer.is_some() {
@@ -49,13 +76,10 @@ impl PlanCache {
                 }
             }
         } else {
-            self.clear = vec![None; valid.len()];
+            self.clear = vec![None; map_cells];
         }
         self.depth.clear();
         self.depth.extend_from_slice(depth);
-        (valid.iter().enumerate())
-            .map(|(cell, &v)| v && *self.clear[cell].get_or_insert_with(|| plan_clear(cell)))
-            .collect()
     }
 }
 
@@ -127,5 +151,38 @@ mod tests {
         cache.forget();
         let planned = cache.planned(&valid, &depth, width, stride, |_| false);
         assert!(planned.iter().all(|v| !*v));
+    }
+
+    #[test]
+    fn a_subset_of_cells_shares_the_answers_and_their_invalidation() {
+        let (width, stride) = (64, 2);
+        let cells = (width / stride) * (width / stride);
+        let mut depth = vec![1.0f32; width * width];
+        let mut cache = PlanCache::default();
+        let mut asked = Vec::new();
+        let answers = cache.planned_cells(&[5, 700, 5], cells, &depth, width, stride, |c| {
+            asked.push(c);
+            c == 700
+        });
+        assert_eq!(answers, [false, true, false]);
+        assert_eq!(asked, [5, 700], "a cell is planned once");
+        // The full mask reuses them and plans the rest.
+        asked.clear();
+        let valid = vec![true; cells];
+        let planned = cache.planned(&valid, &depth, width, stride, |c| {
+            asked.push(c);
+            false
+        });
+        assert_eq!(asked.len(), cells - 2);
+        assert!(planned[700] && !planned[5]);
+        // A changed pixel at cell 700's grasp pixel plans it again, not cell 5.
+        let (x, y) = grasp::image_pixel(700 % 32, 700 / 32, stride);
+        depth[y * width + x] = 0.5;
+        asked.clear();
+        let answers = cache.planned_cells(&[5, 700], cells, &depth, width, stride, |c| {
+            asked.push(c);
+            false
+        });
+        assert_eq!((answers, asked), (vec![false, false], vec![700]));
     }
 }

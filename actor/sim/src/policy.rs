@@ -33,6 +33,9 @@ pub mod stream {
     pub const CAPTURE_POSES: u64 = 0x7e47;
     /// Multi-view capture: the textures of a static scene.
     pub const CAPTURE_TEXTURES: u64 = 0x51e3;
+    /// The cells an actor's environment samples for the planner to label
+    /// (`sim.grasp.label_sample`), derived from each episode's seed.
+    pub const LABEL_SAMPLE: u64 = 0x1abe_15a3;
 
     /// The action sampler of environment `env` of actor `actor` (environment 0: the stream a
     /// single-environment actor always used). `env` < `ActorConfig::MAX_ENVS` (256) keeps the

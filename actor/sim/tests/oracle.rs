@@ -1,6 +1,7 @@
 //! The oracle and `Env::predict`: the prediction for a cell is what `Env::step` then reports
 //! (over whole episodes, for the oracle's cells and for random ones), the planned valid mask
-//! leaves no unsafe cell, the picking labels mark the cells that pick, a copied scene settles as
+//! leaves no unsafe cell, the picking labels mark the cells that pick, labels asked for a few
+//! cells are those of the full labels, a copied scene settles as
 //! the original, and an oracle evaluation is deterministic and explains its incomplete episodes.
 
 use pickfleet_sim::oracle::losses_if_picked;
@@ -204,4 +205,55 @@ fn an_oracle_evaluation_is_deterministic_and_accounts_for_every_episode() {
     assert_eq!(incomplete + m.end_causes.completed, 4, "{m:?} {d:?}");
     assert_eq!(m.collisions + m.ik_failures, 0, "the oracle never takes an unsafe cell");
     assert!(d.steps_without_safe_cell >= c.no_safe_picking_cell);
+}
+
+#[test]
+fn labels_asked_for_some_cells_are_the_full_labels_of_those_cells_through_an_episode() {
+    let mut config = SimConfig::default();
+    config.camera.resolution = 64;
+    let mut full = Env::for_learner(&config, Split::Train).unwrap();
+    config.grasp.label_top = 4;
+    config.grasp.label_sample = 4;
+    let mut sampled = Env::for_learner(&config, Split::Train).unwrap();
+    let (w, _) = full.action_size();
+    let (mut asked, mut observations) = (0, 0);
+    for seed in 0..2 {
+        full.reset_with(seed, 10);
+        sampled.reset_with(seed, 10);
+        let mut rng = SimRng::new(seed + 100);
+        while !full.is_done() {
+            let obs = full.observation().clone();
+            assert_eq!(sampled.observation().depth, obs.depth, "the same scene");
+            assert!(sampled.observation().safe.is_empty(), "no labels until asked");
+            observations += 1;
+            // A few random valid cells, one twice, and one outside the map: answered in order,
+            // from the plan cache after picks as well, and the outside one not safe.
+            let valid: Vec<usize> = (0..obs.valid.len()).filter(|&c| obs.valid[c]).collect();
+            let mut cells: Vec<usize> = (0..6).map(|_| valid[rng.below(valid.len())]).collect();
+            cells.push(cells[0]);
+            cells.push(obs.valid.len() + 3);
+            let labels = sampled.label_cells(&cells);
+            for (&cell, &label) in cells.iter().zip(&labels) {
+                assert_eq!(label, obs.safe.get(cell).copied().unwrap_or(false), "cell {cell}");
+            }
+            asked += cells.len();
+            let cell = match obs.safe.iter().position(|&s| s) {
+                Some(i) if rng.unit() < 0.8 => Pixel { x: i % w, y: i / w },
+                _ => heuristics::random_valid(&obs, &mut rng),
+            };
+            full.step(cell).unwrap();
+            let step = sampled.step(cell).unwrap();
+            assert!(step.obs.safe.is_empty());
+        }
+        assert!(sampled.is_done());
+    }
+    assert!(observations > 4 && asked > 30, "{observations} observations, {asked} cells");
+    // Sampled labels need the labels and refuse the planned mask.
+    config.grasp.plan_labels = false;
+    assert!(config.validate().unwrap_err().to_string().contains("grasp.label_top"));
+    config.grasp.plan_labels = true;
+    config.grasp.plan_mask = true;
+    assert!(config.validate().unwrap_err().to_string().contains("grasp.label_top"));
+    // And an evaluation's environment labels nothing, whatever they say.
+    assert!(Env::new(&config, Split::Train).is_ok());
 }

@@ -76,7 +76,7 @@ impl ActorLoop {
         let slot = &mut self.slots[0];
         let mut parts = SimParts::default();
         loop {
-            slot.env.reset(seeds.next_u64());
+            slot.begin_episode(seeds.next_u64());
             parts.add(SimParts::last_of(&slot.env));
             if !slot.env.is_done() {
                 break;

@@ -17,6 +17,7 @@
 //! Before it takes the first weights the actor introduces itself to the learner ([`handshake`]).
 
 mod handshake;
+mod labels;
 mod lockstep;
 mod slot;
 

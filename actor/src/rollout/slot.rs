@@ -2,6 +2,7 @@
 //! steps of its next trajectory chunk.
 
 use super::RolloutError;
+use super::labels::LabelSample;
 use pickfleet_sim::env::StepTimings;
 use pickfleet_sim::metrics::EpisodeStats;
 use pickfleet_sim::policy::{Decision, stream};
@@ -19,6 +20,10 @@ pub(super) struct Pending {
     pub valid: Vec<bool>,
     /// The planner's safe-cell labels (empty when the environment makes none).
     pub safe: Vec<bool>,
+    /// With sampled labels (`sim.grasp.label_top`, `label_sample`): the cells labelled, and of
+    /// them the ones drawn uniformly (both empty otherwise).
+    pub labelled: Vec<bool>,
+    pub sampled: Vec<bool>,
     /// The height-valid cells the policy left out before choosing, every step (all false where
     /// it left out none); the chunk carries them only when some is set.
     pub masked_out: Vec<bool>,
@@ -57,6 +62,8 @@ pub(super) struct EnvSlot {
     pub episode_id: u64,
     pub episode_return: f64,
     pub pending: Pending,
+    /// Draws the cells sampled for labels (`sim.grasp.label_sample`), from the episode's seed.
+    label_rng: SimRng,
 }
 
 /// One environment's part of a batched step ([`EnvSlot::step_and_restart`]): what the actor
@@ -84,7 +91,7 @@ impl EnvSlot {
         loop {
             let stream = stream::actor_episode(actor_id, self.index, self.resets);
             self.resets += 1;
-            self.env.reset(SimRng::derive(seed, stream).next_u64());
+            self.begin_episode(SimRng::derive(seed, stream).next_u64());
             parts.add(SimParts::last_of(&self.env));
             if !self.env.is_done() {
                 break;
@@ -126,7 +133,15 @@ impl EnvSlot {
             episode_id: 0,
             episode_return: 0.0,
             pending: Pending::default(),
+            label_rng: SimRng::new(0),
         }
+    }
+
+    /// Resets the environment with `episode_seed`; the cells sampled for labels this episode
+    /// come from the same seed.
+    pub fn begin_episode(&mut self, episode_seed: u64) {
+        self.env.reset(episode_seed);
+        self.label_rng = SimRng::derive(episode_seed, stream::LABEL_SAMPLE);
     }
 
     /// Steps the environment at `decision` from its current observation and records the step
@@ -144,18 +159,24 @@ impl EnvSlot {
         self.pending.depth.extend_from_slice(&obs.depth);
         self.pending.safe.extend_from_slice(&obs.safe);
         // An observation without a valid cell ends its episode; its mask stays as it is.
-        match acted_mask.filter(|m| m.len() == obs.valid.len() && obs.valid.iter().any(|&v| v)) {
+        let valid: Vec<bool> = match acted_mask
+            .filter(|m| m.len() == obs.valid.len() && obs.valid.iter().any(|&v| v))
+        {
             Some(mask) => {
-                let kept = obs.valid.iter().zip(mask).map(|(&v, &m)| v && m);
-                self.pending.valid.extend(kept);
                 let left_out = obs.valid.iter().zip(mask).map(|(&v, &m)| v && !m);
                 self.pending.masked_out.extend(left_out);
+                obs.valid.iter().zip(mask).map(|(&v, &m)| v && m).collect()
             }
             None => {
-                self.pending.valid.extend_from_slice(&obs.valid);
                 self.pending.masked_out.extend(std::iter::repeat_n(false, obs.valid.len()));
+                obs.valid.clone()
             }
+        };
+        let grasp = &self.env.config().grasp;
+        if grasp.plan_labels && grasp.labels_sampled() {
+            self.label_sample(&valid, decision);
         }
+        self.pending.valid.extend_from_slice(&valid);
         let step = self.env.step(decision.pixel)?;
         self.pending.steps.push(StepRecord {
             episode_id: self.episode_id,
@@ -169,6 +190,30 @@ impl EnvSlot {
         });
         self.episode_return += f64::from(step.reward);
         Ok(step)
+    }
+
+    /// Labels the cells [`LabelSample::choose`] picks among `valid` (the mask `decision` was
+    /// drawn from) and records them.
+    fn label_sample(&mut self, valid: &[bool], decision: &Decision) {
+        let grasp = &self.env.config().grasp;
+        let (top, sample) = (grasp.label_top, grasp.label_sample);
+        let chosen =
+            LabelSample::choose(valid, decision.probs.as_deref(), top, sample, &mut self.label_rng);
+        let cells = chosen.cells();
+        let answers = self.env.label_cells(&cells);
+        let start = self.pending.safe.len();
+        let map_cells = valid.len();
+        for flags in [&mut self.pending.safe, &mut self.pending.labelled, &mut self.pending.sampled]
+        {
+            flags.resize(start + map_cells, false);
+        }
+        for (&cell, safe) in cells.iter().zip(answers) {
+            self.pending.safe[start + cell] = safe;
+            self.pending.labelled[start + cell] = true;
+        }
+        for &cell in &chosen.sampled {
+            self.pending.sampled[start + cell] = true;
+        }
     }
 
     /// The collected steps as a chunk of actor `actor_id` (`None` when there are none);
@@ -196,6 +241,11 @@ impl EnvSlot {
             taken.valid,
         )?;
         let chunk = if taken.safe.is_empty() { chunk } else { chunk.with_safe(taken.safe)? };
+        let chunk = if taken.labelled.is_empty() {
+            chunk
+        } else {
+            chunk.with_label_sample(taken.labelled, taken.sampled)?
+        };
         let chunk = if taken.masked_out.iter().any(|&m| m) {
             chunk.with_masked_out(taken.masked_out)?
         } else {

@@ -227,6 +227,24 @@ pub struct GraspConfig {
     /// `plan_labels`; not with `plan_mask` (the mask would become the teacher's answer).
     /// Default false (measured in docs/results/teacher.md).
     pub label_picks: bool,
+    /// Label only some cells of each step instead of every height-valid one: after the policy
+    /// has decided, the `label_top` cells it gave the most probability (among those it acted on)
+    /// and `label_sample` more drawn uniformly from the rest of them. The learner weighs each
+    /// sampled cell by (cells of the rest) / (cells sampled), so its estimate of the probability
+    /// the policy gives unsafe cells stays unbiased. Both 0: every height-valid cell is labelled.
+    /// Needs `plan_labels`; not with `plan_mask` (the mask needs every cell's answer). Default 0
+    /// (docs/results/throughput.md, "Labels of a sample of cells").
+    pub label_top: usize,
+    /// See `label_top`. Default 0.
+    pub label_sample: usize,
+}
+
+impl GraspConfig {
+    /// Whether the planner labels a sample of each step's cells (`label_top`, `label_sample`)
+    /// instead of every height-valid cell.
+    pub fn labels_sampled(&self) -> bool {
+        self.label_top > 0 || self.label_sample > 0
+    }
 }
 
 impl Default for GraspConfig {
@@ -239,6 +257,8 @@ impl Default for GraspConfig {
             plan_mask: false,
             plan_labels: true,
             label_picks: false,
+            label_top: 0,
+            label_sample: 0,
         }
     }
 }
@@ -492,6 +512,18 @@ impl SimConfig {
             return Err(InvalidValue::new(
                 "grasp.label_picks",
                 "cannot be used with grasp.plan_mask (the valid mask would be the cells that pick)",
+            ));
+        }
+        if g.labels_sampled() && !g.plan_labels {
+            return Err(InvalidValue::new(
+                "grasp.label_top",
+                "label_top and label_sample choose the planner's cells: need grasp.plan_labels = true",
+            ));
+        }
+        if g.labels_sampled() && g.plan_mask {
+            return Err(InvalidValue::new(
+                "grasp.label_top",
+                "label_top and label_sample cannot be used with grasp.plan_mask (the mask needs every cell planned)",
             ));
         }
         let s = &self.suction;

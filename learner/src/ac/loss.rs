@@ -84,16 +84,14 @@ pub fn clipped_loss(
 }
 
 /// The safety term of one minibatch: −log(1 − p_unsafe) per sample, where p_unsafe is the
-/// probability `log_probs` (`[N, cells]`, masked, with graph) gives to the cells `unsafe_cells`
-/// marks (`[N, cells]` bool: valid but labelled unsafe by the planner; all false for a sample
-/// without labels, which then adds nothing), averaged over the `labelled` samples (`[N]` bool).
-/// Returns the term (with graph) and the mean p_unsafe over the labelled samples, detached.
-pub fn safety_loss(log_probs: &Tensor, unsafe_cells: &Tensor, labelled: &Tensor) -> (Tensor, f64) {
-    let p_unsafe = log_probs.exp().masked_fill(&unsafe_cells.logical_not(), 0.0).sum_dim_intlist(
-        -1,
-        false,
-        Kind::Float,
-    );
+/// probability `log_probs` (`[N, cells]`, masked, with graph) gives to the cells the planner
+/// labelled unsafe, each weighed by `unsafe_weight` (`[N, cells]` f32: 1 for a labelled unsafe
+/// cell, the sample's weight for one of a sample of cells ([`pickfleet_transport::wire::label_weight`]),
+/// 0 for every other cell; all 0 for a sample without labels, which then adds nothing), averaged
+/// over the `labelled` samples (`[N]` bool). Returns the term (with graph) and the mean p_unsafe
+/// over the labelled samples, detached.
+pub fn safety_loss(log_probs: &Tensor, unsafe_weight: &Tensor, labelled: &Tensor) -> (Tensor, f64) {
+    let p_unsafe = (log_probs.exp() * unsafe_weight).sum_dim_intlist(-1, false, Kind::Float);
     let labelled = labelled.to_kind(Kind::Float);
     let count = labelled.sum(Kind::Float).clamp_min(1.0);
     let per_sample = -(p_unsafe.neg() + 1.0).clamp_min(1e-6).log();
@@ -105,20 +103,19 @@ pub fn safety_loss(log_probs: &Tensor, unsafe_cells: &Tensor, labelled: &Tensor)
 
 /// The safety margin term of one minibatch: max(0, `margin` − (ℓ_safe − ℓ_unsafe)) per sample,
 /// where ℓ_safe is the highest log-probability (`log_probs`, `[N, cells]`, with graph) of a
-/// valid cell the planner labels safe and ℓ_unsafe the highest of a cell it labels unsafe
-/// (`unsafe_cells`), averaged over the `labelled` samples; a sample without an unsafe or without
+/// valid cell the planner labels safe (`safe_cells`) and ℓ_unsafe the highest of one it labels
+/// unsafe (`unsafe_cells`), averaged over the `labelled` samples; a sample without an unsafe or without
 /// a safe valid cell adds 0. It is what a greedy pick needs (its most likely cell safe, by
 /// `margin` nats), and unlike −log(1 − p_unsafe) it does not fade as p_unsafe falls: while a
 /// sample is inside the margin its two cells get a gradient of 1 each, and none once it is out.
 /// Returns the term (with graph) and the share of labelled samples inside the margin, detached.
 pub fn safety_margin_loss(
     log_probs: &Tensor,
-    valid: &Tensor,
+    safe_cells: &Tensor,
     unsafe_cells: &Tensor,
     labelled: &Tensor,
     margin: f64,
 ) -> (Tensor, f64) {
-    let safe_cells = valid.logical_and(&unsafe_cells.logical_not());
     let best = |cells: &Tensor| {
         let (best, _) = log_probs.masked_fill(&cells.logical_not(), -1e30).max_dim(-1, false);
         best
@@ -128,7 +125,7 @@ pub fn safety_margin_loss(
         .logical_and(&safe_cells.any_dim(-1, false))
         .logical_and(labelled);
     // Rows without both kinds of cell read a meaningless gap: give them `margin` (no gradient).
-    let gap = (best(&safe_cells) - best(unsafe_cells)).where_self(&both, &Tensor::from(margin));
+    let gap = (best(safe_cells) - best(unsafe_cells)).where_self(&both, &Tensor::from(margin));
     let hinge = (-gap + margin).clamp_min(0.0);
     let labelled = labelled.to_kind(Kind::Float);
     let count = labelled.sum(Kind::Float).clamp_min(1.0);
@@ -293,10 +290,9 @@ mod tests {
         // has no labels. Term = −ln(2/3) (the labelled one only), mass 1/3.
         let logits = Tensor::zeros([2, 3], (Kind::Float, tch::Device::Cpu)).set_requires_grad(true);
         let log_probs = logits.log_softmax(-1, Kind::Float);
-        let unsafe_cells =
-            Tensor::from_slice(&[false, false, true, false, false, false]).reshape([2, 3]);
+        let unsafe_weight = Tensor::from_slice(&[0.0f32, 0.0, 1.0, 0.0, 0.0, 0.0]).reshape([2, 3]);
         let labelled = Tensor::from_slice(&[true, false]);
-        let (term, mass) = safety_loss(&log_probs, &unsafe_cells, &labelled);
+        let (term, mass) = safety_loss(&log_probs, &unsafe_weight, &labelled);
         assert!((term.double_value(&[]) + (2.0f64 / 3.0).ln()).abs() < 1e-6);
         assert!((mass - 1.0 / 3.0).abs() < 1e-6);
         term.backward();
@@ -330,7 +326,9 @@ mod tests {
         )
         .reshape([4, 4]);
         let labelled = Tensor::from_slice(&[true, true, true, false]);
-        let (term, inside) = safety_margin_loss(&log_probs, &valid, &unsafe_cells, &labelled, 1.5);
+        let safe_cells = valid.logical_and(&unsafe_cells.logical_not());
+        let (term, inside) =
+            safety_margin_loss(&log_probs, &safe_cells, &unsafe_cells, &labelled, 1.5);
         assert!((term.double_value(&[]) - 2.5 / 3.0).abs() < 1e-5, "{}", term.double_value(&[]));
         assert!((inside - 1.0 / 3.0).abs() < 1e-6, "{inside}");
         term.backward();

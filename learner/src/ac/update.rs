@@ -3,6 +3,7 @@
 //! Also the trainer's checkpoint form (weights, Adam moments, counters, RNG).
 
 use super::batch::Batch;
+use super::labels::SafetyLabels;
 use super::loss::{
     HeadCounts, LossWeights, clip_grad_norm, clipped_loss, normalize_advantages, safety_head_loss,
     safety_loss, safety_margin_loss,
@@ -66,18 +67,6 @@ struct BatchTensors {
     labels: Option<SafetyLabels>,
 }
 
-/// `[N, cells]` valid cells labelled unsafe (all false in a row without labels), `[N]` which
-/// rows have labels with a valid cell labelled safe among them, and for the safety head
-/// `[N, cells]` the height-valid cells of labelled rows (the acted mask and the cells the policy
-/// left out of it) and which of them are unsafe.
-#[derive(Debug)]
-struct SafetyLabels {
-    unsafe_cells: Tensor,
-    labelled: Tensor,
-    head_scored: Tensor,
-    head_unsafe: Tensor,
-}
-
 impl BatchTensors {
     /// The rows `index` (`[k]` int64).
     fn select(&self, index: &Tensor) -> Self {
@@ -88,12 +77,7 @@ impl BatchTensors {
             old_log_probs: rows(&self.old_log_probs),
             advantages: rows(&self.advantages),
             returns: rows(&self.returns),
-            labels: self.labels.as_ref().map(|l| SafetyLabels {
-                unsafe_cells: rows(&l.unsafe_cells),
-                labelled: rows(&l.labelled),
-                head_scored: rows(&l.head_scored),
-                head_unsafe: rows(&l.head_unsafe),
-            }),
+            labels: self.labels.as_ref().map(|l| l.select(index)),
         }
     }
 }
@@ -221,7 +205,7 @@ impl Trainer {
             old_log_probs: to(&old),
             advantages: to(&adv),
             returns: to(&ret),
-            labels: safety_labels(batch, samples, &obs, device),
+            labels: SafetyLabels::of(batch, samples, &obs, device),
         }
     }
 
@@ -274,7 +258,7 @@ impl Trainer {
                 if coef > 0.0 { term() } else { tch::no_grad(term) }
             };
             let (term, mass) = weighted(self.config.safety_coef, &|| {
-                safety_loss(&log_probs, &labels.unsafe_cells, &labels.labelled)
+                safety_loss(&log_probs, &labels.unsafe_weight, &labels.labelled)
             });
             parts.safety = term.double_value(&[]);
             parts.unsafe_mass = mass;
@@ -284,7 +268,7 @@ impl Trainer {
             let (term, inside) = weighted(self.config.safety_margin_coef, &|| {
                 safety_margin_loss(
                     &log_probs,
-                    &rows.input.valid,
+                    &labels.safe_cells,
                     &labels.unsafe_cells,
                     &labels.labelled,
                     self.config.safety_margin,
@@ -362,58 +346,6 @@ fn named((name, t): (String, Tensor)) -> NamedTensor {
 fn tensor(t: &NamedTensor) -> (String, Tensor) {
     let shape: Vec<i64> = t.shape.iter().map(|&d| d as i64).collect();
     (t.name.clone(), Tensor::from_slice(&t.data).reshape(&shape))
-}
-
-/// The planner's labels of every sample of `batch`, in `samples` order, beside their
-/// observations `obs` (`None` when no chunk has labels): a cell is unsafe when it is valid and
-/// not labelled safe.
-fn safety_labels(
-    batch: &Batch,
-    samples: &[(usize, usize)],
-    obs: &[PickObs<'_>],
-    device: Device,
-) -> Option<SafetyLabels> {
-    if batch.chunks.iter().all(|c| c.chunk.safe.is_empty()) {
-        return None;
-    }
-    let cells = obs.first().map_or(0, |o| o.valid.len());
-    let mut unsafe_cells = Vec::with_capacity(samples.len() * cells);
-    let mut labelled = Vec::with_capacity(samples.len());
-    let mut head_scored = Vec::with_capacity(samples.len() * cells);
-    let mut head_unsafe = Vec::with_capacity(samples.len() * cells);
-    for (&(c, s), o) in samples.iter().zip(obs) {
-        let safe = &batch.chunks[c].chunk.safe;
-        // A row counts for the policy's terms only when one of its valid cells is labelled safe:
-        // with none, −log(1 − p_unsafe) is a constant (every cell unsafe) that teaches nothing.
-        let mut has_safe_cell = false;
-        if safe.is_empty() {
-            unsafe_cells.extend(std::iter::repeat_n(false, cells));
-        } else {
-            let safe = &safe[s * cells..(s + 1) * cells];
-            has_safe_cell = o.valid.iter().zip(safe).any(|(v, s)| *v && *s);
-            unsafe_cells.extend(o.valid.iter().zip(safe).map(|(v, s)| *v && !*s));
-        }
-        labelled.push(has_safe_cell);
-        // The head is scored over the height-valid cells: those acted on and those the policy
-        // left out (`masked_out`).
-        let masked_out = &batch.chunks[c].chunk.masked_out;
-        for i in 0..cells {
-            let height_valid =
-                o.valid[i] || masked_out.get(s * cells + i).copied().unwrap_or(false);
-            let scored = height_valid && !safe.is_empty();
-            head_scored.push(scored);
-            head_unsafe.push(scored && !safe[s * cells + i]);
-        }
-    }
-    let n = samples.len() as i64;
-    let cells_tensor =
-        |flags: &[bool]| Tensor::from_slice(flags).reshape([n, cells as i64]).to_device(device);
-    Some(SafetyLabels {
-        unsafe_cells: cells_tensor(&unsafe_cells),
-        labelled: Tensor::from_slice(&labelled).to_device(device),
-        head_scored: cells_tensor(&head_scored),
-        head_unsafe: cells_tensor(&head_unsafe),
-    })
 }
 
 /// The observation of step `s` of chunk `c`, borrowed from the chunk.

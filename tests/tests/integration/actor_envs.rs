@@ -1,5 +1,6 @@
 //! A multi-env actor in one process on the `mem` transport: its environments' episodes do not
-//! depend on how many threads step them (`actor.env_threads`).
+//! depend on how many threads step them (`actor.env_threads`), and with sampled labels its
+//! chunks carry the cells labelled.
 
 use pickfleet_config::{Config, TransportBackend};
 use pickfleet_learner::admission::{Admission, Admitted, learner_spec};
@@ -12,15 +13,21 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// The chunks one actor with `envs` environments on `env_threads` threads sends in its first
-/// `steps` env steps, in the order they arrive.
-fn chunks_of_one_actor(envs: usize, env_threads: usize, steps: u64) -> Vec<TrajectoryChunk> {
+/// `steps` env steps, in the order they arrive (`extra`: more `--set` assignments).
+fn chunks_of_one_actor(
+    envs: usize,
+    env_threads: usize,
+    steps: u64,
+    extra: &[&str],
+) -> Vec<TrajectoryChunk> {
     let dir = tempfile::tempdir().unwrap();
-    let sets = [
+    let mut sets = vec![
         format!("actor.envs={envs}"),
         format!("actor.env_threads={env_threads}"),
         "actor.chunk_steps=3".to_string(),
         format!("checkpoint.dir={:?}", dir.path().join("checkpoints").display().to_string()),
     ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
     let mut config: Config =
         pickfleet_config::load(Some(&repo_root().join("config/smoke.toml")), &sets).unwrap();
     config.transport.backend = TransportBackend::Mem;
@@ -78,8 +85,8 @@ fn chunks_of_one_actor(envs: usize, env_threads: usize, steps: u64) -> Vec<Traje
 #[test]
 fn a_multi_env_actors_chunks_are_the_same_on_one_thread_and_on_three() {
     let (envs, steps) = (4, 24);
-    let one = chunks_of_one_actor(envs, 1, steps);
-    let three = chunks_of_one_actor(envs, 3, steps);
+    let one = chunks_of_one_actor(envs, 1, steps, &[]);
+    let three = chunks_of_one_actor(envs, 3, steps, &[]);
     let recorded: usize = one.iter().map(TrajectoryChunk::len).sum();
     assert!(recorded >= steps as usize, "{recorded} steps in {} chunks", one.len());
     assert!(one.len() >= 2 * envs, "{} chunks", one.len());
@@ -87,6 +94,33 @@ fn a_multi_env_actors_chunks_are_the_same_on_one_thread_and_on_three() {
     for (i, (a, b)) in one.iter().zip(&three).enumerate() {
         assert!(a == b, "chunk {i} differs");
     }
+}
+
+#[test]
+fn with_sampled_labels_each_step_labels_its_top_cells_and_a_sample_the_same_on_any_threads() {
+    let (envs, steps) = (2, 12);
+    let sets = ["sim.num_objects=6", "sim.grasp.label_top=3", "sim.grasp.label_sample=2"];
+    let one = chunks_of_one_actor(envs, 1, steps, &sets);
+    let (mut steps_seen, mut with_unsafe) = (0, 0);
+    for chunk in &one {
+        let cells = (chunk.dims.map_width * chunk.dims.map_height) as usize;
+        assert_eq!(chunk.labelled.len(), chunk.valid.len(), "a label sample in every chunk");
+        for s in 0..chunk.len() {
+            let range = s * cells..(s + 1) * cells;
+            let count = |flags: &[bool]| flags[range.clone()].iter().filter(|f| **f).count();
+            let (valid, labelled, sampled) =
+                (count(&chunk.valid), count(&chunk.labelled), count(&chunk.sampled));
+            // Three top cells and two sampled ones, or every valid cell when there are fewer.
+            assert_eq!(labelled, valid.min(5), "step {s}: {valid} valid cells");
+            assert_eq!(sampled, valid.saturating_sub(3).min(2), "step {s}");
+            let unsafe_labelled = range.clone().filter(|&i| chunk.labelled[i] && !chunk.safe[i]);
+            with_unsafe += usize::from(unsafe_labelled.count() > 0);
+            steps_seen += 1;
+        }
+    }
+    assert!(steps_seen >= steps as usize && with_unsafe > 0, "{steps_seen} steps, {with_unsafe}");
+    // The sample comes from each episode's seed: the same chunks on two threads.
+    assert!(one == chunks_of_one_actor(envs, 2, steps, &sets), "the chunks differ on 2 threads");
 }
 
 #[test]

@@ -158,6 +158,15 @@ fn with_the_planners_labels_the_learner_weighs_the_cells_labelled_unsafe() {
     assert!(summary["last_update"]["safety_loss"].as_f64().unwrap() >= 0.0, "{summary}");
     let inside = summary["last_update"]["margin_inside"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&inside), "{summary}");
+    // A sample of the cells labelled instead (the actors' top cells and a uniform sample, the
+    // learner weighing the sample): the same term trains on them.
+    let sampled = tempfile::tempdir().unwrap();
+    let sets = ["sim.num_objects=8", "sim.grasp.label_top=6", "sim.grasp.label_sample=6"];
+    let sets: Vec<&str> = sets.iter().flat_map(|s| ["--set", s]).collect();
+    let summary = train(sampled.path(), &sets);
+    let mass = summary["unsafe_mass_mean"].as_f64().unwrap();
+    assert!(mass > 0.0 && mass.is_finite(), "sampled labels weigh unsafe cells: {summary}");
+    assert!(summary["last_update"]["safety_loss"].as_f64().unwrap() >= 0.0, "{summary}");
 
     // The term without its labels is refused before anything starts, naming both keys; the
     // paper's loss switches both off; so is the margin term.

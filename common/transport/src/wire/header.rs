@@ -11,7 +11,7 @@ use super::WireError;
 /// The first four bytes of every frame.
 pub const MAGIC: [u8; 4] = *b"PKFL";
 /// The wire format version this build writes and accepts.
-pub const FORMAT_VERSION: u16 = 4;
+pub const FORMAT_VERSION: u16 = 5;
 /// Size of the fixed header in bytes.
 pub const HEADER_LEN: usize = 24;
 /// Bytes of the header the checksum covers (everything before the CRC field).

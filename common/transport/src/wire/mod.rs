@@ -20,7 +20,7 @@ mod tests;
 pub use control::{Command, Control, Heartbeat, Hello, Mismatch, PeerSpec, Role};
 pub use error::WireError;
 pub use header::{FORMAT_VERSION, HEADER_LEN, Header, Kind, MAGIC, parse_header};
-pub use trajectory::{ImageDims, StepRecord, TrajectoryChunk, TrajectoryView};
+pub use trajectory::{ImageDims, StepRecord, TrajectoryChunk, TrajectoryView, label_weight};
 pub use weights::{DType, TensorEntry, WeightsBuffer, WeightsBuilder, WeightsView};
 
 use codec::Writer;

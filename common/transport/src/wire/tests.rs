@@ -106,6 +106,55 @@ fn cells_the_policy_left_out_round_trip_beside_the_labels() {
 }
 
 #[test]
+fn sampled_labels_round_trip_and_a_frame_that_breaks_their_rules_is_refused() {
+    // Of the labelled chunk's valid cells, every third keeps its label (every sixth of them
+    // sampled); the others are unlabelled, so none of them may read safe.
+    let chunk = labelled_chunk(4, 6, 3, 9);
+    let labelled: Vec<bool> =
+        chunk.valid.iter().enumerate().map(|(i, v)| *v && i % 3 == 0).collect();
+    let sampled: Vec<bool> = labelled.iter().enumerate().map(|(i, l)| *l && i % 2 == 0).collect();
+    let mut chunk = chunk;
+    chunk.safe = chunk.safe.iter().zip(&labelled).map(|(s, l)| *s && *l).collect();
+    let chunk = chunk.with_label_sample(labelled.clone(), sampled.clone()).unwrap();
+    let mut frame = Message::Trajectory(&chunk).encode().unwrap();
+    assert_eq!(frame.len(), Message::Trajectory(&chunk).encoded_len().unwrap());
+    let MessageView::Trajectory(view) = decode(&frame).unwrap() else { panic!("wrong kind") };
+    assert!(view.has_label_sample());
+    assert!((0..view.valid_len()).all(|i| view.labelled(i) == labelled[i]));
+    assert!((0..view.valid_len()).all(|i| view.sampled(i) == sampled[i]));
+    assert_eq!(view.to_owned(), chunk);
+    // Without a sample, every valid cell of a labelled chunk is labelled and none sampled.
+    let full = labelled_chunk(4, 6, 3, 9);
+    let frame_full = Message::Trajectory(&full).encode().unwrap();
+    let MessageView::Trajectory(view) = decode(&frame_full).unwrap() else { panic!("wrong kind") };
+    assert!(!view.has_label_sample() && view.to_owned().labelled.is_empty());
+    assert!((0..view.valid_len()).all(|i| view.labelled(i) == full.valid[i] && !view.sampled(i)));
+    // Building a chunk that breaks a rule is refused, naming it.
+    let broken = |labelled: Vec<bool>, sampled: Vec<bool>| {
+        full.clone().with_label_sample(labelled, sampled).unwrap_err().to_string()
+    };
+    let n = full.valid.len();
+    let invalid = full.valid.iter().position(|v| !*v).unwrap();
+    let mut not_valid = vec![false; n];
+    not_valid[invalid] = true;
+    assert!(broken(not_valid, vec![false; n]).contains("labelled but not valid"));
+    let mut only_sampled = vec![false; n];
+    only_sampled[full.valid.iter().position(|v| *v).unwrap()] = true;
+    assert!(broken(vec![false; n], only_sampled).contains("sampled but not labelled"));
+    assert!(broken(vec![false; n], vec![false; n]).contains("labelled safe but not among"));
+    assert!(broken(vec![false; 3], vec![false; 3]).contains("labelled has 3"));
+    let unlabelled = sample_chunk(4, 6, 3, 9).with_label_sample(vec![false; n], vec![false; n]);
+    assert!(unlabelled.unwrap_err().to_string().contains("without the safe-cell labels"));
+    // A peer's frame whose sampled cells are not labelled: refused on decoding, checksum right.
+    let sampled_bytes = n.div_ceil(8);
+    let len = frame.len();
+    frame[len - sampled_bytes..].fill(0xFF);
+    reseal(&mut frame);
+    let err = decode(&frame).unwrap_err().to_string();
+    assert!(err.contains("sampled but not labelled"), "{err}");
+}
+
+#[test]
 fn weights_round_trip_and_tensor_access() {
     let weights = sample_weights(11);
     let frame = Message::Weights(&weights).encode().unwrap();

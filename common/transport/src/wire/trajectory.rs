@@ -3,8 +3,9 @@
 //! Payload: a postcard meta block (actor id, policy version, image sizes, per-step scalars), then
 //! the images raw — RGB u8 `[steps × H × W × 3]`, depth f32 LE `[steps × H × W]` (4-aligned), the
 //! valid mask of the action map bit-packed LSB-first `[steps × h × w]`, and, when the chunk has
-//! them, the planner's safe-cell labels and the cells the policy left out of the valid mask,
-//! packed the same way — no per-element encoding.
+//! them, the planner's safe-cell labels, the cells the policy left out of the valid mask and
+//! (sampled labels) the cells labelled and those of them sampled, packed the same way — no
+//! per-element encoding.
 
 use super::codec::{
     Reader, Writer, align_up, checked_product, f32s_from_le, meta_block_len, meta_bytes,
@@ -61,6 +62,8 @@ struct Meta {
     has_safe: bool,
     /// The cells the policy left out follow (after the labels, if any).
     has_masked_out: bool,
+    /// The labelled cells, then the sampled ones, follow (after the masked-out cells, if any).
+    has_label_sample: bool,
 }
 
 /// Consecutive steps of one actor, with their observations. Build it with [`TrajectoryChunk::new`]
@@ -87,6 +90,23 @@ pub struct TrajectoryChunk {
     /// same scene), or empty: none left out. `valid` | `masked_out` is the height-valid mask.
     /// Set with [`TrajectoryChunk::with_masked_out`].
     pub masked_out: Vec<bool>,
+    /// `[steps × h × w]` with sampled labels (`sim.grasp.label_top`, `label_sample`): the cells
+    /// whose `safe` entry is a label (the rest are unlabelled), or empty: every valid cell is.
+    /// Set with [`TrajectoryChunk::with_label_sample`].
+    pub labelled: Vec<bool>,
+    /// `[steps × h × w]` the labelled cells drawn uniformly from the valid cells outside the
+    /// policy's top ones (the rest of `labelled`), or empty with `labelled`. Each stands for
+    /// [`label_weight`] cells of that rest.
+    pub sampled: Vec<bool>,
+}
+
+/// The weight of each sampled cell of a step ([`TrajectoryChunk::sampled`]): the valid cells
+/// that were not among the policy's top ones (`rest`), per cell sampled from them (`sampled`).
+/// Weighing each sampled cell by it, a sum over the top cells and the sampled ones estimates the
+/// same sum over every valid cell without bias (Horvitz–Thompson, sampling without
+/// replacement). 0 when nothing was sampled.
+pub fn label_weight(rest: usize, sampled: usize) -> f32 {
+    if sampled == 0 { 0.0 } else { rest as f32 / sampled as f32 }
 }
 
 impl TrajectoryChunk {
@@ -111,6 +131,8 @@ impl TrajectoryChunk {
             valid,
             safe: vec![],
             masked_out: vec![],
+            labelled: vec![],
+            sampled: vec![],
         };
         chunk.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
         Ok(chunk)
@@ -128,6 +150,20 @@ impl TrajectoryChunk {
     /// entry (`masked_out.len()` must equal `valid.len()`, and no cell may be in both).
     pub fn with_masked_out(mut self, masked_out: Vec<bool>) -> Result<Self, WireError> {
         self.masked_out = masked_out;
+        self.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
+        Ok(self)
+    }
+
+    /// The chunk with sampled labels: the cells `labelled` (their `safe` entries are labels;
+    /// they must be valid cells) and of them those `sampled` uniformly (see
+    /// [`TrajectoryChunk::sampled`]); both one per valid-mask entry, with `safe` set before.
+    pub fn with_label_sample(
+        mut self,
+        labelled: Vec<bool>,
+        sampled: Vec<bool>,
+    ) -> Result<Self, WireError> {
+        self.labelled = labelled;
+        self.sampled = sampled;
         self.check().map_err(|reason| WireError::unencodable(KIND, reason))?;
         Ok(self)
     }
@@ -169,6 +205,23 @@ impl TrajectoryChunk {
                 return Err(format!("cell {i} is both in valid and in masked_out"));
             }
         }
+        if !self.labelled.is_empty() || !self.sampled.is_empty() {
+            let n = sizes.valid;
+            if self.labelled.len() != n || self.sampled.len() != n {
+                let (l, s) = (self.labelled.len(), self.sampled.len());
+                return Err(format!(
+                    "labelled has {l} and sampled {s} elements, {n} each expected"
+                ));
+            }
+            check_label_sample(
+                n,
+                !self.safe.is_empty(),
+                |i| self.valid[i],
+                |i| self.safe[i],
+                |i| self.labelled[i],
+                |i| self.sampled[i],
+            )?;
+        }
         Ok(())
     }
 
@@ -182,6 +235,7 @@ impl TrajectoryChunk {
                 steps: self.steps.clone(),
                 has_safe: !self.safe.is_empty(),
                 has_masked_out: !self.masked_out.is_empty(),
+                has_label_sample: !self.labelled.is_empty(),
             },
         )
     }
@@ -190,7 +244,11 @@ impl TrajectoryChunk {
     pub(crate) fn payload_len(&self) -> Result<usize, WireError> {
         let sizes = Sizes::of(&self.dims, self.steps.len())?;
         let packed = |flags: &[bool]| if flags.is_empty() { 0 } else { sizes.valid.div_ceil(8) };
-        Ok(sizes.payload_len(self.meta()?.len()) + packed(&self.safe) + packed(&self.masked_out))
+        Ok(sizes.payload_len(self.meta()?.len())
+            + packed(&self.safe)
+            + packed(&self.masked_out)
+            + packed(&self.labelled)
+            + packed(&self.sampled))
     }
 
     /// Writes the payload into `w` (sized by [`Self::payload_len`]).
@@ -201,13 +259,42 @@ impl TrajectoryChunk {
         w.pad_to(4);
         w.put_f32s(&self.depth);
         pack_bits(&self.valid, w.next(self.valid.len().div_ceil(8)));
-        for flags in [&self.safe, &self.masked_out] {
+        for flags in [&self.safe, &self.masked_out, &self.labelled, &self.sampled] {
             if !flags.is_empty() {
                 pack_bits(flags, w.next(flags.len().div_ceil(8)));
             }
         }
         Ok(())
     }
+}
+
+/// The rules of sampled labels, for a chunk built here and one decoded alike (entry `i` of
+/// `n`, read through the four accessors): labels present, every labelled cell valid, every
+/// sampled one labelled, and no cell outside the labelled ones labelled safe.
+fn check_label_sample(
+    n: usize,
+    has_safe: bool,
+    valid: impl Fn(usize) -> bool,
+    safe: impl Fn(usize) -> bool,
+    labelled: impl Fn(usize) -> bool,
+    sampled: impl Fn(usize) -> bool,
+) -> Result<(), String> {
+    if !has_safe {
+        return Err("labelled cells without the safe-cell labels".into());
+    }
+    for i in 0..n {
+        let (l, s) = (labelled(i), sampled(i));
+        if l && !valid(i) {
+            return Err(format!("cell {i} is labelled but not valid"));
+        }
+        if s && !l {
+            return Err(format!("cell {i} is sampled but not labelled"));
+        }
+        if !l && safe(i) {
+            return Err(format!("cell {i} is labelled safe but not among the labelled cells"));
+        }
+    }
+    Ok(())
 }
 
 /// Packs `flags` LSB-first into `bits` (`flags.len().div_ceil(8)` bytes, every one written).
@@ -282,6 +369,8 @@ pub struct TrajectoryView<'a> {
     valid_bits: &'a [u8],
     safe_bits: Option<&'a [u8]>,
     masked_out_bits: Option<&'a [u8]>,
+    /// The labelled and the sampled cells' bits.
+    label_sample_bits: Option<(&'a [u8], &'a [u8])>,
 }
 
 impl<'a> TrajectoryView<'a> {
@@ -306,8 +395,14 @@ impl<'a> TrajectoryView<'a> {
         } else {
             None
         };
+        let label_sample_bits = if meta.has_label_sample {
+            let labelled = r.take(sizes.valid.div_ceil(8), "labelled cells")?;
+            Some((labelled, r.take(sizes.valid.div_ceil(8), "sampled cells")?))
+        } else {
+            None
+        };
         r.finish()?;
-        Ok(Self {
+        let view = Self {
             actor_id: meta.actor_id,
             policy_version: meta.policy_version,
             dims: meta.dims,
@@ -317,7 +412,20 @@ impl<'a> TrajectoryView<'a> {
             valid_bits,
             safe_bits,
             masked_out_bits,
-        })
+            label_sample_bits,
+        };
+        if view.has_label_sample() {
+            check_label_sample(
+                view.valid_len(),
+                view.has_safe(),
+                |i| view.valid(i),
+                |i| view.safe(i),
+                |i| view.labelled(i),
+                |i| view.sampled(i),
+            )
+            .map_err(|reason| WireError::malformed(KIND, reason))?;
+        }
+        Ok(view)
     }
 
     /// Number of depth values (`steps × H × W`).
@@ -357,6 +465,24 @@ impl<'a> TrajectoryView<'a> {
         self.masked_out_bits.is_some_and(|bits| bit_at(bits, i))
     }
 
+    /// Whether the chunk's labels are a sample of the cells ([`TrajectoryChunk::labelled`]).
+    pub fn has_label_sample(&self) -> bool {
+        self.label_sample_bits.is_some()
+    }
+
+    /// Whether entry `i` is labelled: always for a valid cell of a chunk without a label sample.
+    pub fn labelled(&self, i: usize) -> bool {
+        match self.label_sample_bits {
+            Some((labelled, _)) => bit_at(labelled, i),
+            None => self.has_safe() && self.valid(i),
+        }
+    }
+
+    /// Whether entry `i` was sampled for its label (false in a chunk without a label sample).
+    pub fn sampled(&self, i: usize) -> bool {
+        self.label_sample_bits.is_some_and(|(_, sampled)| bit_at(sampled, i))
+    }
+
     /// An owned chunk (copies the images).
     pub fn to_owned(&self) -> TrajectoryChunk {
         let mut depth = vec![0.0; self.depth_len()];
@@ -372,6 +498,12 @@ impl<'a> TrajectoryView<'a> {
         } else {
             Vec::new()
         };
+        let (labelled, sampled) = if self.has_label_sample() {
+            let n = self.valid_len();
+            ((0..n).map(|i| self.labelled(i)).collect(), (0..n).map(|i| self.sampled(i)).collect())
+        } else {
+            (Vec::new(), Vec::new())
+        };
         TrajectoryChunk {
             actor_id: self.actor_id,
             policy_version: self.policy_version,
@@ -382,6 +514,8 @@ impl<'a> TrajectoryView<'a> {
             valid,
             safe,
             masked_out,
+            labelled,
+            sampled,
         }
     }
 }
