@@ -160,7 +160,8 @@ pub struct LearnerMetrics {
     /// See `policy_loss`.
     pub entropy: FloatGauge,
     /// `pickfleet_learner_unsafe_mass`: the probability the policy gives to the cells the
-    /// planner labels unsafe, mean over the last update's labelled samples (0 without labels).
+    /// planner labels unsafe, mean over the last update's labelled samples (0 without labels;
+    /// with sampled labels its unbiased estimate, which may exceed 1 in a step).
     pub unsafe_mass: FloatGauge,
     /// `pickfleet_learner_safety_margin_inside`: the share of the last update's labelled samples
     /// whose most likely unsafe cell is within `learner.safety_margin` of their most likely safe
