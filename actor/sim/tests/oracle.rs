@@ -11,6 +11,15 @@ use pickfleet_sim::{
     evaluate_oracle, heuristics,
 };
 
+/// Mostly (0.8) the first cell `obs` labels, else a random valid one: so that an episode picks
+/// and its scene changes. `w`: the action map's width.
+fn mostly_a_labelled_cell(obs: &pickfleet_sim::Obs, w: usize, rng: &mut SimRng) -> Pixel {
+    match obs.safe.iter().position(|&s| s) {
+        Some(i) if rng.unit() < 0.8 => Pixel { x: i % w, y: i / w },
+        _ => heuristics::random_valid(obs, rng),
+    }
+}
+
 /// Steps `env` at `cell` and checks the step against the prediction made just before.
 fn step_as_predicted(env: &mut Env, cell: Pixel) -> Prediction {
     let prediction = env.predict(cell).unwrap();
@@ -143,12 +152,7 @@ fn picking_labels_mark_exactly_the_cells_the_step_would_pick_through_an_episode(
                 picking += usize::from(picks);
                 clear_misses += usize::from(matches!(prediction, Prediction::Miss(_)) && valid);
             }
-            // Mostly a labelled cell, so that the episode picks and the scene changes.
-            let cell = match obs.safe.iter().position(|&s| s) {
-                Some(i) if rng.unit() < 0.8 => Pixel { x: i % w, y: i / w },
-                _ => heuristics::random_valid(&obs, &mut rng),
-            };
-            step_as_predicted(&mut env, cell);
+            step_as_predicted(&mut env, mostly_a_labelled_cell(&obs, w, &mut rng));
         }
     }
     assert!(picking > 0 && clear_misses > 0, "picking {picking}, clear misses {clear_misses}");
@@ -237,10 +241,7 @@ fn labels_asked_for_some_cells_are_the_full_labels_of_those_cells_through_an_epi
                 assert_eq!(label, obs.safe.get(cell).copied().unwrap_or(false), "cell {cell}");
             }
             asked += cells.len();
-            let cell = match obs.safe.iter().position(|&s| s) {
-                Some(i) if rng.unit() < 0.8 => Pixel { x: i % w, y: i / w },
-                _ => heuristics::random_valid(&obs, &mut rng),
-            };
+            let cell = mostly_a_labelled_cell(&obs, w, &mut rng);
             full.step(cell).unwrap();
             let step = sampled.step(cell).unwrap();
             assert!(step.obs.safe.is_empty());

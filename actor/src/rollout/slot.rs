@@ -159,24 +159,25 @@ impl EnvSlot {
         self.pending.depth.extend_from_slice(&obs.depth);
         self.pending.safe.extend_from_slice(&obs.safe);
         // An observation without a valid cell ends its episode; its mask stays as it is.
-        let valid: Vec<bool> = match acted_mask
-            .filter(|m| m.len() == obs.valid.len() && obs.valid.iter().any(|&v| v))
-        {
+        match acted_mask.filter(|m| m.len() == obs.valid.len() && obs.valid.iter().any(|&v| v)) {
             Some(mask) => {
+                let kept = obs.valid.iter().zip(mask).map(|(&v, &m)| v && m);
+                self.pending.valid.extend(kept);
                 let left_out = obs.valid.iter().zip(mask).map(|(&v, &m)| v && !m);
                 self.pending.masked_out.extend(left_out);
-                obs.valid.iter().zip(mask).map(|(&v, &m)| v && m).collect()
             }
             None => {
+                self.pending.valid.extend_from_slice(&obs.valid);
                 self.pending.masked_out.extend(std::iter::repeat_n(false, obs.valid.len()));
-                obs.valid.clone()
             }
-        };
+        }
         let grasp = &self.env.config().grasp;
         if grasp.plan_labels && grasp.labels_sampled() {
+            // The step's recorded mask: the one the decision was drawn from.
+            let start = self.pending.valid.len() - obs.valid.len();
+            let valid = self.pending.valid[start..].to_vec();
             self.label_sample(&valid, decision);
         }
-        self.pending.valid.extend_from_slice(&valid);
         let step = self.env.step(decision.pixel)?;
         self.pending.steps.push(StepRecord {
             episode_id: self.episode_id,

@@ -92,10 +92,14 @@ impl Rows {
         let cells = valid.len();
         if chunk.safe.is_empty() {
             self.unsafe_weight.extend(std::iter::repeat_n(0.0, cells));
-            for flags in [&mut self.unsafe_cells, &mut self.safe_cells, &mut self.head_scored] {
+            for flags in [
+                &mut self.unsafe_cells,
+                &mut self.safe_cells,
+                &mut self.head_scored,
+                &mut self.head_unsafe,
+            ] {
                 flags.extend(std::iter::repeat_n(false, cells));
             }
-            self.head_unsafe.extend(std::iter::repeat_n(false, cells));
             self.labelled.push(false);
             return;
         }
