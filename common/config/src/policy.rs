@@ -247,7 +247,8 @@ pub struct LearnerConfig {
     pub gamma: f64,
     /// GAE λ. Default 1.0 (*code*).
     pub gae_lambda: f64,
-    /// Passes over every batch. Default 3 (*code*).
+    /// Passes over every batch. Default 1 (the reference code's 3 learned no better at equal env
+    /// steps and costs 2.15× the learner's work per env step; docs/results/learning.md).
     pub epochs: usize,
     /// Environment steps per update batch. Default 64.
     pub batch_steps: usize,
@@ -295,7 +296,7 @@ impl Default for LearnerConfig {
             safety_head_coef: 1.0,
             gamma: 0.3,
             gae_lambda: 1.0,
-            epochs: 3,
+            epochs: 1,
             batch_steps: 64,
             minibatch_steps: 16,
             max_grad_norm: 0.5,
