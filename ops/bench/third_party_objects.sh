@@ -8,7 +8,7 @@
 # decision and of CI: this script is run by hand, and its table is reported, never tuned on.
 #
 #   ops/bench/third_party_objects.sh [POLICY...]        # default: oracle heuristic and the shipped policy
-#   EPISODES=50 NUM=20 OBJECTS=100 ops/bench/third_party_objects.sh models/policy-cods-depth-128/checkpoint
+#   EPISODES=50 NUM=20 OBJECTS=100 ops/bench/third_party_objects.sh models/policy-cods-depth-128-e1/checkpoint
 #
 # The wheel (about 100 MB, a registry download like the Python packages) is kept under
 # ~/.cache/pickfleet/third-party/ and unpacked once; PICKFLEET names the binary (default: the
@@ -24,7 +24,7 @@ version=3.2.7
 cache=${PICKFLEET_CACHE:-$HOME/.cache/pickfleet}/third-party
 set_dir=$cache/pybullet-$version-random-urdfs-$objects
 if [ "$#" -gt 0 ]; then policies=("$@"); else
-  policies=(oracle heuristic models/policy-cods-depth-128/checkpoint)
+  policies=(oracle heuristic models/policy-cods-depth-128-e1/checkpoint)
 fi
 
 if [ ! -d "$set_dir" ]; then

@@ -215,6 +215,7 @@ fn an_oracle_evaluation_is_deterministic_and_accounts_for_every_episode() {
 fn labels_asked_for_some_cells_are_the_full_labels_of_those_cells_through_an_episode() {
     let mut config = SimConfig::default();
     config.camera.resolution = 64;
+    (config.grasp.label_top, config.grasp.label_sample) = (0, 0);
     let mut full = Env::for_learner(&config, Split::Train).unwrap();
     config.grasp.label_top = 4;
     config.grasp.label_sample = 4;
@@ -249,12 +250,14 @@ fn labels_asked_for_some_cells_are_the_full_labels_of_those_cells_through_an_epi
         assert!(sampled.is_done());
     }
     assert!(observations > 4 && asked > 30, "{observations} observations, {asked} cells");
-    // Sampled labels need the labels and refuse the planned mask.
+    // Sampled labels are a choice among the planner's labels: none without them, and every
+    // cell with the planned mask (which plans them all).
+    assert!(config.grasp.labels_sampled());
     config.grasp.plan_labels = false;
-    assert!(config.validate().unwrap_err().to_string().contains("grasp.label_top"));
+    assert!(config.validate().is_ok() && !config.grasp.labels_sampled());
     config.grasp.plan_labels = true;
     config.grasp.plan_mask = true;
-    assert!(config.validate().unwrap_err().to_string().contains("grasp.label_top"));
+    assert!(config.validate().is_ok() && !config.grasp.labels_sampled());
     // And an evaluation's environment labels nothing, whatever they say.
     assert!(Env::new(&config, Split::Train).is_ok());
 }

@@ -232,18 +232,20 @@ pub struct GraspConfig {
     /// and `label_sample` more drawn uniformly from the rest of them. The learner weighs each
     /// sampled cell by (cells of the rest) / (cells sampled), so its estimate of the probability
     /// the policy gives unsafe cells stays unbiased. Both 0: every height-valid cell is labelled.
-    /// Needs `plan_labels`; not with `plan_mask` (the mask needs every cell's answer). Default 0
-    /// (docs/results/throughput.md, "Labels of a sample of cells").
+    /// They choose which cells `plan_labels` labels: without `plan_labels` nothing is labelled,
+    /// and with `plan_mask` every cell is planned for the mask (and labelled), so there they have
+    /// no effect. Default 32 (docs/results/throughput.md, "Labels of a sample of cells": a tenth
+    /// of the full labels' cost, learning unchanged at equal env steps).
     pub label_top: usize,
-    /// See `label_top`. Default 0.
+    /// See `label_top`. Default 32.
     pub label_sample: usize,
 }
 
 impl GraspConfig {
     /// Whether the planner labels a sample of each step's cells (`label_top`, `label_sample`)
-    /// instead of every height-valid cell.
+    /// instead of every height-valid cell: only with `plan_labels` on and `plan_mask` off.
     pub fn labels_sampled(&self) -> bool {
-        self.label_top > 0 || self.label_sample > 0
+        self.plan_labels && !self.plan_mask && (self.label_top > 0 || self.label_sample > 0)
     }
 }
 
@@ -257,8 +259,8 @@ impl Default for GraspConfig {
             plan_mask: false,
             plan_labels: true,
             label_picks: false,
-            label_top: 0,
-            label_sample: 0,
+            label_top: 32,
+            label_sample: 32,
         }
     }
 }
@@ -512,18 +514,6 @@ impl SimConfig {
             return Err(InvalidValue::new(
                 "grasp.label_picks",
                 "cannot be used with grasp.plan_mask (the valid mask would be the cells that pick)",
-            ));
-        }
-        if g.labels_sampled() && !g.plan_labels {
-            return Err(InvalidValue::new(
-                "grasp.label_top",
-                "label_top and label_sample choose the planner's cells: need grasp.plan_labels = true",
-            ));
-        }
-        if g.labels_sampled() && g.plan_mask {
-            return Err(InvalidValue::new(
-                "grasp.label_top",
-                "label_top and label_sample cannot be used with grasp.plan_mask (the mask needs every cell planned)",
             ));
         }
         let s = &self.suction;

@@ -291,11 +291,13 @@ impl FleetBenchArgs {
             })?;
         }
         std::thread::sleep(Duration::from_secs(self.warm_up_secs));
-        let read_learner = |url: &str| -> Result<(f64, f64)> {
+        // (updates, trained env steps, seconds spent in updates) so far.
+        let read_learner = |url: &str| -> Result<(f64, f64, f64)> {
             let text = scrape(url)?;
             let updates = metric_value(&text, "pickfleet_learner_updates_total").unwrap_or(0.0);
             let steps = metric_value(&text, "pickfleet_learner_env_steps_total").unwrap_or(0.0);
-            Ok((updates, steps))
+            let busy = metric_value(&text, "pickfleet_learner_update_seconds_sum").unwrap_or(0.0);
+            Ok((updates, steps, busy))
         };
         let before: Vec<ActorSample> =
             urls.iter().map(|u| sample_actor(u)).collect::<Result<_>>()?;
@@ -338,6 +340,9 @@ impl FleetBenchArgs {
             "learner_env_steps_per_s": (!self.no_updates)
                 .then(|| (learner_after.1 - learner_before.1) / window),
             "updates_per_s": (learner_after.0 - learner_before.0) / window,
+            // Share of the window the learner spent updating (the rest it waited for chunks):
+            // near 1, the learner bounds the fleet.
+            "learner_busy_share": (learner_after.2 - learner_before.2) / window,
             "transport_share": transport_secs / step_secs.max(f64::EPSILON),
             "actor_rss_mb_median": median(&mut actor_rss),
             "learner_memory": learner_memory,
