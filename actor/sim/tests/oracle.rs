@@ -92,6 +92,7 @@ fn with_the_planned_mask_no_valid_cell_ends_an_episode_unsafely_and_labels_mark_
     let mut config = SimConfig::default();
     config.camera.resolution = 64;
     config.grasp.plan_mask = false;
+    (config.grasp.label_top, config.grasp.label_sample) = (0, 0);
     let mut height_only = Env::new(&config, Split::Test).unwrap();
     config.grasp.plan_labels = true;
     let mut labelled = Env::for_learner(&config, Split::Test).unwrap();
@@ -134,6 +135,7 @@ fn picking_labels_mark_exactly_the_cells_the_step_would_pick_through_an_episode(
     let mut config = SimConfig::default();
     config.camera.resolution = 64;
     config.grasp.label_picks = true;
+    (config.grasp.label_top, config.grasp.label_sample) = (0, 0);
     let mut env = Env::for_learner(&config, Split::Train).unwrap();
     let (w, _) = env.action_size();
     let (mut picking, mut clear_misses, mut observations) = (0, 0, 0);

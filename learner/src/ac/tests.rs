@@ -228,7 +228,10 @@ fn the_safety_term_moves_probability_off_the_cells_labelled_unsafe() {
 #[test]
 fn the_safety_head_learns_the_labels_over_the_height_valid_cells() {
     let dir = tempfile::tempdir().unwrap();
-    let config = pickfleet_config::LearnerConfig { lr: 1e-2, ..Config::default().learner };
+    // Three passes over each batch (the reference code's; the default is one), so that eight
+    // updates of this small batch are enough to see the head learn.
+    let config =
+        pickfleet_config::LearnerConfig { lr: 1e-2, epochs: 3, ..Config::default().learner };
     let mut trainer =
         Trainer::new(policy_with(dir.path(), PolicyVariant::CodsDepth, true), &config, 1);
     // A cell is labelled unsafe where its depth pixel is far (something the head can see);

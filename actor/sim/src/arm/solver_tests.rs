@@ -33,8 +33,11 @@ fn solve_exhaustively(
     })
 }
 
+/// An actor's environment that labels every valid cell (`label_top` and `label_sample` 0).
 fn labelling_env() -> Env {
-    Env::for_learner(&SimConfig::default(), Split::Train).unwrap()
+    let mut config = SimConfig::default();
+    (config.grasp.label_top, config.grasp.label_sample) = (0, 0);
+    Env::for_learner(&config, Split::Train).unwrap()
 }
 
 #[test]
