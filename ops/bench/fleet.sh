@@ -92,7 +92,8 @@ for r in $(seq 1 "$rounds"); do
     printf 'round %s %-4s: %s actor(s), trained %s env steps/s (acted %s), %s updates/s, learner busy %s, transport share %s\n' \
       "$r" "$which" "$actors" "$(r2 .learner_env_steps_per_s "$fleet")" \
       "$(r2 .env_steps_per_s "$fleet")" "$(r2 .updates_per_s "$fleet")" \
-      "$(r2 '(.learner_busy_share // -1)' "$fleet")" "$(r2 .transport_share "$fleet")"
+      "$(jq -r 'if .learner_busy_share == null then "n/a" else .learner_busy_share*100|round/100 end' <<<"$fleet")" \
+      "$(r2 .transport_share "$fleet")"
     # Where the actor's steps went (a binary that exports the time counters).
     jq -r '.per_actor[0].step_shares // empty
       | "    actor step: inference \(.inference*100|round)%, physics \(.physics*100|round)%, labels \(.labels*100|round)%, other env \(.other_env*100|round)%, transport \(.transport*100|round)%"' <<<"$fleet"

@@ -172,7 +172,7 @@ impl EnvSlot {
             }
         }
         let grasp = &self.env.config().grasp;
-        if grasp.plan_labels && grasp.labels_sampled() {
+        if grasp.labels_sampled() {
             // The step's recorded mask: the one the decision was drawn from.
             let start = self.pending.valid.len() - obs.valid.len();
             let valid = self.pending.valid[start..].to_vec();
